@@ -32,6 +32,13 @@ at the mission item it should be on once clear, and on exit (Ctrl-C, SIGTERM, --
 """
 
 
+def _copies(text: str) -> int:
+    n = int(text)
+    if not 1 <= n <= 10:
+        raise argparse.ArgumentTypeError(f"{n}: copies must be 1 to 10")
+    return n
+
+
 def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--connect", action="append", default=[], metavar="URL",
                    help="a MAVLink link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
@@ -59,6 +66,9 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
     r.add_argument("--no-compensation", action="store_true", help="no prediction and no uncertainty widening")
+    r.add_argument("--redundancy", type=_copies, metavar="N",
+                   help="send every command transmission N times back to back (default: from each link's "
+                        "measured loss, enough copies for 99%% delivery, at most 3; 1 below 5%% loss)")
     r.add_argument("--json", action="store_true", help="print the final summary as one JSON object")
     r.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override an APF constant by its paper name (repeatable)")
@@ -118,7 +128,7 @@ def cmd_run(args) -> int:
                  command=args.command, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
-                 download_missions=course is None)
+                 download_missions=course is None, redundancy=args.redundancy)
     from .clock import parse as parse_clock
     svc = Service(cfg, parse_clock(args.sim_clock))
     svc.install_signals()

@@ -229,6 +229,20 @@ class RetryPolicy:
         return t
 
 
+def copies_for_loss(loss: float, want: float = 0.99, cap: int = 3, floor: float = 0.05) -> int:
+    """How many back-to-back copies of each command transmission to send on a link losing
+    ``loss`` of its packets, so that at least one arrives with probability ``want``: the least
+    n with 1 - loss**n >= want, at most ``cap``, and 1 below ``floor``. Every command is
+    idempotent (an absolute target, a mode, an item number), so a second copy that arrives
+    changes nothing; it only saves the round trip (or two, at RTT-scaled timeouts) that a
+    retry would cost. Copies are independent only if the loss is: a burst takes them all."""
+    if not (loss >= floor):
+        return 1
+    if loss >= 1.0:
+        return int(cap)
+    return int(max(1, min(cap, math.ceil(math.log(1.0 - want) / math.log(loss)))))
+
+
 @dataclass
 class CommandStats:
     """What the summary reports per aircraft. ``sent`` counts distinct commands (a retry is
@@ -331,6 +345,8 @@ class GuidedController:
         # Behind the mode command on the same link, the target lands a few milliseconds after
         # it; if the mode command is lost, the target earns MAV_MISSION_ERROR and is re-sent.
         self.pipeline = bool(pipeline)
+        # copies of every transmission (copies_for_loss); the caller sets it from the link's loss
+        self.copies = 1
 
         self.mode: int | None = None
         self.mode_time: float | None = None
@@ -758,8 +774,10 @@ class GuidedController:
         return now - cmd.first_sent < 0.8 * bound
 
     def _late_ack(self, result: str, ok: bool, now: float) -> None:
+        # the superseded command stays on record until it ages out: with copies (copies_for_loss)
+        # each copy that arrives earns its own ack, and the second must not pass for the newer
+        # command's answer
         old = self._superseded_target
-        self._superseded_target = None
         self.stats.late_acks += 1
         self.stats.results[result] += 1
         if ok:
@@ -777,8 +795,10 @@ class GuidedController:
     def _transmit(self, cmd: PendingCommand, now: float) -> list:
         cmd.last_sent = now
         cmd.deadline = now + self.retry.timeout(cmd.attempts, self.stats.srtt)
-        self.stats.transmissions += 1
-        return [cmd.build(cmd.attempts)]
+        n = max(1, int(self.copies))
+        self.stats.transmissions += n
+        msg = cmd.build(cmd.attempts)
+        return [msg] * n
 
     def _resolve(self, attr: str, result: str, now: float, ok: bool) -> None:
         cmd: PendingCommand = getattr(self, attr)

@@ -15,6 +15,11 @@ Policies:
 The target sent lies ``lookahead_s`` seconds of flight ahead on the APF's bearing (not the
 paper's one second): ArduPlane loiters at a reached guided point, so a lost command must not
 leave an aircraft circling a point 11 m ahead of it.
+
+On a lossy link every command transmission goes out as several back-to-back copies
+(:func:`groundstation.commands.copies_for_loss`, from the loss the MAVLink sequence numbers
+show on the downlink, taken as the uplink's too): a lost GUIDED request costs a retry timeout of
+two round trips, a second at 500 ms, while the aircraft flies on toward the intruder.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import numpy as np
 
 from . import apf, geo, predict, separation
 from .clock import Clock
-from .commands import ARDUPLANE_MODES, CommandForm, GuidedController, RetryPolicy, Target
+from .commands import ARDUPLANE_MODES, CommandForm, GuidedController, RetryPolicy, Target, copies_for_loss
 from .course import Course
 from .fleet import APFState, Fleet
 from .links import Link, LinkError, TlogWriter, mavlink, parse_url
@@ -68,6 +73,7 @@ class Config:
     params: Params = field(default_factory=lambda: PAPER)
     reconnect_s: float = 2.0
     download_missions: bool = True
+    redundancy: int | None = None   # copies of each command; None: from each link's loss (copies_for_loss)
 
 
 class Vehicle:
@@ -259,6 +265,8 @@ class Service:
         t0 = time.perf_counter()
         self.ticks += 1
         tracks = self.live(now)
+        for v in self.vehicles.values():
+            v.guided.copies = self.cfg.redundancy or copies_for_loss(v.track.loss.fraction)
         for link in self.links:
             if link.up:
                 self.send(link, [self._heartbeat_msg()], None)
@@ -548,6 +556,7 @@ class Service:
             aircraft.append({
                 "aircraft": v.track.name, "link": v.track.link, "sysid": v.track.sysid, "seen": v.seen,
                 "commands_sent": g["sent"], "commands_acknowledged": g["acknowledged"], "commands_failed": g["failed"],
+                "transmissions": g["transmissions"], "copies": v.guided.copies,
                 "interventions": g["interventions"], "handbacks": g["handbacks"], "held_at_exit": v.guided.holding,
                 "conflicts_seen": v.conflicts,
                 "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),

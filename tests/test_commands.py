@@ -19,7 +19,7 @@ from groundstation import geo
 from groundstation.commands import (ARDUPLANE_MODES, POSITION_ONLY_TYPE_MASK, CommandForm,
                                     GuidedController, ModeTable, RetryPolicy, Target,
                                     encode_do_set_mode, encode_guided_item, encode_position_target,
-                                    encode_reposition, encode_set_mode)
+                                    copies_for_loss, encode_reposition, encode_set_mode)
 
 GCS_ID = (255, 190)
 PLANE_ID = (1, 1)
@@ -595,3 +595,47 @@ def test_commands_over_a_slow_lossy_link_believe_only_what_the_aircraft_took():
     assert c.stats.failed == 0 and c.stats.rtt_min == pytest.approx(1.0, abs=0.06)
     h.release(5, then=10.0)
     assert c.released and plane.mode == AUTO and plane.mission_current == 5
+
+
+# ------------------------------------------------------------------------------------------
+# copies on a lossy link
+# ------------------------------------------------------------------------------------------
+def test_copies_for_loss_is_the_least_count_reaching_99_percent_delivery():
+    assert [copies_for_loss(x) for x in (0.0, 0.01, 0.049)] == [1, 1, 1]   # below the 5 % floor
+    assert copies_for_loss(0.1) == 2          # 1 - 0.1**2 = 0.99
+    assert copies_for_loss(0.2) == 3          # 0.2**2 = 0.04 misses 99 %, 0.2**3 does not
+    assert copies_for_loss(0.3) == 3          # would need 4: capped
+    assert copies_for_loss(0.3, cap=5) == 4
+    assert copies_for_loss(1.0) == 3 and copies_for_loss(float("nan")) == 1
+
+
+def test_copies_go_out_back_to_back_and_any_one_of_them_is_enough():
+    plane = FakePlane(AUTO)
+    c = controller(pipeline=True)
+    c.copies = 3
+    # the first two copies of every command are lost on the way up
+    h = started(c, plane, drop=lambda d, m, k: d == "up" and k % 3 != 2)
+    h.steer(T1, then=0.5)
+    assert plane.mode == GUIDED and plane.guided_target[:2] == T1.key[:2]
+    assert c.flying_target == T1 and c.stats.retries == 0 and c.stats.failed == 0
+    assert c.stats.sent == 2 and c.stats.transmissions == 6           # mode + target, 3 copies each
+    up = [d.get_type() for _, direction, d, _ in h.log if direction == "up"]
+    assert up[:6] == ["COMMAND_LONG"] * 3 + ["MISSION_ITEM_INT"] * 3
+
+
+def test_a_duplicate_ack_of_the_superseded_target_is_not_taken_for_the_new_ones():
+    # 0.5 s each way, two copies of everything. T2 goes out 0.9 s after T1 and both its
+    # copies are lost: both of T1's acks arrive after T2 left, and neither may confirm T2.
+    plane = FakePlane(GUIDED)
+    c = controller()
+    c.copies = 2
+    h = started(c, plane, latency=0.5,
+                drop=lambda d, m, k: d == "up" and m.get_type() == "MISSION_ITEM_INT" and m.x == T2.key[0] and k in (2, 3))
+    c.observe_rtt(1.0)
+    h.advance(0.5)
+    h.steer(T1, then=0.9)
+    h.steer(T2, then=0.3)
+    assert c.flying_target == T1 and c.stats.late_acks == 2
+    assert c._target_cmd is not None and c._target_cmd.target == T2     # still awaiting its answer
+    h.advance(4.0)
+    assert c.flying_target == T2 and plane.guided_target[:2] == T2.key[:2]
