@@ -293,6 +293,7 @@ class PendingCommand:
     target: Target | None = None
     mode: int | None = None
     ack_command: int | None = None   # COMMAND_ACK.command that answers it
+    copies: int = 1                  # copies in its last transmission (acks it may still earn)
     seq: int | None = None           # MISSION_SET_CURRENT
     resolved_at: float | None = None
     result: str | None = None
@@ -774,10 +775,13 @@ class GuidedController:
         return now - cmd.first_sent < 0.8 * bound
 
     def _late_ack(self, result: str, ok: bool, now: float) -> None:
-        # the superseded command stays on record until it ages out: with copies (copies_for_loss)
-        # each copy that arrives earns its own ack, and the second must not pass for the newer
-        # command's answer
         old = self._superseded_target
+        # with copies (copies_for_loss) each copy that arrives earns its own ack: the second
+        # must not pass for the newer command's answer, so the superseded command stays on
+        # record until as many acks as copies have come (or it ages out)
+        old.copies -= 1
+        if old.copies <= 0:
+            self._superseded_target = None
         self.stats.late_acks += 1
         self.stats.results[result] += 1
         if ok:
@@ -795,7 +799,7 @@ class GuidedController:
     def _transmit(self, cmd: PendingCommand, now: float) -> list:
         cmd.last_sent = now
         cmd.deadline = now + self.retry.timeout(cmd.attempts, self.stats.srtt)
-        n = max(1, int(self.copies))
+        n = cmd.copies = max(1, int(self.copies))
         self.stats.transmissions += n
         msg = cmd.build(cmd.attempts)
         return [msg] * n
