@@ -123,8 +123,12 @@ def cmd_mavlink_experiment(args) -> int:
         courses.append((p, len(c), experiment.field_size(c)))
     lat = [int(v) for v in args.latencies.split(",")]
     loss = [float(v) for v in args.losses.split(",")]
+    PAPER.with_overrides(args.param)        # a bad NAME=VALUE fails here, not in every run
+    # --param reaches the service: the APF runs there, not here
+    extra = [a for kv in args.param for a in ("--param", kv)]
     rows = link_experiment.matrix(courses, lat, loss, args.out, args.speed, args.duration,
-                                  progress=not args.no_progress, jobs_at_once=args.jobs)
+                                  progress=not args.no_progress, jobs_at_once=args.jobs,
+                                  extra_service_args=extra)
     text = link_experiment.table(rows)
     print(text)
     (args.out / "link_table.md").write_text(text)
