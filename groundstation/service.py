@@ -158,6 +158,9 @@ class Service:
         mav = self.senders[link.index]
         for m in msgs:
             frame = m.pack(mav)
+            # pack() stamps the sequence number but, unlike MAVLink.send(), does not advance it:
+            # a receiver counts its losses from these (MAVLink serialization, "packet sequence")
+            mav.seq = (mav.seq + 1) % 256
             link.send(frame, sysid)
             if self.tlog:
                 self.tlog.write(frame)
