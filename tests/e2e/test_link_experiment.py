@@ -1,0 +1,47 @@
+"""The full loop on an impaired link (issue 5): ``simlink.link_experiment.run_one`` starts a
+fleet with its links delayed and lossy under ``groundstation run`` on a shared simulated clock,
+both on 127.0.0.1 with a free port, and stops both even on failure (its ``finally``).
+
+What must hold whatever the encounters: the service measures the link it is given (the round
+trip from TIMESYNC, the loss from MAVLink sequence numbers), sizes its command copies from that
+loss, gets its commands through, and the compensation switch reaches the service.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from groundstation.commands import copies_for_loss
+from simlink.link_experiment import run_one
+
+from .conftest import REPO
+
+DEMO = REPO / "missions" / "demo_8_500m.course"
+
+
+def service_summary(out, tag: str) -> dict:
+    lines = [l for l in (out / "runs" / tag / "service.out").read_text().splitlines() if l.startswith("{")]
+    assert lines, (out / "runs" / tag / "service.err").read_text()[-3000:]
+    return json.loads(lines[-1])
+
+
+@pytest.mark.parametrize("compensation", [True, False])
+def test_the_service_measures_a_slow_lossy_link_and_sizes_its_copies_from_it(tmp_path, compensation):
+    latency_ms, loss = 250, 0.2
+    r = run_one(DEMO, 8, 500, latency_ms, loss, compensation, tmp_path, speed=10.0, duration=60.0)
+    tag = f"demo_8_500m_lat{latency_ms}_loss20_{'comp' if compensation else 'nocomp'}"
+    s = service_summary(tmp_path, tag)
+    assert s["compensation"] is compensation and s["missed_ticks"] == 0
+    assert len(s["aircraft"]) == 8
+    # the round trip is twice the one-way latency (jitter is +-20 %, uniform, so it averages out)
+    assert r.rtt_s == pytest.approx(2 * latency_ms / 1000, abs=0.15)
+    assert r.packet_loss_seen == pytest.approx(loss, abs=0.06)
+    for a in s["aircraft"]:
+        assert a["copies"] == copies_for_loss(a["packet_loss"]) == 3
+        if a["commands_sent"]:
+            assert a["transmissions"] > 2 * a["commands_sent"]
+    sent = sum(a["commands_sent"] for a in s["aircraft"])
+    acked = sum(a["commands_acknowledged"] for a in s["aircraft"])
+    assert sent > 0 and acked >= 0.8 * sent, (sent, acked)
