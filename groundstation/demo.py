@@ -24,6 +24,7 @@ from pathlib import Path
 
 from . import course as course_mod
 from .params import PAPER
+from .processes import stop_all
 from .service import Config, Service
 
 log = logging.getLogger("groundstation")
@@ -101,13 +102,7 @@ def run_demo(args) -> int:
             p.wait(timeout=duration + 30)
     finally:
         stop.set()
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        stop_all(procs, grace=5.0)
     for p, name in zip(procs, ("A", "B")):
         if p.returncode not in (0, None):
             say(f"fleet {name} exited with {p.returncode}; see {out_dir}/fleet_*.log")

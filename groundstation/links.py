@@ -219,7 +219,7 @@ class TcpLink(Link):
 
 
 class MavutilLink(Link):
-    """Every other mavutil URL (udpout:, tcp:, tcpin:, serial DEVICE[,BAUD]): one peer stream."""
+    """Every other mavutil URL (udpout:, tcpin:, udpbcast:, serial DEVICE[,BAUD]): one peer stream."""
 
     def __init__(self, index: int, url: str, source_system: int, source_component: int):
         super().__init__(index, url)
@@ -279,19 +279,19 @@ class MavutilLink(Link):
         super().close()
 
 
+def _host_port(url: str, scheme: str, default_host: str) -> tuple[str, int]:
+    host, sep, port = url.split(":", 1)[1].rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"--connect {url!r}: expected {scheme}:HOST:PORT")
+    return host or default_host, int(port)
+
+
 def parse_url(index: int, url: str, source_system: int = 255, source_component: int = 190) -> Link:
     """A link for a mavutil URL; raises ValueError for one that cannot be a link."""
     if url.startswith(("udpin:", "udp:")):             # mavutil's udp: listens too
-        rest = url.split(":", 1)[1]
-        host, sep, port = rest.rpartition(":")
-        if not sep or not port.isdigit():
-            raise ValueError(f"--connect {url!r}: expected udpin:HOST:PORT")
-        return UdpInLink(index, url, host or "0.0.0.0", int(port))
+        return UdpInLink(index, url, *_host_port(url, "udpin", "0.0.0.0"))
     if url.startswith("tcp:"):
-        host, sep, port = url[4:].rpartition(":")
-        if not sep or not port.isdigit():
-            raise ValueError(f"--connect {url!r}: expected tcp:HOST:PORT")
-        return TcpLink(index, url, host or "127.0.0.1", int(port))
+        return TcpLink(index, url, *_host_port(url, "tcp", "127.0.0.1"))
     if url.startswith(("udpout:", "tcpin:", "udpbcast:")) or url.startswith("/dev/") or url.upper().startswith("COM"):
         return MavutilLink(index, url, source_system, source_component)
     raise ValueError(f"--connect {url!r}: not a MAVLink URL (udpin:, udpout:, tcp:, tcpin:, or a serial device[,baud])")

@@ -294,9 +294,9 @@ class Service:
         lon = np.array([q[1] for q in pred])
         if self.frame is None:
             self.frame = geo.LocalFrame.around(lat, lon)
-        x, y = self.frame.to_local(lat, lon)
-        x = x + np.array([q[2] for q in pred])
-        y = y + np.array([q[3] for q in pred])
+        x0, y0 = self.frame.to_local(lat, lon)            # the fixes themselves
+        x = x0 + np.array([q[2] for q in pred])
+        y = y0 + np.array([q[3] for q in pred])
         heading = np.array([q[4] for q in pred])
         speed = np.array([q[5] for q in pred])
         pad = np.array([q[6] for q in pred])
@@ -309,13 +309,13 @@ class Service:
                 wp = self._item(v, v.expected_seq)
                 if wp is not None:
                     wps[k] = wp
-        if cfg.compensate:
-            self._predict_to_goals(tracks, vehicles, wps, x, y, heading, speed, now)
         has = np.array([w is not None for w in wps])
         wlat = np.array([w[0] if w else lat[k] for k, w in enumerate(wps)])
         wlon = np.array([w[1] if w else lon[k] for k, w in enumerate(wps)])
         wx, wy = self.frame.to_local(wlat, wlon)
         wx, wy = np.where(has, wx, np.nan), np.where(has, wy, np.nan)
+        if cfg.compensate:
+            self._predict_to_goals(tracks, vehicles, x0, y0, wx, wy, x, y, heading, speed, now)
         lost = np.array([t.is_lost(now, cfg.lost_timeout) for t in tracks])
         controlled = np.array([v is not None and not lost[k] and v.track.custom_mode is not None
                                for k, v in enumerate(vehicles)])
@@ -335,31 +335,34 @@ class Service:
         if self.last_rx:
             self.decision_latency_ms.append((now - self.last_rx) * 1000 + self.decision_ms[-1])
 
-    def _predict_to_goals(self, tracks, vehicles, wps, x, y, heading, speed, now: float) -> None:
+    def _predict_to_goals(self, tracks, vehicles, x0, y0, wx, wy, x, y, heading, speed, now: float) -> None:
         """Replace the straight/arc prediction of every cooperative aircraft whose goal is known
-        (its acknowledged guided target, or its mission waypoint in AUTO) by the airframe's own
-        turn toward that goal (groundstation.predict); in place."""
-        rows, gl, fx, fy, fh, dts = [], [], [], [], [], []
-        for k, (t, v) in enumerate(zip(tracks, vehicles)):
-            if v is None or t.fix is None:
+        (its acknowledged guided target, or its mission waypoint (wx, wy) in AUTO) by the
+        airframe's own turn toward that goal from its fix (x0, y0) (groundstation.predict); in
+        place."""
+        gx, gy = wx.copy(), wy.copy()
+        rows, held, held_at = [], [], []
+        for k, v in enumerate(vehicles):
+            if v is None:
                 continue
-            g = None
-            if v.guided.holding and v.guided.flying_target is not None:
-                g = (v.guided.flying_target.lat, v.guided.flying_target.lon)
-            elif not v.guided.holding and wps[k] is not None:
-                g = wps[k]
-            if g is None:
+            if v.guided.holding:
+                goal = v.guided.flying_target
+                if goal is None:
+                    continue
+                held.append(k)
+                held_at.append((goal.lat, goal.lon))
+            elif not np.isfinite(gx[k]):
                 continue
             rows.append(k)
-            gl.append(g)
-            fx.append(t.fix.lat), fy.append(t.fix.lon), fh.append(t.fix.heading)
-            dts.append(t.age(now + t.clock.one_way_delay))
         if not rows:
             return
-        x0, y0 = self.frame.to_local(np.array(fx), np.array(fy))
-        gx, gy = self.frame.to_local(np.array([g[0] for g in gl]), np.array([g[1] for g in gl]))
+        if held:
+            gx[held], gy[held] = self.frame.to_local(np.array([g[0] for g in held_at]),
+                                                     np.array([g[1] for g in held_at]))
         rows = np.array(rows)
-        px, py, ph = predict.toward_goals(x0, y0, np.array(fh), speed[rows], gx, gy, np.array(dts), self.p)
+        fh = np.array([tracks[k].fix.heading for k in rows])
+        dts = np.array([tracks[k].age(now + tracks[k].clock.one_way_delay) for k in rows])
+        px, py, ph = predict.toward_goals(x0[rows], y0[rows], fh, speed[rows], gx[rows], gy[rows], dts, self.p)
         x[rows], y[rows], heading[rows] = px, py, ph
 
     def _keep_mission_place(self, v: Vehicle) -> None:

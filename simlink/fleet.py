@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from groundstation import geo, separation  # noqa: E402
+from groundstation.clock import SimClock as SharedSimClock  # noqa: E402
 from groundstation.course import Course  # noqa: E402
 from groundstation.params import PAPER, Params  # noqa: E402
 
@@ -98,26 +99,22 @@ def resolve_gcs(url: str) -> tuple[str, int]:
     return addr
 
 
-class SimClock:
-    """Simulated seconds since start: real time times ``speed``."""
+class SimClock(SharedSimClock):
+    """Simulated seconds since ``origin``: the service's clock (groundstation.clock), with the
+    fleet's reads of wall time (tlog stamps, the achieved speed, select timeouts)."""
 
     def __init__(self, speed: float = 1.0, origin: float | None = None):
-        if speed <= 0:
-            raise ValueError("speed must be positive")
-        self.speed = float(speed)
-        # origin: a CLOCK_MONOTONIC reading shared with another process (the service's
-        # --sim-clock SPEED@ORIGIN), so that both read the same simulated time
-        self._t0 = time.monotonic() if origin is None else float(origin)
-        self.wall_start = time.time() - (time.monotonic() - self._t0)
+        super().__init__(speed, origin)
+        self.wall_start = time.time() - (time.monotonic() - self.origin)
 
     def now(self) -> float:
-        return (time.monotonic() - self._t0) * self.speed
+        return self()
 
     def wall_elapsed(self) -> float:
-        return time.monotonic() - self._t0
+        return time.monotonic() - self.origin
 
     def to_wall(self, sim_dt: float) -> float:
-        return max(sim_dt, 0.0) / self.speed
+        return self.real(max(sim_dt, 0.0))
 
 
 @dataclass

@@ -21,6 +21,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from groundstation.processes import last_json, stop_all
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -49,6 +51,11 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def service_summary(run_dir: Path) -> dict | None:
+    """The service's ``--json`` summary of one run (None if it printed none)."""
+    return last_json((run_dir / "service.out").read_text())
 
 
 def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float, compensation: bool,
@@ -82,17 +89,10 @@ def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float,
                 fl.wait(limit)
                 svc.wait(30)
             finally:
-                for p in (fl, svc):
-                    if p.poll() is None:
-                        p.terminate()
-                        try:
-                            p.wait(10)
-                        except subprocess.TimeoutExpired:
-                            p.kill()
+                stop_all((fl, svc), grace=10.0)
     wall = time.monotonic() - t0
     truth = json.loads((d / "truth.json").read_text())
-    lines = [l for l in (d / "service.out").read_text().splitlines() if l.startswith("{")]
-    summary = json.loads(lines[-1]) if lines else {"aircraft": [], "interventions": 0, "missed_ticks": -1}
+    summary = service_summary(d) or {"aircraft": [], "interventions": 0, "missed_ticks": -1}
     ac = summary["aircraft"]
     rtts = [a["rtt_s"] for a in ac if a.get("rtt_s") is not None]
     return LinkRun(course.name, planes, field, latency_ms, loss, compensation,

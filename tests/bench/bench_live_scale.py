@@ -22,7 +22,6 @@ With --profile FILE the service runs under cProfile, and the top of its profile 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pstats
 import socket
@@ -35,6 +34,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 from groundstation import course as course_mod  # noqa: E402
+from groundstation.processes import last_json, stop_all  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:
@@ -103,18 +103,14 @@ def main() -> int:
             f.wait(30)
         except subprocess.TimeoutExpired:
             f.kill()
-    if svc.poll() is None:
-        svc.terminate()
-        svc.wait(10)
+    stop_all([svc], grace=10.0)
     out.close()
     err.close()
-    lines = [l for l in (tmp / "service.json").read_text().splitlines() if l.startswith("{")]
-    if not lines:
+    s = last_json((tmp / "service.json").read_text())
+    if s is None:
         print((tmp / "service.log").read_text()[-3000:])
         return 1
-    s = json.loads(lines[-1])
-    fleet_sum = [json.loads([l for l in (tmp / f"fleet{k}.json").read_text().splitlines() if l.startswith("{")][-1])
-                 for k in range(len(fleets))]
+    fleet_sum = [last_json((tmp / f"fleet{k}.json").read_text()) for k in range(len(fleets))]
     seen = [a for a in s["aircraft"] if a["seen"]]
     loss = [a["packet_loss"] for a in s["aircraft"]]
     print(f"{args.planes} aircraft on {args.links} links ({per} a link), 4 Hz, {args.seconds:.0f} s, field {args.field:.0f} m; "

@@ -9,22 +9,14 @@ loss, gets its commands through, and the compensation switch reaches the service
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
 from groundstation.commands import copies_for_loss
-from simlink.link_experiment import run_one
+from simlink.link_experiment import run_one, service_summary
 
 from .conftest import REPO
 
 DEMO = REPO / "missions" / "demo_8_500m.course"
-
-
-def service_summary(out, tag: str) -> dict:
-    lines = [l for l in (out / "runs" / tag / "service.out").read_text().splitlines() if l.startswith("{")]
-    assert lines, (out / "runs" / tag / "service.err").read_text()[-3000:]
-    return json.loads(lines[-1])
 
 
 @pytest.mark.parametrize("compensation", [True, False])
@@ -32,7 +24,8 @@ def test_the_service_measures_a_slow_lossy_link_and_sizes_its_copies_from_it(tmp
     latency_ms, loss = 250, 0.2
     r = run_one(DEMO, 8, 500, latency_ms, loss, compensation, tmp_path, speed=10.0, duration=60.0)
     tag = f"demo_8_500m_lat{latency_ms}_loss20_{'comp' if compensation else 'nocomp'}"
-    s = service_summary(tmp_path, tag)
+    s = service_summary(tmp_path / "runs" / tag)
+    assert s is not None, (tmp_path / "runs" / tag / "service.err").read_text()[-3000:]
     assert s["compensation"] is compensation and s["missed_ticks"] == 0
     assert len(s["aircraft"]) == 8
     # the round trip is twice the one-way latency (jitter is +-20 %, uniform, so it averages out)

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from groundstation.links import mavlink
+from groundstation.processes import last_json
 
 from .conftest import REPO, free_udp_port, write_course
 
@@ -49,9 +50,9 @@ class ServiceProcess:
         self._err.close()
 
     def summary(self) -> dict:
-        lines = [l for l in self.out_path.read_text().splitlines() if l.startswith("{")]
-        assert lines, f"no summary; stderr:\n{self.err_path.read_text()[-3000:]}"
-        return json.loads(lines[-1])
+        s = last_json(self.out_path.read_text())
+        assert s is not None, f"no summary; stderr:\n{self.err_path.read_text()[-3000:]}"
+        return s
 
     @property
     def log(self) -> str:
@@ -123,7 +124,7 @@ def test_one_udpin_port_many_aircraft_each_command_reaches_only_its_own(tmp_path
     assert svc.wait(40) == 0, svc.log[-3000:]
     assert fp.wait(20) == 0
     s = svc.summary()
-    fleet = json.loads([l for l in fp.stdout.splitlines() if l.startswith("{")][-1])
+    fleet = last_json(fp.stdout)
     assert {a["sysid"] for a in s["aircraft"]} == {1, 2, 3}
     assert len({p["port"] for p in fleet["per_plane"]}) == 3          # three sockets, one port of ours
     for p in fleet["per_plane"]:
@@ -290,7 +291,7 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
     assert svc.wait(40) == 0, svc.log[-3000:]
     assert fp.wait(20) == 0
     s = svc.summary()
-    fleet = json.loads([l for l in fp.stdout.splitlines() if l.startswith("{")][-1])
+    fleet = last_json(fp.stdout)
     for a in s["aircraft"]:
         assert a["commands_sent"] >= 5 and a["commands_acknowledged"] >= 3 and a["commands_failed"] == 0, a
     for p in fleet["per_plane"]:
