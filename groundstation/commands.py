@@ -403,10 +403,13 @@ class GuidedController:
             self.holding = True
             self.released = False
             self.interventions += 1
+        # AUTO already asked for: whatever the last heartbeat says, the aircraft may be in AUTO
+        # when the target lands, so GUIDED is asked for again ahead of it
+        reassert = self.releasing and self.release_phase is ReleasePhase.MODE
         if self.releasing:
             self._abort_release("a new target arrived during the hand-back")
         self.want_target = target
-        if self.form.needs_guided_mode and not self.in_mode(self.modes.guided, now):
+        if self.form.needs_guided_mode and (reassert or not self.in_mode(self.modes.guided, now)):
             out += self._ensure_mode(self.modes.guided, now)
             if self.form is not CommandForm.POSITION_TARGET and not self.pipeline:
                 # guided-item outside GUIDED earns MAV_MISSION_ERROR; it follows the mode ack

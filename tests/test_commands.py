@@ -544,6 +544,24 @@ def test_steer_during_handback_abandons_it():
     assert any("abandoned" in e for e in c.drain_events())
 
 
+def test_steer_after_auto_was_requested_asks_for_guided_again_with_the_target():
+    # the hand-back's AUTO request is already on its way when a new repulsion arrives: the
+    # heartbeats still say GUIDED, but the aircraft will be in AUTO when the target lands, so
+    # the target must travel behind a fresh GUIDED request (else it earns MAV_MISSION_ERROR)
+    plane = FakePlane(AUTO)
+    c = controller(pipeline=True)
+    h = started(c, plane, latency=0.3, heartbeat_every=5.0)
+    h.advance(0.5)
+    h.steer(T1, then=2.0)
+    assert plane.mode == GUIDED and c.flying_target == T1
+    h.send("up", c.release(6, h.now))
+    h.advance(1.0)                          # AUTO has landed; its ack and any heartbeat have not
+    assert c.release_phase.value == "mode" and plane.mode == AUTO
+    h.steer(T2, then=2.0)
+    assert plane.mode == GUIDED and plane.guided_target[:2] == T2.key[:2]
+    assert c.flying_target == T2 and c.stats.failed == 0
+
+
 def test_release_when_not_holding_sends_nothing():
     c = controller()
     assert c.release(3, 0.0) == []
