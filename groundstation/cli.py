@@ -48,9 +48,11 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                         "or none (monitor only, command nothing)")
     r.add_argument("--policy", choices=("intervene", "steer"), default="intervene",
                    help="intervene: GUIDED only while repelled (default); steer: every aircraft every tick")
-    r.add_argument("--command", choices=("guided-item", "reposition", "position-target"), default="guided-item",
-                   help="how a target is sent: MISSION_ITEM_INT current=2 (default, ArduPlane), COMMAND_INT "
-                        "DO_REPOSITION, or SET_POSITION_TARGET_GLOBAL_INT (PX4 OFFBOARD)")
+    r.add_argument("--command", choices=("guided-item", "reposition", "position-target"), default=None,
+                   help="how a target is sent: MISSION_ITEM_INT current=2 (ArduPlane), COMMAND_INT "
+                        "DO_REPOSITION (ArduPlane, PX4), or SET_POSITION_TARGET_GLOBAL_INT (PX4 OFFBOARD). "
+                        "Default: each autopilot's own (ArduPlane guided-item, PX4 reposition); a form an "
+                        "autopilot does not steer by is replaced by its default, with a warning")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
     r.add_argument("--tick-hz", type=float, default=1.0, help="decisions per second (default 1, the paper's)")

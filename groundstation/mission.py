@@ -48,6 +48,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .rtt import RttEstimator
+
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 
 # Frames whose x/y are latitude/longitude. The non-_INT variants are what the deprecated
@@ -64,6 +66,18 @@ def mission_result_name(code: int) -> str:
     """MAV_MISSION_RESULT enum name of a MISSION_ACK.type (e.g. 'MAV_MISSION_NO_SPACE')."""
     entry = mavlink.enums["MAV_MISSION_RESULT"].get(int(code))
     return entry.name if entry is not None else f"MAV_MISSION_RESULT_{int(code)}"
+
+
+def addressed_to(msg, system: int, component: int) -> bool:
+    """Whether a message is for (system, component): its target fields, where it has them, are
+    ours or 0, the broadcast address (mavlink-devguide routing: "0 ... broadcast")."""
+    return (getattr(msg, "target_system", 0) in (0, system)
+            and getattr(msg, "target_component", 0) in (0, component))
+
+
+def set_current_message(target_system: int, target_component: int, seq: int):
+    """MISSION_SET_CURRENT: the mission protocol's one way to move an aircraft to item seq."""
+    return mavlink.MAVLink_mission_set_current_message(target_system, target_component, int(seq))
 
 
 # ------------------------------------------------------------------------------------------
@@ -228,7 +242,7 @@ class MissionClient:
     def __init__(self, target_system: int, target_component: int = 1, *,
                  own_system: int = 255, own_component: int = 190,
                  timeout: float = 1.5, item_timeout: float = 0.25, max_retries: int = 5,
-                 rtt_factor: float = 2.0, home_at_seq0: bool = True):
+                 rtt_factor: float = 2.0, home_at_seq0: bool = True, rtt: RttEstimator | None = None):
         self.target_system = int(target_system)
         self.target_component = int(target_component)
         self.own_system = int(own_system)
@@ -247,7 +261,8 @@ class MissionClient:
         self.mission: Mission | None = None
         self.current_seq: int | None = None
         self.stats = TransferStats()
-        self.srtt: float | None = None
+        # the vehicle's one round-trip estimate, shared with its command channel and TIMESYNC
+        self.rtt = rtt if rtt is not None else RttEstimator()
 
         self._step = _Step.NONE
         self._deadline = math.inf
@@ -292,10 +307,13 @@ class MissionClient:
         self._step = _Step.AWAIT_CURRENT
         return self._send_fresh(self._set_current_msg(), now, self.timeout)
 
+    @property
+    def srtt(self) -> float | None:
+        return self.rtt.srtt
+
     def observe_rtt(self, rtt: float) -> None:
         """A round trip measured elsewhere on this vehicle's link (TIMESYNC, say)."""
-        if rtt >= 0.0 and math.isfinite(rtt):
-            self.srtt = rtt if self.srtt is None else 0.875 * self.srtt + 0.125 * rtt
+        self.rtt.sample(rtt, clean=True)
 
     def cancel(self, now: float, reason: str = "cancelled by the ground station") -> list:
         """Abandon the running transfer; the spec's cancel is MISSION_ACK(OPERATION_CANCELLED)."""
@@ -499,9 +517,7 @@ class MissionClient:
         return []
 
     def _timeout(self, base: float) -> float:
-        if self.srtt is None:
-            return base
-        return max(base, self.rtt_factor * self.srtt)
+        return self.rtt.floor(base, self.rtt_factor)
 
     def _send_fresh(self, msg, now, base) -> list:
         """Send the next request of the exchange: a new retry budget, timed for RTT."""
@@ -527,7 +543,7 @@ class MissionClient:
         if rtt < 0:
             return
         self.stats.rtt_samples.append(rtt)
-        self.srtt = rtt if self.srtt is None else 0.875 * self.srtt + 0.125 * rtt  # RFC 6298
+        self.rtt.sample(rtt, clean=not self._resent)
         self._sent_at = None
 
     def _count_out(self, out: list) -> list:
@@ -539,9 +555,7 @@ class MissionClient:
                 and msg.get_srcComponent() == self.target_component)
 
     def _addressed_to_us(self, msg) -> bool:
-        ts = getattr(msg, "target_system", 0)
-        tc = getattr(msg, "target_component", 0)
-        return ts in (0, self.own_system) and tc in (0, self.own_component)
+        return addressed_to(msg, self.own_system, self.own_component)
 
     # -- message constructors ---------------------------------------------------------------
     def _request_list(self):
@@ -557,8 +571,7 @@ class MissionClient:
             self.target_system, self.target_component, len(self._upload), MISSION)
 
     def _set_current_msg(self):
-        return mavlink.MAVLink_mission_set_current_message(
-            self.target_system, self.target_component, self._want_seq)
+        return set_current_message(self.target_system, self.target_component, self._want_seq)
 
     def _ack(self, result: int):
         return mavlink.MAVLink_mission_ack_message(

@@ -20,6 +20,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .params import Params
+from .rtt import RttEstimator
 
 INT32_MAX = 2**31 - 1
 UINT16_MAX = 2**16 - 1
@@ -62,13 +63,24 @@ class SeqLoss:
 
 
 class ClockOffset:
-    """Sender boot time to local time, by minimum filter over a sliding window of samples."""
+    """Sender boot time to local time, by minimum filter over a sliding window of samples.
 
-    def __init__(self, window: int = 64):
+    The one-way delay it dates fixes with is half the vehicle's one round-trip estimate
+    (:class:`~groundstation.rtt.RttEstimator`, shared with its command channel and mission
+    client), not a figure of its own."""
+
+    def __init__(self, window: int = 64, rtt: RttEstimator | None = None):
         self.samples: deque[float] = deque(maxlen=window)
         self.offset: float | None = None
-        self.one_way_delay: float = 0.0         # from TIMESYNC when answered
-        self.rtt: float | None = None
+        self.estimator = rtt if rtt is not None else RttEstimator()
+
+    @property
+    def rtt(self) -> float | None:
+        return self.estimator.srtt
+
+    @property
+    def one_way_delay(self) -> float:
+        return self.estimator.one_way
 
     def on_boot_time(self, boot_s: float, rx: float) -> None:
         sample = rx - boot_s
@@ -80,8 +92,8 @@ class ClockOffset:
         self.offset = min(self.samples)
 
     def on_rtt(self, rtt: float) -> None:
-        self.rtt = rtt if self.rtt is None else 0.8 * self.rtt + 0.2 * rtt
-        self.one_way_delay = self.rtt / 2.0
+        """A TIMESYNC round trip."""
+        self.estimator.sample(rtt, clean=True)
 
     def local_time(self, boot_s: float, rx: float) -> float:
         if self.offset is None:
@@ -104,9 +116,6 @@ class Track:
     base_mode: int = 0
     vehicle_type: int | None = None
     autopilot: int | None = None
-    mission: list | None = None     # [(seq, lat, lon, alt)] of navigation items
-    mission_current: int | None = None
-    reached: list = field(default_factory=list)
     clock: ClockOffset = field(default_factory=ClockOffset)
     loss: SeqLoss = field(default_factory=SeqLoss)
     invalid: int = 0                # impossible positions ignored
@@ -178,27 +187,12 @@ class Track:
         self.fix = fix
         self.fixes += 1
 
-    def on_mission_current(self, seq: int) -> None:
-        self.mission_current = int(seq)
-
-    def on_item_reached(self, seq: int, now: float) -> None:
-        self.reached.append((now, int(seq)))
-
     # -- state -------------------------------------------------------------------------------
     def age(self, now: float) -> float:
         return float("inf") if self.fix is None else max(0.0, now - self.fix.t)
 
     def is_lost(self, now: float, timeout: float) -> bool:
         return self.age(now) > timeout
-
-    def current_waypoint(self):
-        """(lat, lon) of the mission item the aircraft is flying to, or None."""
-        if not self.mission or self.mission_current is None:
-            return None
-        for seq, lat, lon, _alt in self.mission:
-            if seq == self.mission_current:
-                return lat, lon
-        return None
 
     def predicted(self, now: float, p: Params, compensate: bool = True):
         """The fix and how far it has moved by ``now``.
@@ -237,8 +231,7 @@ class Track:
             "heading": round(f.heading, 1) if f else None,
             "age_s": round(self.age(now), 3) if f else None,
             "lost": self.is_lost(now, lost_timeout) if f else True,
-            "custom_mode": self.custom_mode, "mission_items": len(self.mission or []),
-            "mission_current": self.mission_current,
+            "custom_mode": self.custom_mode,
             "packet_loss": round(self.loss.fraction, 4), "invalid_positions": self.invalid,
             "clock_offset_s": None if self.clock.offset is None else round(self.clock.offset, 4),
             "rtt_s": None if self.clock.rtt is None else round(self.clock.rtt, 4),

@@ -1,0 +1,559 @@
+"""The ground station's sans-IO core: messages and times in, messages to send out.
+
+:class:`GroundStation` takes ``on_message(link, msg, now)``, ``tick(now)``, ``poll(now)`` and
+``release_all(now)``; each returns a list of :class:`Send` (link index, the sysid it is for or
+None for everyone on the link, a pymavlink message). It opens no socket and reads no clock, so
+a test drives it with ``simlink``'s autopilots and impairment on any time it likes; the I/O
+shell (:mod:`groundstation.service`) only moves bytes.
+
+Each tick is two pure steps between the protocol machines:
+
+* :func:`picture`: tracks to the fleet arrays the APF takes, with latency compensation (every
+  track predicted to when the commands land, a commanded aircraft along its own turn toward
+  its known goal, stale tracks widened, the tuned horizon lengthened by the round trip);
+* :func:`plan`: the APF's decision to steer and release actions, with the hold hysteresis and
+  the target placement.
+
+Policies:
+
+* ``intervene`` (default): the autopilot flies its own mission in AUTO; an aircraft is taken
+  into GUIDED only while a repulsive force acts on it (and ``hold_s`` after), then handed back
+  to AUTO at the mission item it should be on.
+* ``steer``: the paper's: every aircraft is steered every tick.
+
+The target sent lies ``lookahead_s`` seconds of flight ahead on the APF's bearing (not the
+paper's one second): ArduPlane loiters at a reached guided point, so a lost command must not
+leave an aircraft circling a point 11 m ahead of it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from . import apf, geo, predict, separation
+from .autopilots import AutopilotProfile, profile_for
+from .commands import CommandForm, RetryPolicy, Target, copies_for_loss
+from .course import Course
+from .fleet import APFState, Fleet
+from .handover import Handover
+from .mission import MissionClient
+from .params import PAPER, Params
+from .rtt import RttEstimator
+from .tracks import ClockOffset, Track
+
+log = logging.getLogger("groundstation")
+
+POLICIES = ("intervene", "steer")
+COMMAND_FORMS = tuple(f.value for f in CommandForm)
+
+
+@dataclass
+class Config:
+    connect: list[str]
+    tick_hz: float = 1.0
+    avoidance: str = "tuned"
+    policy: str = "intervene"
+    command: str | None = None      # None: each autopilot's own default form (autopilots.py)
+    sysid: int = 255
+    compid: int = 190
+    course: Course | None = None
+    forward: str | None = None
+    tlog: str | None = None
+    status: str | None = None
+    duration: float | None = None
+    compensate: bool = True
+    hold_s: float = 3.0             # intervene: stay in GUIDED this long after the last repulsion
+    lookahead_s: float = 15.0      # s of flight to the target: far beyond the loiter capture (2 r_turn)
+    lost_timeout: float = 3.0       # MAVSDK declares a vehicle lost ~3 s after its last HEARTBEAT
+    forget_after: float = 20.0      # a lost track is still avoided this long at its prediction
+    params: Params = field(default_factory=lambda: PAPER)
+    reconnect_s: float = 2.0
+    download_missions: bool = True
+    redundancy: int | None = None   # copies of each command; None: from each link's loss (copies_for_loss)
+
+    def check(self) -> None:
+        if self.avoidance not in apf.MODES:
+            raise ValueError(f"--avoidance {self.avoidance!r}: choose one of {', '.join(apf.MODES)}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"--policy {self.policy!r}: choose one of {', '.join(POLICIES)}")
+        if self.command is not None and self.command not in COMMAND_FORMS:
+            raise ValueError(f"--command {self.command!r}: choose one of {', '.join(COMMAND_FORMS)}")
+        if not self.connect:
+            raise ValueError("give at least one --connect URL")
+
+
+@dataclass(frozen=True)
+class Send:
+    link: int
+    sysid: int | None       # the system it is for (routing); None: every peer on the link
+    msg: object
+
+
+class MissionPlace:
+    """The one record of where an aircraft is in its mission.
+
+    ``items`` are its navigation items [(seq, lat, lon, alt)]; ``reported`` is the last
+    MISSION_CURRENT; ``expected`` is the item it should be on, which follows ``reported`` in
+    AUTO and is advanced by the service while the aircraft is held (a waypoint passed within
+    d_thres counts, checked at every fix as the autopilot checks every step), so that the APF
+    steers for the next one and the hand-back resumes at the right item."""
+
+    def __init__(self, first_seq: int = 1):
+        self.first_seq = int(first_seq)   # ArduPilot's item 0 is home, never flown
+        self.items: list | None = None
+        self.reported: int | None = None
+        self.expected: int | None = None
+
+    def on_mission_current(self, seq: int, held: bool) -> None:
+        self.reported = int(seq)
+        if self.expected is None or not held:
+            self.expected = int(seq)
+
+    def waypoint(self, seq: int | None):
+        for s, la, lo, _ in self.items or []:
+            if s == seq:
+                return la, lo
+        return None
+
+    def current_waypoint(self):
+        return self.waypoint(self.expected)
+
+    def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
+        while self.expected is not None:
+            wp = self.waypoint(self.expected)
+            if wp is None or float(geo.distance(lat, lon, wp[0], wp[1])) >= d_thres:
+                return
+            self.expected += 1
+
+    @property
+    def resume_seq(self) -> int:
+        """The item to hand back at: one the autopilot will accept. AP_Mission::set_current_cmd
+        refuses an index past the mission's end (and MISSION_SET_CURRENT is then never echoed,
+        so a hand-back to it would wait out every retry in GUIDED); home (0) is not flown."""
+        seq = self.expected if self.expected is not None else self.reported
+        seq = self.first_seq if seq is None else max(int(seq), self.first_seq)
+        if self.items:
+            seq = min(seq, max(s for s, *_ in self.items))
+        return seq
+
+
+class Vehicle:
+    """One cooperative aircraft: its track, its mission place, and its protocol machines, all
+    sharing one round-trip estimate."""
+
+    def __init__(self, link: int, sysid: int, compid: int, profile: AutopilotProfile, cfg: Config):
+        self.link, self.sysid, self.compid, self.profile = link, sysid, compid, profile
+        self.rtt = RttEstimator()
+        self.track = Track(link, sysid, clock=ClockOffset(rtt=self.rtt))
+        self.place = MissionPlace(first_seq=1 if profile.home_at_seq0 else 0)
+        self.mission = MissionClient(sysid, compid, own_system=cfg.sysid, own_component=cfg.compid,
+                                     home_at_seq0=profile.home_at_seq0, rtt=self.rtt)
+        self.form = command_form_for(profile, cfg.command)
+        self.guided = Handover(sysid, compid, profile=profile, form=self.form, retry=RetryPolicy(),
+                               rtt=self.rtt, own_system=cfg.sysid, own_component=cfg.compid, pipeline=True)
+        self.mission_requested_at: float | None = None
+        self.conflicts = 0
+        self.min_sep = math.inf
+        self.last_repelled = -math.inf
+        self.seen = False
+
+
+def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
+    """The form asked for if the autopilot steers by it, else the autopilot's default."""
+    if asked is None:
+        return profile.default_form
+    form = CommandForm(asked)
+    return form if form in profile.forms else profile.default_form
+
+
+# ------------------------------------------------------------------------------------------
+# The two pure steps of a tick
+# ------------------------------------------------------------------------------------------
+@dataclass
+class Picture:
+    """The fleet as the APF sees it at one decision."""
+
+    fleet: Fleet
+    p: Params               # the parameters of this decision (the horizon grown by the RTT)
+    lat: np.ndarray         # the fixes themselves
+    lon: np.ndarray
+    speed: np.ndarray
+
+
+def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame: geo.LocalFrame,
+            now: float, p: Params, compensate: bool, avoidance: str, rtt: float, loss: float) -> Picture:
+    """Tracks to the APF's fleet arrays.
+
+    ``waypoints[k]``: (lat, lon) each aircraft steers for, or None; ``goals[k]``: (lat, lon)
+    it is known to be flying to (its acknowledged guided target when held, its mission
+    waypoint in AUTO), or None; ``controlled[k]``: may be commanded; ``rtt``, ``loss``: the
+    fleet's median round trip and loss."""
+    react = 0.0
+    if compensate:
+        # A command decided now lands one uplink delay later, and is acknowledged (or found
+        # lost and re-sent) a round trip after that: predict every track to the moment the
+        # commands take effect, and look that much further ahead.
+        react = rtt * (1.0 + 2.0 * loss)
+        p = p.replace(cpa_horizon=p.cpa_horizon + p.latency_horizon_gain * react)
+    pred = [t.predicted(now + (t.clock.one_way_delay if compensate else 0.0), p, compensate) for t in tracks]
+    lat = np.array([q[0] for q in pred])
+    lon = np.array([q[1] for q in pred])
+    x0, y0 = frame.to_local(lat, lon)
+    x = x0 + np.array([q[2] for q in pred])
+    y = y0 + np.array([q[3] for q in pred])
+    heading = np.array([q[4] for q in pred])
+    speed = np.array([q[5] for q in pred])
+    pad = np.array([q[6] for q in pred])
+    if compensate and avoidance == "paper":
+        pad = pad + speed * react          # the paper's field has no horizon: widen it instead
+    wx, wy = _local(frame, waypoints)
+    if compensate:
+        gx, gy = _local(frame, goals)
+        rows = np.flatnonzero(np.isfinite(gx))
+        if len(rows):
+            # the airframe's own turn toward its known goal, from the fix (groundstation.predict)
+            fh = np.array([tracks[k].fix.heading for k in rows])
+            dts = np.array([tracks[k].age(now + tracks[k].clock.one_way_delay) for k in rows])
+            px, py, ph = predict.toward_goals(x0[rows], y0[rows], fh, speed[rows], gx[rows], gy[rows], dts, p)
+            x[rows], y[rows], heading[rows] = px, py, ph
+    fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None)
+    return Picture(fleet, p, lat, lon, speed)
+
+
+def _local(frame: geo.LocalFrame, points: list):
+    """(lat, lon) or None per row to local metres; nan where None."""
+    has = np.array([q is not None for q in points], bool)
+    la = np.array([q[0] if q is not None else 0.0 for q in points], float)
+    lo = np.array([q[1] if q is not None else 0.0 for q in points], float)
+    x, y = frame.to_local(la, lo) if len(points) else (np.zeros(0), np.zeros(0))
+    return np.where(has, x, np.nan), np.where(has, y, np.nan)
+
+
+@dataclass(frozen=True)
+class Steer:
+    row: int
+    target: Target
+
+
+@dataclass(frozen=True)
+class Release:
+    row: int
+    seq: int
+
+
+def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_seq, alt,
+         now: float, policy: str, hold_s: float, lookahead_s: float) -> tuple[np.ndarray, list]:
+    """The APF's decision to actions: returns the new last-repelled times and the actions.
+
+    A repelled aircraft is steered ``lookahead_s`` of flight ahead on the APF's bearing. The
+    hold is hysteretic: a repulsion that flickers off for a tick is no reason to hand back;
+    the aircraft stays in GUIDED until ``hold_s`` has passed with nothing acting on it, then is
+    released at ``resume_seq``. Under ``steer`` every controlled aircraft is steered."""
+    last = np.where(d.repelled & controlled, now, np.asarray(last_repelled, float))
+    steer = (now - last < hold_s) | (policy == "steer")
+    dist = np.maximum(pic.speed, pic.p.d_onesec) * lookahead_s
+    actions: list = []
+    for k in np.flatnonzero(controlled):
+        if steer[k]:
+            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], d.bearing[k], dist[k])
+            actions.append(Steer(int(k), Target(float(tlat), float(tlon), float(alt[k]))))
+        elif held[k]:
+            actions.append(Release(int(k), int(resume_seq[k])))
+    return last, actions
+
+
+# ------------------------------------------------------------------------------------------
+# The core
+# ------------------------------------------------------------------------------------------
+class GroundStation:
+    """Every vehicle on every link, the APF once a tick, and what to send."""
+
+    def __init__(self, cfg: Config, links: int):
+        cfg.check()
+        self.cfg, self.p = cfg, cfg.params
+        self.links = int(links)
+        self.vehicles: dict[tuple[int, int], Vehicle] = {}
+        self.traffic: dict[int, Track] = {}           # ADS-B, keyed by ICAO address
+        self.frame: geo.LocalFrame | None = None
+        self.apf_state: dict[tuple, bool] = {}        # looping flag per track key
+        self.started: float | None = None
+        self.ticks = 0
+        self.last_rx = 0.0
+        self.invalid_positions = 0
+        self.interventions = 0
+        # bounded, for long runs: the last decisions' costs, and the last interventions
+        self.decision_ms: deque[float] = deque(maxlen=4096)
+        self.decision_latency_ms: deque[float] = deque(maxlen=4096)
+        self.interventions_log: deque[dict] = deque(maxlen=256)
+
+    # -- messages -------------------------------------------------------------------------------
+    def on_message(self, link: int, msg, now: float) -> list[Send]:
+        sysid, compid, kind = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
+        self.last_rx = now
+        key = (link, sysid)
+        v = self.vehicles.get(key)
+        if v is None:
+            # a vehicle is an autopilot when component 1 sends HEARTBEAT (MAVLink microservices,
+            # heartbeat.md); GCSs and companions (type GCS, autopilot INVALID) are not aircraft
+            if kind != "HEARTBEAT" or compid != 1 or msg.type == mavlink.MAV_TYPE_GCS \
+                    or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                if kind == "ADSB_VEHICLE":
+                    self._on_adsb(msg, now)
+                return []
+            v = self.vehicles[key] = self._discover(link, sysid, compid, msg)
+        out: list = []
+        if compid == v.compid:
+            v.track.loss.on_seq(compid, msg.get_seq())
+        if kind == "HEARTBEAT" and compid == v.compid:
+            v.track.on_heartbeat(msg, now)
+            v.seen = True
+        elif kind == "GLOBAL_POSITION_INT":
+            if not v.track.on_global_position_int(msg, now):
+                self.invalid_positions += 1
+            elif v.guided.holding:
+                f = v.track.fix
+                v.place.advance_past(f.lat, f.lon, self.p.d_thres)
+        elif kind == "MISSION_CURRENT":
+            v.place.on_mission_current(msg.seq, v.guided.holding)
+        elif kind == "TIMESYNC":
+            out += self._on_timesync(v, msg, now)
+        elif kind == "ADSB_VEHICLE":
+            self._on_adsb(msg, now)
+        replies = v.mission.on_message(msg, now) if v.mission.busy else []
+        if v.mission.done and v.place.items is None and v.mission.mission is not None:
+            wps = v.mission.mission.waypoint_items()
+            v.place.items = [(it.seq, it.lat, it.lon, it.alt) for it in wps]
+            log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
+        replies += v.guided.on_message(msg, now)
+        out += [Send(link, sysid, m) for m in replies]
+        self._log_events(v)
+        return out
+
+    def _discover(self, link: int, sysid: int, compid: int, hb) -> Vehicle:
+        profile = profile_for(hb.autopilot)
+        v = Vehicle(link, sysid, compid, profile, self.cfg)
+        log.info("discovered sysid %d on link %d (type %d, %s), steering by %s",
+                 sysid, link, hb.type, profile.name, v.form.value)
+        if self.cfg.command is not None and v.form.value != self.cfg.command:
+            log.warning("sysid %d: %s does not steer by %s; using %s instead", sysid, profile.name,
+                        self.cfg.command, v.form.value)
+        c = self.cfg.course
+        if c is not None and sysid - 1 in c.routes:
+            # a course file's waypoints are the vehicle's mission items 1..n (seq 0 is HOME)
+            v.place.items = [(k + 1, lat, lon, alt) for k, (lat, lon, alt) in enumerate(c.routes[sysid - 1].waypoints)]
+        return v
+
+    def _on_timesync(self, v: Vehicle, msg, now: float) -> list[Send]:
+        # TIMESYNC: our request carries tc1=0, ts1=our clock in ns; the answer echoes ts1 in
+        # ts1 with the peer's clock in tc1. An answer gives the round trip.
+        if msg.tc1 != 0 and msg.ts1 and abs(msg.ts1 / 1e9 - now) < 60:
+            v.track.clock.on_rtt(max(0.0, now - msg.ts1 / 1e9))
+            return []
+        if msg.tc1 == 0:
+            # the aircraft asks: answer with our clock, echoing its ts1 (ArduPilot does ask)
+            return [Send(v.link, v.sysid, mavlink.MAVLink_timesync_message(int(now * 1e9), msg.ts1))]
+        return []
+
+    def _on_adsb(self, msg, now: float) -> None:
+        t = self.traffic.get(msg.ICAO_address)
+        if t is None:
+            t = self.traffic[msg.ICAO_address] = Track(-1, msg.ICAO_address, cooperative=False)
+            log.info("ADS-B traffic %06X %s", msg.ICAO_address, msg.callsign)
+        if not t.on_adsb_vehicle(msg, now):
+            self.invalid_positions += 1
+
+    def _log_events(self, v: Vehicle) -> None:
+        for e in v.guided.drain_events():
+            log.info("sysid %d: %s", v.sysid, e)
+
+    # -- protocol timers ------------------------------------------------------------------------
+    def poll(self, now: float) -> list[Send]:
+        out: list[Send] = []
+        for v in self.vehicles.values():
+            msgs = []
+            if self.cfg.download_missions and v.place.items is None and v.seen:
+                if not v.mission.busy and (v.mission_requested_at is None or now - v.mission_requested_at > 5.0):
+                    v.mission_requested_at = now
+                    msgs += v.mission.start_download(now)
+            if v.mission.busy:
+                msgs += v.mission.poll(now)
+            msgs += v.guided.poll(now)
+            out += [Send(v.link, v.sysid, m) for m in msgs]
+            self._log_events(v)
+        return out
+
+    # -- the tick -------------------------------------------------------------------------------
+    def live(self, now: float) -> list[Track]:
+        """Every track that is still avoided: cooperative and ADS-B, not forgotten."""
+        out = [v.track for v in self.vehicles.values() if v.track.fix is not None]
+        out += [t for t in self.traffic.values() if t.fix is not None]
+        return [t for t in out if t.age(now) <= self.cfg.forget_after]
+
+    def tick(self, now: float) -> list[Send]:
+        t0 = time.perf_counter()
+        if self.started is None:
+            self.started = now
+        self.ticks += 1
+        cfg = self.cfg
+        for v in self.vehicles.values():
+            v.guided.copies = cfg.redundancy or copies_for_loss(v.track.loss.fraction)
+        out = [Send(i, None, m) for i in range(self.links)
+               for m in (heartbeat_message(), mavlink.MAVLink_timesync_message(0, int(now * 1e9)))]
+        tracks = self.live(now)
+        if not tracks:
+            return out
+        vehicles = [self.vehicles.get(t.key) if t.cooperative else None for t in tracks]
+        if self.frame is None:
+            self.frame = geo.LocalFrame.around(np.array([t.fix.lat for t in tracks]),
+                                               np.array([t.fix.lon for t in tracks]))
+        waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
+        goals = [_known_goal(v, waypoints[k]) for k, v in enumerate(vehicles)]
+        controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
+                               for t, v in zip(tracks, vehicles)], bool)
+        rtts = [v.rtt.srtt for v in self.vehicles.values() if v.rtt.srtt is not None]
+        losses = [v.track.loss.fraction for v in self.vehicles.values()]
+        pic = picture(tracks, waypoints, goals, controlled, self.frame, now, self.p, cfg.compensate,
+                      cfg.avoidance, float(np.median(rtts)) if rtts else 0.0,
+                      float(np.median(losses)) if losses else 0.0)
+        state = APFState(looping=np.array([self.apf_state.get(t.key, False) for t in tracks], bool))
+        d = apf.step(pic.fleet, state, pic.p, cfg.avoidance)
+        for k, t in enumerate(tracks):
+            self.apf_state[t.key] = bool(d.looping[k])
+        self._monitor(tracks, vehicles, pic.fleet)
+        if cfg.avoidance != "none":
+            out += self._act(d, pic, tracks, vehicles, controlled, now)
+        self.decision_ms.append((time.perf_counter() - t0) * 1000)
+        if self.last_rx:
+            self.decision_latency_ms.append((now - self.last_rx) * 1000 + self.decision_ms[-1])
+        return out
+
+    def _act(self, d, pic: Picture, tracks, vehicles, controlled, now: float) -> list[Send]:
+        cfg = self.cfg
+        n = len(tracks)
+        held = np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
+        last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
+        resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
+        alt = [t.fix.alt if t.fix is not None else 100.0 for t in tracks]
+        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, cfg.policy, cfg.hold_s, cfg.lookahead_s)
+        for k in range(n):
+            if vehicles[k] is not None:
+                vehicles[k].last_repelled = float(last[k])
+        out: list[Send] = []
+        for a in actions:
+            v = vehicles[a.row]
+            msgs: list = []
+            if v.guided.holding and v.track.fix is not None:
+                # position-target has no ack: the track turning toward the point is its ack
+                f = v.track.fix
+                v.guided.observe_track(f.lat, f.lon, f.heading, now)
+            if isinstance(a, Steer):
+                starting = not v.guided.holding
+                msgs += v.guided.steer(a.target, now)
+                if starting and v.guided.holding:
+                    msgs += self._announce(v, a.row, d, tracks, a.target, pic.fleet, now)
+            else:
+                msgs += v.guided.release(a.seq, now)
+                if msgs:
+                    log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
+                    msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
+            out += [Send(v.link, v.sysid, m) for m in msgs]
+            self._log_events(v)
+        return out
+
+    def _announce(self, v: Vehicle, k: int, d: apf.Decision, tracks, target: Target, fleet: Fleet, now: float) -> list:
+        j = int(d.threat[k])
+        if j >= 0:
+            brg = float(geo.compass(fleet.x[j] - fleet.x[k], fleet.y[j] - fleet.y[k]))
+            why = f"intruder {tracks[j].name} at {d.threat_dist[k]:.0f} m bearing {brg:03.0f}"
+        else:
+            why = "steer policy"
+        what = (f"GUIDED {v.form.value} to {target.lat:.6f},{target.lon:.6f} "
+                f"(bearing {d.bearing[k]:03.0f}, turn {d.turn[k]:+.1f})")
+        log.info("%s: %s: %s", v.track.name, why, what)
+        self.interventions += 1
+        self.interventions_log.append({"t": round(now - (self.started or now), 2), "aircraft": v.track.name,
+                                       "why": why, "what": what})
+        return [statustext(f"APF: {why}"[:50])]
+
+    def _monitor(self, tracks, vehicles, fleet: Fleet) -> None:
+        if len(tracks) < 2:
+            return
+        sep = separation.min_separation(fleet.x, fleet.y)
+        for k, v in enumerate(vehicles):
+            if v is not None:
+                v.min_sep = min(v.min_sep, float(sep[k]))
+                if sep[k] < self.p.d_conflict:
+                    v.conflicts += 1
+
+    # -- the end --------------------------------------------------------------------------------
+    def release_all(self, now: float) -> list[Send]:
+        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO."""
+        out: list[Send] = []
+        for v in self.vehicles.values():
+            if v.guided.holding:
+                out += [Send(v.link, v.sysid, m) for m in v.guided.release(v.place.resume_seq, now)]
+                self._log_events(v)
+        return out
+
+    def holding(self) -> list[Vehicle]:
+        """The aircraft still ours: held, or on their way back to AUTO."""
+        return [v for v in self.vehicles.values() if v.guided.holding]
+
+    # -- reports --------------------------------------------------------------------------------
+    def vehicle_status(self, v: Vehicle, now: float) -> dict:
+        return {**v.track.status(now, self.cfg.lost_timeout), "autopilot": v.profile.name,
+                "mission_items": len(v.place.items or []), "mission_current": v.place.reported,
+                "mission_expected": v.place.expected, "guided": v.guided.summary()}
+
+    def status(self, now: float) -> dict:
+        return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
+                "ticks": self.ticks,
+                "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
+                + [t.status(now, self.cfg.lost_timeout) for t in self.traffic.values()]}
+
+    def aircraft_summary(self) -> list[dict]:
+        out = []
+        for v in self.vehicles.values():
+            g = v.guided.summary()
+            out.append({
+                "aircraft": v.track.name, "link": v.link, "sysid": v.sysid, "seen": v.seen,
+                "autopilot": v.profile.name, "form": v.form.value, "state": g["state"],
+                "commands_sent": g["sent"], "commands_acknowledged": g["acknowledged"], "commands_failed": g["failed"],
+                "transmissions": g["transmissions"], "copies": v.guided.copies,
+                "interventions": g["interventions"], "handbacks": g["handbacks"], "held_at_exit": v.guided.holding,
+                "conflicts_seen": v.conflicts,
+                "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
+                "packet_loss": round(v.track.loss.fraction, 4),
+                "clock_offset_s": None if v.track.clock.offset is None else round(v.track.clock.offset, 4),
+                "rtt_s": None if v.rtt.srtt is None else round(v.rtt.srtt, 4),
+                "invalid_positions": v.track.invalid,
+            })
+        return out
+
+
+def _known_goal(v: Vehicle | None, waypoint):
+    """Where a cooperative aircraft is known to be flying: its acknowledged guided target while
+    held (None if none is acknowledged yet), else its mission waypoint."""
+    if v is None:
+        return None
+    if v.guided.holding:
+        t = v.guided.flying_target
+        return None if t is None else (t.lat, t.lon)
+    return waypoint
+
+
+def heartbeat_message():
+    """Ours: a GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID), as heartbeat.md asks of a GCS."""
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mavlink.MAV_STATE_ACTIVE, 3)
+
+
+def statustext(text: str):
+    return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_NOTICE, text.encode()[:50], 0, 0)

@@ -1,0 +1,529 @@
+"""The GUIDED/AUTO hand-over machine against simlink's autopilot, over encoded bytes.
+
+Every aircraft here is ``simlink.autopilot.Autopilot``: the same fake the fleet flies, with a
+5-waypoint mission (items 1..5, home at 0, as ArduPlane numbers them), its own 1 Hz HEARTBEAT
+and MISSION_CURRENT and 4 Hz GLOBAL_POSITION_INT. Where a test needs an aircraft that misbehaves
+(refuses AUTO, never echoes MISSION_SET_CURRENT, an older dialect), it is a subclass that
+changes only that answer. There is one test per row of the transition table; each asserts the
+row it covers was taken.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from groundstation import geo
+from groundstation.autopilots import PX4 as PX4_PROFILE
+from groundstation.autopilots import PX4_AUTO_LOITER, PX4_AUTO_MISSION
+from groundstation.commands import CommandForm, RetryPolicy, Target
+from groundstation.handover import TRANSITIONS, Event, Handover, State
+from simlink.autopilot import PX4, Autopilot, Mode
+
+GCS_ID = (255, 190)
+LAT0, LON0 = -35.3600, 149.1600
+AUTO, GUIDED, RTL = 10, 15, 11
+WAYPOINTS = [(LAT0 + 0.004 * k, LON0 + 0.002 * (k % 2), 100.0) for k in range(1, 6)]   # items 1..5
+T1 = Target(LAT0 - 0.003, LON0 + 0.003, 100.0)
+T2 = Target(LAT0 - 0.004, LON0 - 0.003, 100.0)    # lat differs: tests tell them apart by x
+
+
+class NoEcho(Autopilot):
+    """Takes MISSION_SET_CURRENT without a word (and without acting on it)."""
+
+    def handle(self, msg, now):
+        if msg.get_type() == "MISSION_SET_CURRENT":
+            return self.tick(now)
+        return super().handle(msg, now)
+
+
+def plane(mode=Mode.AUTO, cls=Autopilot, **kw):
+    return cls(1, (LAT0, LON0, 100.0), WAYPOINTS, 0.0, mode=mode, heading=0.0, **kw)
+
+
+class Harness:
+    """Machine + simlink autopilot + a byte-level link with latency and a drop predicate."""
+
+    def __init__(self, ctrl, ap, *, latency=0.0, drop=None):
+        self.ctrl, self.ap = ctrl, ap
+        self.latency = latency
+        self.drop = drop or (lambda direction, msg, k: False)
+        self.now = 0.0
+        self.mav = {"up": mavlink.MAVLink(None, srcSystem=GCS_ID[0], srcComponent=GCS_ID[1]),
+                    "down": mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1)}
+        self.parser = {"up": mavlink.MAVLink(None), "down": mavlink.MAVLink(None)}
+        self.queue, self.order, self.counts, self.log = [], itertools.count(), {}, []
+
+    def send(self, direction, msgs):
+        for m in msgs:
+            buf = m.pack(self.mav[direction])
+            self.mav[direction].seq = (self.mav[direction].seq + 1) % 256
+            d = self.parser[direction].parse_buffer(buf)[0]
+            key = (direction, d.get_type())
+            k = self.counts.get(key, 0)
+            self.counts[key] = k + 1
+            self.log.append((self.now, direction, d))
+            if not self.drop(direction, d, k):
+                heapq.heappush(self.queue, (self.now + self.latency, next(self.order), direction, d))
+
+    def advance(self, seconds, dt=0.05):
+        end = self.now + seconds
+        while self.now < end - 1e-9:
+            self.send("down", self.ap.tick(self.now))
+            while self.queue and self.queue[0][0] <= self.now + 1e-9:
+                _, _, direction, d = heapq.heappop(self.queue)
+                if direction == "up":
+                    self.send("down", self.ap.handle(d, self.now))
+                else:
+                    self.send("up", self.ctrl.on_message(d, self.now))
+            self.send("up", self.ctrl.poll(self.now))
+            self.now += dt
+
+    def steer(self, target, then=1.0):
+        self.send("up", self.ctrl.steer(target, self.now))
+        self.advance(then)
+
+    def release(self, seq, then=3.0):
+        self.send("up", self.ctrl.release(seq, self.now))
+        self.advance(then)
+
+    def up(self, kind):
+        return [(t, m) for t, d, m in self.log if d == "up" and m.get_type() == kind]
+
+
+def controller(form=CommandForm.GUIDED_ITEM, **kw):
+    return Handover(1, 1, form=form, own_system=GCS_ID[0], own_component=GCS_ID[1], **kw)
+
+
+def started(ctrl, ap, **kw):
+    """A harness that has already heard the vehicle's first heartbeat."""
+    h = Harness(ctrl, ap, **kw)
+    h.advance(0.1)
+    return h
+
+
+def flies_toward(ap, target: Target, tol_m=1.0) -> bool:
+    """The autopilot's guided point is the target (its own record, metres)."""
+    return ap.target is not None and float(geo.distance(ap.target.lat, ap.target.lon, target.lat, target.lon)) < tol_m
+
+
+def took(ctrl, before, event, after):
+    return (before, event, after) in ctrl.transitions
+
+
+# ------------------------------------------------------------------------------------------
+# the table
+# ------------------------------------------------------------------------------------------
+def test_the_transition_table_is_the_one_these_tests_cover():
+    covered = {
+        (State.FREE, Event.STEER), (State.HOLDING, Event.STEER), (State.SETTING_CURRENT, Event.STEER),
+        (State.RETURNING, Event.STEER), (State.FREE, Event.REFUSED_MODE), (State.HOLDING, Event.RELEASE),
+        (State.SETTING_CURRENT, Event.RELEASE), (State.RETURNING, Event.RELEASE),
+        (State.SETTING_CURRENT, Event.CURRENT_SET), (State.SETTING_CURRENT, Event.CURRENT_GAVE_UP),
+        (State.RETURNING, Event.AUTO_SEEN), (State.HOLDING, Event.FOREIGN_MODE),
+        (State.SETTING_CURRENT, Event.FOREIGN_MODE), (State.RETURNING, Event.FOREIGN_MODE),
+        (State.OVERRIDDEN, Event.OURS_MODE)}
+    assert set(TRANSITIONS) == covered       # a new row needs a new test below
+    for (state, event), (nxt, action) in TRANSITIONS.items():
+        assert hasattr(Handover, action), action
+
+
+# ------------------------------------------------------------------------------------------
+# FREE -> HOLDING, HOLDING -> HOLDING
+# ------------------------------------------------------------------------------------------
+def test_free_steer_enters_guided_first_then_the_item_flies_the_aircraft_at_the_target():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap)
+    out = c.steer(T1, h.now)
+    # without pipelining, a guided item outside GUIDED would earn MAV_MISSION_ERROR: mode first
+    assert [m.get_type() for m in out] == ["COMMAND_LONG"] and out[0].param2 == GUIDED
+    h.send("up", out)
+    h.advance(0.2)
+    assert ap.mode is Mode.GUIDED and c.state is State.HOLDING
+    assert len(h.up("MISSION_ITEM_INT")) == 1 and flies_toward(ap, T1)
+    assert c.flying_target == T1 and took(c, State.FREE, Event.STEER, State.HOLDING)
+    # and it really turns toward it: the target lies south-east, the plane starts heading north
+    h.advance(12.0)
+    brg = float(geo.bearing(ap.lat, ap.lon, T1.lat, T1.lon))
+    assert abs(float(geo.wrap180(ap.heading - brg))) < 20.0
+
+
+def test_holding_steer_supersedes_the_pending_target_which_is_never_retried():
+    ap = plane(Mode.GUIDED)
+    c = controller()
+    h = started(c, ap, drop=lambda d, m, k: d == "down" and m.get_type() == "MISSION_ACK")
+    h.steer(T1, then=0.2)
+    h.steer(T2, then=6.0)
+    items = [m for _, m in h.up("MISSION_ITEM_INT")]
+    assert items[0].x == T1.key[0] and all(m.x == T2.key[0] for m in items[1:])
+    assert len(items) >= 3 and c.stats.superseded == 1
+    assert flies_toward(ap, T2) and took(c, State.HOLDING, Event.STEER, State.HOLDING)
+
+
+def test_nothing_is_commanded_before_the_first_heartbeat():
+    c = controller()
+    assert c.steer(T1, 0.0) == [] and c.state is State.FREE
+
+
+def test_lost_mode_command_is_retried_with_confirmation_incremented():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap, drop=lambda d, m, k: d == "up" and m.get_type() == "COMMAND_LONG" and k < 2)
+    h.steer(T1, then=4.0)
+    modes = [m for _, m in h.up("COMMAND_LONG")]
+    assert [m.confirmation for m in modes] == [0, 1, 2]
+    assert ap.mode is Mode.GUIDED and flies_toward(ap, T1) and c.stats.retries == 2
+
+
+def test_a_target_times_out_after_bounded_attempts_and_says_so():
+    ap = plane(Mode.GUIDED)
+    c = controller(retry=RetryPolicy(base=0.2, cap=0.4, max_attempts=3))
+    h = started(c, ap, drop=lambda d, m, k: d == "up" and m.get_type() == "MISSION_ITEM_INT")
+    h.steer(T1, then=3.0)
+    assert len(h.up("MISSION_ITEM_INT")) == 3 and c.stats.failed == 1
+    assert c.stats.results["TIMEOUT"] == 1 and c.flying_target is None
+    assert any("failed: TIMEOUT after 3" in e for e in c.drain_events())
+
+
+def test_a_guided_item_refused_outside_guided_waits_for_a_fresh_heartbeat():
+    # the plane answers MAV_MISSION_ERROR (GCS_MAVLINK::handle_mission_item outside GUIDED): the
+    # machine sends nothing more until a heartbeat says which mode it is in
+    ap = plane(Mode.GUIDED)
+    c = controller(pipeline=True)
+    h = started(c, ap)
+    ap.set_mode(Mode.AUTO, h.now)           # someone put it in AUTO; no heartbeat yet
+    h.send("up", c.steer(T1, h.now))
+    h.advance(0.1)
+    assert c.stats.results["MAV_MISSION_ERROR"] == 1
+    assert c.steer(T2, h.now) == []         # doubted: no command until the next heartbeat
+    h.advance(1.0)
+    assert c.modes.known and c.modes.shows(AUTO)
+    h.steer(T2, then=0.5)
+    assert ap.mode is Mode.GUIDED and flies_toward(ap, T2)
+
+
+def test_reposition_enters_guided_by_itself():
+    ap = plane(Mode.AUTO)
+    c = controller(form=CommandForm.REPOSITION)
+    h = started(c, ap)
+    h.steer(T1, then=0.5)
+    assert h.up("COMMAND_LONG") == []       # no mode command: the change-mode flag does it
+    assert len(h.up("COMMAND_INT")) == 1 and ap.mode is Mode.GUIDED and flies_toward(ap, T1)
+    assert c.stats.results["MAV_RESULT_ACCEPTED"] == 1 and c.flying_target == T1
+
+
+def test_position_target_is_acknowledged_only_by_the_track():
+    ap = plane(Mode.AUTO)
+    c = controller(form=CommandForm.POSITION_TARGET)
+    h = started(c, ap)
+    h.steer(T1, then=0.5)
+    assert ap.mode is Mode.GUIDED and c.flying_target is None      # no ack exists
+    assert not c.observe_track(ap.lat, ap.lon, ap.heading, h.now)  # still heading north
+    h.advance(10.0)
+    assert c.observe_track(ap.lat, ap.lon, ap.heading, h.now) and c.flying_target == T1
+    assert c.stats.results["TRACK"] == 1
+
+
+def test_legacy_set_mode_when_do_set_mode_is_unsupported():
+    class OldDialect(Autopilot):
+        def _command(self, msg, is_int, now):
+            if msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+                return mavlink.MAV_RESULT_UNSUPPORTED, []
+            return super()._command(msg, is_int, now)
+
+    ap = plane(Mode.AUTO, cls=OldDialect)
+    c = controller()
+    h = started(c, ap)
+    h.steer(T1, then=1.0)
+    assert len(h.up("COMMAND_LONG")) == 1 and [m.custom_mode for _, m in h.up("SET_MODE")] == [GUIDED]
+    assert c.legacy_set_mode and c.stats.fallbacks == 1 and c.stats.failed == 0
+    assert ap.mode is Mode.GUIDED and flies_toward(ap, T1)
+    h.release(3, then=3.0)
+    assert [m.custom_mode for _, m in h.up("SET_MODE")] == [GUIDED, AUTO]
+    assert len(h.up("COMMAND_LONG")) == 1 and c.released and ap.mode is Mode.AUTO
+
+
+def test_the_heartbeat_confirms_the_mode_when_the_ack_is_lost():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap, drop=lambda d, m, k: d == "down" and m.get_type() == "COMMAND_ACK")
+    h.steer(T1, then=1.5)
+    assert c.stats.results["HEARTBEAT"] == 1 and ap.mode is Mode.GUIDED and flies_toward(ap, T1)
+
+
+# ------------------------------------------------------------------------------------------
+# FREE -> OVERRIDDEN, held -> OVERRIDDEN, OVERRIDDEN -> FREE
+# ------------------------------------------------------------------------------------------
+def test_free_steer_in_someone_elses_mode_commands_nothing():
+    ap = plane(Mode.RTL)
+    c = controller()
+    h = started(c, ap, )
+    h.advance(1.0)
+    assert c.steer(T1, h.now) == [] and c.state is State.OVERRIDDEN
+    assert took(c, State.FREE, Event.REFUSED_MODE, State.OVERRIDDEN)
+
+
+@pytest.mark.parametrize("phase", [State.HOLDING, State.SETTING_CURRENT, State.RETURNING])
+def test_someone_elses_mode_stops_all_commanding_in_every_held_state(phase):
+    class Slow(NoEcho):          # never echoes MISSION_SET_CURRENT, never leaves GUIDED for AUTO
+        def _command(self, msg, is_int, now):
+            if msg.command == mavlink.MAV_CMD_DO_SET_MODE and int(msg.param2) == AUTO:
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, []
+            return super()._command(msg, is_int, now)
+
+    ap = plane(Mode.AUTO, cls=Slow)
+    # SETTING_CURRENT must outlast the second it takes the next heartbeat to show RTL
+    retry = RetryPolicy(base=5.0, cap=5.0, max_attempts=2) if phase is State.SETTING_CURRENT else \
+        RetryPolicy(base=0.2, cap=0.4, max_attempts=2)
+    c = controller(retry=retry)
+    h = started(c, ap)
+    h.steer(T1)
+    if phase is not State.HOLDING:
+        h.send("up", c.release(3, h.now))
+        h.advance(0.1 if phase is State.SETTING_CURRENT else 1.2)
+    assert c.state is phase
+    ap.set_mode(Mode.RTL, h.now)             # a failsafe, or the pilot
+    h.advance(1.1)
+    assert c.state is State.OVERRIDDEN and took(c, phase, Event.FOREIGN_MODE, State.OVERRIDDEN)
+    n = len(h.log)
+    assert c.steer(T2, h.now) == [] and c.release(5, h.now) == []
+    h.advance(3.0)
+    assert not [x for x in h.log[n:] if x[1] == "up"] and ap.mode is Mode.RTL
+    ap.set_mode(Mode.AUTO, h.now)
+    h.advance(1.1)
+    assert c.state is State.FREE and took(c, State.OVERRIDDEN, Event.OURS_MODE, State.FREE)
+    assert c.steer(T2, h.now) != []
+
+
+# ------------------------------------------------------------------------------------------
+# the hand-back
+# ------------------------------------------------------------------------------------------
+def test_handback_sets_the_item_in_guided_then_auto_and_the_aircraft_resumes_there():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap)
+    h.steer(T1)
+    assert ap.current_seq == 1
+    out = c.release(4, h.now)
+    assert [m.get_type() for m in out] == ["MISSION_SET_CURRENT"] and out[0].seq == 4   # still in GUIDED
+    assert c.state is State.SETTING_CURRENT and took(c, State.HOLDING, Event.RELEASE, State.SETTING_CURRENT)
+    h.send("up", out)
+    h.advance(0.05)                          # the echo is back: now the mode
+    assert c.state is State.RETURNING and took(c, State.SETTING_CURRENT, Event.CURRENT_SET, State.RETURNING)
+    auto = [(t, m) for t, m in h.up("COMMAND_LONG") if m.param2 == AUTO]
+    assert len(auto) == 1 and auto[0][0] >= h.up("MISSION_SET_CURRENT")[0][0]
+    h.advance(1.1)
+    assert c.state is State.FREE and c.released and took(c, State.RETURNING, Event.AUTO_SEEN, State.FREE)
+    assert c.handbacks == 1 and c.handback_errors == [] and c.flying_target is None
+    assert ap.mode is Mode.AUTO and ap.current_seq == 4
+    # and it flies to item 4
+    h.advance(5.0)
+    brg = float(geo.bearing(ap.lat, ap.lon, WAYPOINTS[3][0], WAYPOINTS[3][1]))
+    assert abs(float(geo.wrap180(ap.heading - brg))) < 25.0
+
+
+def test_a_mission_current_for_another_item_does_not_confirm_the_handback():
+    # MISSION_CURRENT streams at 1 Hz whatever was sent: only the asked item confirms
+    ap = plane(Mode.AUTO, cls=NoEcho)
+    c = controller(retry=RetryPolicy(base=1.0, cap=2.0, max_attempts=5))
+    h = started(c, ap)
+    h.steer(T1)
+    h.release(4, then=2.5)                   # two MISSION_CURRENT(1) have come
+    assert ap.current_seq == 1 and c.state is State.SETTING_CURRENT
+    assert [m for _, m in h.up("COMMAND_LONG") if m.param2 == AUTO] == []
+
+
+def test_handback_goes_to_auto_even_if_set_current_is_never_confirmed():
+    ap = plane(Mode.AUTO, cls=NoEcho)
+    c = controller(retry=RetryPolicy(base=0.2, cap=0.4, max_attempts=3))
+    h = started(c, ap)
+    h.steer(T1)
+    h.release(4, then=4.0)
+    assert len(h.up("MISSION_SET_CURRENT")) == 3
+    assert took(c, State.SETTING_CURRENT, Event.CURRENT_GAVE_UP, State.RETURNING)
+    assert ap.mode is Mode.AUTO and c.released
+    assert c.handback_errors == ["MISSION_SET_CURRENT 4 not confirmed"]
+
+
+def test_handback_retries_a_lost_set_current():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap, drop=lambda d, m, k: d == "up" and m.get_type() == "MISSION_SET_CURRENT" and k == 0)
+    h.steer(T1)
+    h.release(4)
+    assert len(h.up("MISSION_SET_CURRENT")) == 2
+    auto = [t for t, m in h.up("COMMAND_LONG") if m.param2 == AUTO]
+    assert auto and auto[0] > h.up("MISSION_SET_CURRENT")[1][0]
+    assert c.released and ap.current_seq == 4 and ap.mode is Mode.AUTO
+
+
+def test_handback_keeps_asking_for_auto_until_a_heartbeat_shows_it():
+    class RefusesAutoTwice(Autopilot):
+        refusals = 2
+
+        def _command(self, msg, is_int, now):
+            if msg.command == mavlink.MAV_CMD_DO_SET_MODE and int(msg.param2) == AUTO and self.refusals > 0:
+                self.refusals -= 1
+                return mavlink.MAV_RESULT_FAILED, []
+            return super()._command(msg, is_int, now)
+
+    ap = plane(Mode.AUTO, cls=RefusesAutoTwice)
+    c = controller(retry=RetryPolicy(base=0.5, cap=2.0, max_attempts=3))
+    h = started(c, ap)
+    h.steer(T1)
+    h.release(3, then=10.0)
+    auto = [t for t, m in h.up("COMMAND_LONG") if m.param2 == AUTO]
+    assert len(auto) == 3 and auto[2] - auto[1] >= 2.0 - 0.06     # re-asked, not spammed
+    assert c.released and ap.mode is Mode.AUTO and c.flying_target is None
+    assert c.handback_errors == ["AUTO not entered (MAV_RESULT_FAILED); asking again"] * 2
+
+
+def test_release_to_another_item_during_the_handback_restarts_it():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap, latency=0.3)
+    h.advance(0.5)
+    h.steer(T1, then=2.0)
+    h.send("up", c.release(2, h.now))
+    h.advance(0.1)
+    assert c.state is State.SETTING_CURRENT
+    h.release(5, then=0.2)                   # SETTING_CURRENT -> SETTING_CURRENT
+    assert took(c, State.SETTING_CURRENT, Event.RELEASE, State.SETTING_CURRENT)
+    h.advance(0.7)
+    assert c.state is State.RETURNING
+    h.release(3, then=4.0)                   # RETURNING -> SETTING_CURRENT
+    assert took(c, State.RETURNING, Event.RELEASE, State.SETTING_CURRENT)
+    assert c.released and ap.mode is Mode.AUTO and ap.current_seq == 3 and c.release_seq == 3
+
+
+def test_steer_during_set_current_abandons_the_handback():
+    ap = plane(Mode.AUTO)
+    c = controller()
+    h = started(c, ap, latency=0.3)
+    h.advance(0.5)
+    h.steer(T1, then=2.0)
+    h.send("up", c.release(4, h.now))
+    h.advance(0.1)
+    h.steer(T2, then=2.0)
+    assert c.state is State.HOLDING and took(c, State.SETTING_CURRENT, Event.STEER, State.HOLDING)
+    assert c.flying_target == T2 and flies_toward(ap, T2) and ap.mode is Mode.GUIDED
+    assert any("abandoned" in e for e in c.drain_events())
+
+
+def test_steer_after_auto_was_requested_asks_for_guided_again_with_the_target():
+    # the AUTO request is on its way when a new repulsion arrives: the heartbeats still say
+    # GUIDED, but the aircraft will be in AUTO when the target lands, so the target must travel
+    # behind a fresh GUIDED request (else it earns MAV_MISSION_ERROR)
+    ap = plane(Mode.AUTO)
+    ap.streams[mavlink.MAVLINK_MSG_ID_HEARTBEAT].interval_ms = 5000
+    c = controller(pipeline=True)
+    h = started(c, ap, latency=0.3)
+    h.advance(0.5)
+    h.steer(T1, then=2.0)
+    h.send("up", c.release(4, h.now))
+    h.advance(1.0)                           # AUTO has landed; its ack and any heartbeat have not
+    assert c.state is State.RETURNING and ap.mode is Mode.AUTO
+    h.steer(T2, then=2.0)
+    assert took(c, State.RETURNING, Event.STEER, State.HOLDING)
+    assert ap.mode is Mode.GUIDED and flies_toward(ap, T2)
+    assert c.flying_target == T2 and c.stats.failed == 0
+
+
+def test_release_when_not_holding_sends_nothing():
+    assert controller().release(3, 0.0) == []
+
+
+# ------------------------------------------------------------------------------------------
+# PX4: the same machine, another table
+# ------------------------------------------------------------------------------------------
+def test_px4_is_steered_by_reposition_and_handed_back_to_its_mission():
+    ap = Autopilot(1, (LAT0, LON0, 100.0), WAYPOINTS, 0.0, personality=PX4, mode=Mode.AUTO)
+    c = Handover(1, 1, profile=PX4_PROFILE, own_system=GCS_ID[0], own_component=GCS_ID[1])
+    assert c.form is CommandForm.REPOSITION and c.guided_mode == PX4_AUTO_LOITER
+    h = started(c, ap)
+    h.steer(T1, then=1.5)
+    assert ap.mode is Mode.LOITER and flies_toward(ap, T1) and c.flying_target == T1
+    assert c.state is State.HOLDING and not c.overridden    # AUTO_LOITER is ours under this form
+    h.release(3, then=3.0)                                  # PX4 numbers its mission from 0
+    modes = [m for _, m in h.up("COMMAND_LONG")]
+    assert [(m.param2, m.param3) for m in modes] == [(4.0, 4.0)]   # main AUTO, sub MISSION
+    assert c.released and ap.mode is Mode.AUTO and ap.current_seq == 3
+    assert c.modes.shows(PX4_AUTO_MISSION)
+
+
+# ------------------------------------------------------------------------------------------
+# slow and lossy links
+# ------------------------------------------------------------------------------------------
+def test_a_late_ack_is_credited_to_the_superseded_target_not_the_new_one():
+    # 0.5 s each way. T2 goes out 0.9 s after T1 and is lost; T1's ack arrives 0.1 s after
+    # T2 left, far sooner than any answer to T2 could, so it is T1 the aircraft flies.
+    ap = plane(Mode.GUIDED)
+    c = controller()
+    h = started(c, ap, latency=0.5,
+                drop=lambda d, m, k: d == "up" and m.get_type() == "MISSION_ITEM_INT" and m.x == T2.key[0] and k == 1)
+    c.observe_rtt(1.0)
+    h.advance(0.5)
+    h.steer(T1, then=0.9)
+    h.steer(T2, then=0.3)
+    assert c.flying_target == T1 and c.stats.late_acks == 1 and flies_toward(ap, T1)
+    h.advance(4.0)                           # T2 is retried, lands, and is acknowledged
+    assert c.flying_target == T2 and flies_toward(ap, T2)
+    assert [m.x for _, m in h.up("MISSION_ITEM_INT")].count(T2.key[0]) == 2
+
+
+def test_commands_over_a_slow_lossy_link_believe_only_what_the_aircraft_took():
+    lossy = itertools.cycle([False, True, False, False, False])   # every fifth message lost
+    ap = plane(Mode.AUTO)
+    taken = set()
+    guide = ap._guide_to
+
+    def record(lat, lon, *a, **kw):
+        taken.add((round(lat * 1e7), round(lon * 1e7)))
+        guide(lat, lon, *a, **kw)
+
+    ap._guide_to = record
+    c = controller()
+    h = started(c, ap, latency=0.5, drop=lambda d, m, k: next(lossy))
+    c.observe_rtt(1.0)                       # as the link's TIMESYNC would report it
+    targets = [Target(LAT0 - 0.0002 * i, LON0 + 0.003, 100.0) for i in range(10)]
+    for t in targets:
+        h.steer(t, then=1.0)
+        assert c.flying_target is None or c.flying_target.key[:2] in taken
+    h.advance(10.0)
+    assert ap.mode is Mode.GUIDED and c.flying_target == targets[-1] and flies_toward(ap, targets[-1])
+    assert c.stats.failed == 0 and c.rtt.rtt_min == pytest.approx(1.0, abs=0.06)
+    h.release(5, then=10.0)
+    assert c.released and ap.mode is Mode.AUTO and ap.current_seq == 5
+
+
+def test_copies_go_out_back_to_back_and_any_one_of_them_is_enough():
+    ap = plane(Mode.AUTO)
+    c = controller(pipeline=True)
+    c.copies = 3
+    h = started(c, ap, drop=lambda d, m, k: d == "up" and k % 3 != 2)   # two copies of three lost
+    h.steer(T1, then=0.5)
+    assert ap.mode is Mode.GUIDED and flies_toward(ap, T1)
+    assert c.flying_target == T1 and c.stats.retries == 0 and c.stats.failed == 0
+    assert c.stats.sent == 2 and c.stats.transmissions == 6           # mode + target, 3 copies each
+    up = [d.get_type() for _, direction, d in h.log if direction == "up"]
+    assert up[:6] == ["COMMAND_LONG"] * 3 + ["MISSION_ITEM_INT"] * 3
+
+
+def test_a_duplicate_ack_of_the_superseded_target_is_not_taken_for_the_new_ones():
+    ap = plane(Mode.GUIDED)
+    c = controller()
+    c.copies = 2
+    h = started(c, ap, latency=0.5,
+                drop=lambda d, m, k: d == "up" and m.get_type() == "MISSION_ITEM_INT" and m.x == T2.key[0] and k in (2, 3))
+    c.observe_rtt(1.0)
+    h.advance(0.5)
+    h.steer(T1, then=0.9)
+    h.steer(T2, then=0.3)
+    assert c.flying_target == T1 and c.stats.late_acks == 2
+    assert c.channel.pending[next(iter(c.channel.pending))].target == T2     # still awaiting its answer
+    h.advance(4.0)
+    assert c.flying_target == T2 and flies_toward(ap, T2)
