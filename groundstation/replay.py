@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from . import apf, geo, separation  # noqa: E402
 from .fleet import APFState, Fleet  # noqa: E402
 from .params import PAPER, Params  # noqa: E402
+from .position import decode_global_position_int  # noqa: E402
 
 
 @dataclass
@@ -130,15 +131,17 @@ def tracks(records, gcs_sysids=(255,)) -> dict[int, Aircraft]:
         a = craft.setdefault(s, Aircraft(s))
         a.components.add(m.get_srcComponent())
         if kind == "GLOBAL_POSITION_INT":
-            if m.lat in (0, 2**31 - 1) or not (-90e7 <= m.lat <= 90e7 and -180e7 <= m.lon <= 180e7):
+            # the live tracks' decoder and rules (groundstation.position): the same fixes are
+            # refused, and an unknown hdg (UINT16_MAX) is never read as 655.35 deg
+            pos = decode_global_position_int(m)
+            if not pos:
                 continue
-            a.boot.append(m.time_boot_ms / 1000.0)
+            a.boot.append(pos.time_boot_s)
             a.rx.append(t)
             a.t.append(t)
-            a.lat.append(m.lat * 1e-7)
-            a.lon.append(m.lon * 1e-7)
-            vn, ve = m.vx / 100.0, m.vy / 100.0
-            a.heading.append(math.degrees(math.atan2(ve, vn)) % 360.0 if math.hypot(vn, ve) > 0.5 else m.hdg / 100.0)
+            a.lat.append(pos.lat)
+            a.lon.append(pos.lon)
+            a.heading.append(pos.course(a.heading[-1] if a.heading else 0.0))
         elif kind == "MISSION_CURRENT":
             a.mission_current.append((t, m.seq))
     out = {}

@@ -20,9 +20,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .params import Params
-
-INT32_MAX = 2**31 - 1
-UINT16_MAX = 2**16 - 1
+from .position import decode_global_position_int
 
 
 @dataclass
@@ -129,26 +127,19 @@ class Track:
         self.autopilot = int(msg.autopilot)
 
     def on_global_position_int(self, msg, now: float) -> bool:
-        """False (and counted) for placeholders and impossible values: nothing is changed."""
-        lat, lon = msg.lat, msg.lon
-        if lat in (INT32_MAX, -INT32_MAX - 1) or lon in (INT32_MAX, -INT32_MAX - 1) or (lat == 0 and lon == 0):
+        """False (and counted) for placeholders and impossible values: nothing is changed.
+
+        Decoded and validated by :func:`groundstation.position.decode_global_position_int`,
+        the one decoder the replay uses too."""
+        pos = decode_global_position_int(msg)
+        if not pos:
             self.invalid += 1
             return False
-        lat, lon = lat * 1e-7, lon * 1e-7
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            self.invalid += 1
-            return False
-        boot = msg.time_boot_ms / 1000.0
-        self.clock.on_boot_time(boot, now)
-        t = self.clock.local_time(boot, now)
-        vn, ve = msg.vx / 100.0, msg.vy / 100.0
-        if math.hypot(vn, ve) > 0.5:
-            heading = math.degrees(math.atan2(ve, vn)) % 360.0
-        elif msg.hdg != UINT16_MAX:
-            heading = msg.hdg / 100.0
-        else:
-            heading = self.fix.heading if self.fix else 0.0
-        fix = Fix(t, now, lat, lon, msg.relative_alt / 1000.0, vn, ve, heading)
+        self.clock.on_boot_time(pos.time_boot_s, now)
+        t = self.clock.local_time(pos.time_boot_s, now)
+        # not moving and hdg unknown (UINT16_MAX): keep the last known direction of flight
+        heading = pos.course(self.fix.heading if self.fix else 0.0)
+        fix = Fix(t, now, pos.lat, pos.lon, pos.alt_rel, pos.vn, pos.ve, heading)
         if self.fix is not None and fix.t <= self.fix.t:
             return True                 # late duplicate or reordered: keep the newer fix
         self._set_fix(fix)
