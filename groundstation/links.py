@@ -16,12 +16,15 @@ from __future__ import annotations
 import os
 import socket
 import struct
-import time
+import warnings
+from typing import Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from .clock import Clock  # noqa: E402
 
 
 class LinkError(OSError):
@@ -35,14 +38,27 @@ def new_parser() -> mavlink.MAVLink:
 
 
 class TlogWriter:
-    """The standard .tlog: an 8-byte big-endian microsecond timestamp before each frame."""
+    """The standard .tlog: an 8-byte big-endian microsecond timestamp before each frame.
 
-    def __init__(self, path: str):
-        self.fh = open(path, "ab")
+    The one writer of .tlog records (the service's and ``simlink fleet``'s). Stamps come from
+    ``clock``, the caller's clock in Unix-epoch seconds (``Clock.unix`` of
+    groundstation/clock.py): under ``--sim-clock`` a record must carry the simulated moment,
+    or a replay, which dates everything by the log, sees a 10x flight at a tenth of its speed.
+    """
+
+    def __init__(self, path: str, *, clock: Callable[[], float] | None = None, append: bool = True):
+        if clock is None:
+            # only until groundstation/service.py passes its clock (issue 13); wall time is
+            # right for a real-time service and wrong under --sim-clock
+            warnings.warn("TlogWriter without clock= stamps wall time; pass clock=Clock.unix",
+                          DeprecationWarning, stacklevel=2)
+            clock = Clock().unix
+        self.clock = clock
+        self.fh = open(path, "ab" if append else "wb")
         self.frames = 0
 
-    def write(self, frame: bytes, t: float | None = None) -> None:
-        self.fh.write(struct.pack(">Q", int((time.time() if t is None else t) * 1e6)) + frame)
+    def write(self, frame: bytes) -> None:
+        self.fh.write(struct.pack(">Q", int(round(self.clock() * 1e6))) + frame)
         self.frames += 1
 
     def close(self) -> None:

@@ -29,7 +29,6 @@ import random
 import selectors
 import signal
 import socket
-import struct
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +40,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from groundstation import geo, separation  # noqa: E402
 from groundstation.clock import SimClock as SharedSimClock  # noqa: E402
 from groundstation.course import Course  # noqa: E402
+from groundstation.links import TlogWriter  # noqa: E402
 from groundstation.params import PAPER, Params  # noqa: E402
 
 from .autopilot import PERSONALITIES, Autopilot, Mode, Packer  # noqa: E402
@@ -101,11 +101,10 @@ def resolve_gcs(url: str) -> tuple[str, int]:
 
 class SimClock(SharedSimClock):
     """Simulated seconds since ``origin``: the service's clock (groundstation.clock), with the
-    fleet's reads of wall time (tlog stamps, the achieved speed, select timeouts)."""
+    fleet's reads of wall time (the achieved speed, select timeouts); its ``unix()`` stamps the .tlog."""
 
     def __init__(self, speed: float = 1.0, origin: float | None = None):
-        super().__init__(speed, origin)
-        self.wall_start = time.time() - (time.monotonic() - self.origin)
+        super().__init__(speed, origin)             # the default speed: real time
 
     def now(self) -> float:
         return self()
@@ -186,15 +185,16 @@ class Fleet:
         bind = cfg.bind
         if bind is None:
             bind = "127.0.0.1" if self.gcs_addr[0].startswith("127.") else "0.0.0.0"
-        if cfg.tlog_path:
-            try:
-                self._tlog = open(cfg.tlog_path, "wb")
-            except OSError as exc:
-                raise FleetError(f"--tlog {cfg.tlog_path}: {exc.strerror}") from None
         personality = PERSONALITIES[cfg.personality]
         mode = Mode(cfg.start_mode)
         rng = random.Random(f"simlink.fleet:{cfg.seed}")
         self.clock = SimClock(cfg.speed, cfg.clock_origin)
+        if cfg.tlog_path:
+            try:
+                # the service's writer, stamping the simulated clock as Unix time (Clock.unix)
+                self._tlog = TlogWriter(cfg.tlog_path, clock=self.clock.unix, append=False)
+            except OSError as exc:
+                raise FleetError(f"--tlog {cfg.tlog_path}: {exc.strerror}") from None
         now = self.clock.now()
         self._sel = selectors.DefaultSelector()
         try:
@@ -351,14 +351,14 @@ class Fleet:
                 ep.bad_data += 1
                 continue
             ep.msgs_in += 1
-            self._log(msg.get_msgbuf(), now)
+            self._log(msg.get_msgbuf())
             self._emit(ep, ep.ap.handle(msg, now), now)
 
     def _emit(self, ep: Endpoint, msgs: list, now: float) -> None:
         for msg in msgs:
             data = ep.packer.pack(msg)
             ep.msgs_out += 1
-            self._log(data, now)
+            self._log(data)
             ep.down.send(data, now)
 
     def _flush(self, ep: Endpoint, now: float) -> None:
@@ -371,11 +371,9 @@ class Fleet:
             except OSError:
                 ep.send_errors += 1
 
-    def _log(self, frame: bytes, now: float) -> None:
+    def _log(self, frame: bytes) -> None:
         if self._tlog is not None:
-            # .tlog: 8-byte big-endian microseconds before each frame; on the simulated clock
-            usec = int((self.clock.wall_start + now) * 1e6)
-            self._tlog.write(struct.pack(">Q", usec) + frame)
+            self._tlog.write(frame)
 
     # ======================================================================================
     # ground truth

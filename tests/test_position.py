@@ -1,13 +1,12 @@
 """One GLOBAL_POSITION_INT decoder for the live tracks and the replay (issue 13)."""
 
 import math
-import struct
 from types import SimpleNamespace
 
 import pytest
 
 from groundstation import replay
-from groundstation.links import mavlink
+from groundstation.links import TlogWriter, mavlink
 from groundstation.position import (INT32_MAX, INT32_MIN, UINT16_MAX, Invalid, Position,
                                     decode_global_position_int)
 from groundstation.tracks import Track
@@ -71,10 +70,12 @@ def _tlog(path, fixes):
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                            0, 10, mavlink.MAV_STATE_ACTIVE, 3)
-    with open(path, "wb") as fh:
-        for k, m in enumerate(fixes):
-            fh.write(struct.pack(">Q", int((T0 + k) * 1e6)) + hb.pack(mav))
-            fh.write(struct.pack(">Q", int((T0 + k) * 1e6)) + m.pack(mav))
+    k = 0
+    fh = TlogWriter(str(path), clock=lambda: T0 + k, append=False)
+    for k, m in enumerate(fixes):
+        fh.write(hb.pack(mav))
+        fh.write(m.pack(mav))
+    fh.close()
     return path
 
 

@@ -2,37 +2,51 @@
 
 import json
 import math
-import struct
 
 import pytest
 
 from groundstation import geo, replay
 from groundstation.cli import main as gs_main
-from groundstation.links import mavlink
+from groundstation.links import TlogWriter, mavlink
 
 T0 = 1_800_000_000.0
 LAT0, LON0 = 32.6, -85.49
 
 
+class FakeClock:
+    """Unix seconds the test sets: the clock a TlogWriter stamps with."""
+
+    def __init__(self, t: float):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
 def write_log(path, seconds=30, rate=4, gap_m=(0.5, 30.5)):
     """Two aircraft flying north side by side, closing linearly from gap_m[1] to gap_m[0] metres."""
     mavs = {s: mavlink.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 2)}
-    with open(path, "wb") as fh:
+    clock = FakeClock(T0)
+    fh = TlogWriter(str(path), clock=clock, append=False)      # the service's writer, on the log's clock
+    try:
         for k in range(seconds * rate + 1):
             t = k / rate
+            clock.t = T0 + t
             for s in (1, 2):
                 mav = mavs[s]
                 if k % rate == 0:
                     hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                            0, 10, mavlink.MAV_STATE_ACTIVE, 3)
-                    fh.write(struct.pack(">Q", int((T0 + t) * 1e6)) + hb.pack(mav))
+                    fh.write(hb.pack(mav))
                 # aircraft 2 starts 30 m east and closes to 0 m at the end, linearly
                 east = 0.0 if s == 1 else gap_m[1] + (gap_m[0] - gap_m[1]) * t / seconds
                 lat, lon = geo.destination(LAT0, LON0, 0.0, 11.176 * t)
                 lat, lon = geo.destination(lat, lon, 90.0, east)
                 m = mavlink.MAVLink_global_position_int_message(int(t * 1000), int(round(float(lat) * 1e7)),
                                                                 int(round(float(lon) * 1e7)), 500000, 100000, 1118, 0, 0, 0)
-                fh.write(struct.pack(">Q", int((T0 + t) * 1e6)) + m.pack(mav))
+                fh.write(m.pack(mav))
+    finally:
+        fh.close()
     return path
 
 
