@@ -13,18 +13,15 @@ go to every address.
 
 from __future__ import annotations
 
-import os
 import socket
 import struct
 import warnings
 from typing import Callable
 
-os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from .clock import Clock  # noqa: E402
+from .clock import Clock
 
 
 class LinkError(OSError):

@@ -24,13 +24,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import apf, geo, separation  # noqa: E402
-from .fleet import APFState, Fleet  # noqa: E402
-from .params import PAPER, Params  # noqa: E402
-from .position import decode_global_position_int  # noqa: E402
+from . import apf, geo, separation
+from .fleet import APFState, Fleet
+from .params import PAPER, Params
+from .position import decode_global_position_int
 
 
 @dataclass

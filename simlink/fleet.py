@@ -32,19 +32,17 @@ import socket
 import time
 from dataclasses import dataclass, field
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from groundstation import geo, separation
+from groundstation.clock import SimClock as SharedSimClock
+from groundstation.course import Course
+from groundstation.links import TlogWriter
+from groundstation.params import PAPER, Params
 
-from groundstation import geo, separation  # noqa: E402
-from groundstation.clock import SimClock as SharedSimClock  # noqa: E402
-from groundstation.course import Course  # noqa: E402
-from groundstation.links import TlogWriter  # noqa: E402
-from groundstation.params import PAPER, Params  # noqa: E402
-
-from .autopilot import PERSONALITIES, Autopilot, Mode, Packer  # noqa: E402
-from .impair import Impairment, Link  # noqa: E402
+from .autopilot import PERSONALITIES, Autopilot, Mode, Packer
+from .impair import Impairment, Link
 
 RECV_SIZE = 65535
 

@@ -25,12 +25,10 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
-from groundstation import course as course_mod  # noqa: E402
+from groundstation import course as course_mod  # noqa: E402  (groundstation sets MAVLINK20)
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:

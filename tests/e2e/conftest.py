@@ -7,7 +7,6 @@ is always stopped (SIGTERM, then SIGKILL) even when a test fails.
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -16,11 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from groundstation import course as course_mod  # noqa: E402
+from groundstation import course as course_mod      # (groundstation sets MAVLINK20 for mavutil)
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190
