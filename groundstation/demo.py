@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import socket
 import subprocess
@@ -48,15 +47,39 @@ def fleet_command(course: Path, port: int, duration: float, truth: Path, seed: i
             "--duration", f"{duration:g}", "--truth", str(truth), "--seed", str(seed), "--quiet"]
 
 
+def progress_line(status: dict | None, elapsed: float, duration: float) -> str:
+    """One progress line from the service's ``--status`` snapshot (Service.write_status).
+
+    Only the snapshot, never the live service: the service's loop adds vehicles and changes
+    their state while this runs in another thread. Entries with a "guided" machine are our
+    aircraft (the rest is ADS-B traffic); "min_separation_m" is shown when the status has it.
+    """
+    head = f"  [{elapsed:4.0f}/{duration:.0f} s] "
+    if not status:
+        return head + "waiting for the service's first status"
+    ours = [e for e in status.get("tracks", []) if "guided" in e]
+    held = sum(1 for e in ours if e["guided"].get("holding"))
+    interventions = sum(int(e["guided"].get("interventions", 0)) for e in ours)
+    seps = [e["min_separation_m"] for e in ours if e.get("min_separation_m") is not None]
+    ms = f"{min(seps):.0f} m" if seps else "-"
+    return (f"{head}{len(ours)} aircraft, {held} in GUIDED, {interventions} interventions, "
+            f"closest approach so far {ms}")
+
+
+def read_status(path) -> dict | None:
+    """The status file, or None before the first one. The service replaces it atomically
+    (os.replace), so a read sees one whole snapshot."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def _progress(svc: Service, stop: threading.Event, duration: float, out) -> None:
     start = time.monotonic()
     while not stop.wait(10.0):
-        t = time.monotonic() - start
-        held = sum(1 for v in svc.vehicles.values() if v.guided.holding)
-        seps = [v.min_sep for v in svc.vehicles.values() if math.isfinite(v.min_sep)]
-        ms = f"{min(seps):.0f} m" if seps else "-"
-        out(f"  [{t:4.0f}/{duration:.0f} s] {len(svc.vehicles)} aircraft, {held} in GUIDED, "
-            f"{len(svc.interventions_log)} interventions, closest approach so far {ms}")
+        status = read_status(svc.cfg.status) if svc.cfg.status else None
+        out(progress_line(status, time.monotonic() - start, duration))
 
 
 def run_demo(args) -> int:
