@@ -31,6 +31,27 @@ is taken into GUIDED only while another aircraft's field acts on it; it is hande
 at the mission item it should be on once clear, and on exit (Ctrl-C, SIGTERM, --duration).
 """
 
+BENCH_EPILOG = """examples:
+  groundstation bench
+      32, 128, 1024 and 10000 aircraft, the reference beside the vectorised step up to 1024
+  groundstation bench --sizes 64,256 --repeats 5 --json
+"""
+
+REPLAY_EPILOG = """examples:
+  groundstation replay flight.tlog
+      conflicts, encounters and what the APF (paper mode) would have advised
+  groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
+  groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
+      send the log to a GCS or to groundstation run at four times its own pace
+"""
+
+DEMO_EPILOG = """examples:
+  groundstation demo
+      the bundled 8-aircraft course for 120 s, without and with the service
+  groundstation demo --duration 300 --avoidance paper --out results/demo_paper
+  groundstation demo --course missions/matrix/apf_16_1000m_1.course --policy steer
+"""
+
 
 def _copies(text: str) -> int:
     n = int(text)
@@ -87,14 +108,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_args(r)
     b = sub.add_parser("bench", help="time the APF step against the per-pair reference",
                        description="Median APF step time for N aircraft at two densities, beside the O(n^2) "
-                                   "reference measured in the same run, and the fitted scaling exponent.")
+                                   "reference measured in the same run, and the fitted scaling exponent.",
+                       epilog=BENCH_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     b.add_argument("--sizes", default="32,128,1024,10000", help="comma-separated N (default 32,128,1024,10000)")
     b.add_argument("--repeats", type=int, default=15)
     b.add_argument("--json", action="store_true", help="one JSON object per line")
     rp = sub.add_parser("replay", help="replay a .tlog: conflicts, encounters, APF advisories",
                         description="Rebuild every aircraft's track from a .tlog by the log's own time; report "
                                     "conflicts (< 24 m) and potential collisions (< 12 m) by the original rules, each "
-                                    "encounter's closest approach, and the advisories the APF would have issued.")
+                                    "encounter's closest approach, and the advisories the APF would have issued.",
+                        epilog=REPLAY_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     rp.add_argument("tlog", metavar="FILE.tlog")
     rp.add_argument("--json", action="store_true", help="one JSON object")
     rp.add_argument("--plot", metavar="FILE.png", help="the tracks with the encounters marked")
@@ -103,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
     d = sub.add_parser("demo", help="a simulated fleet under the live service, compared with no service",
                        description="Fly missions/demo_8_500m.course as fake ArduPlanes twice, without and with the "
-                                   "service, and compare their ground truth.")
+                                   "service, and compare their ground truth.",
+                       epilog=DEMO_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     d.add_argument("--course", type=Path, default=None, help="course file (default: the bundled demo course)")
     d.add_argument("--duration", type=float, default=120.0, help="seconds of flight per run (default 120)")
     d.add_argument("--speed", type=float, default=1.0, help="simulated time per real second (default 1)")

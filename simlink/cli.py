@@ -30,6 +30,37 @@ Scoring follows the original AU_UAV_ROS evaluator: 1 Hz, 600 s, conflict < 24 m 
 second), collision < 12 m (both deleted), waypoint reached < 12 m, start position free.
 """
 
+SCORE_EPILOG = """examples:
+  simlink score ../shared/courses/au2011/final_8_500m_1.course --avoidance none
+  simlink score missions/matrix/*.course --avoidance tuned --json
+  simlink score my.course --avoidance paper --ghost --param alpha=6
+"""
+
+EXPERIMENT_EPILOG = """examples:
+  simlink experiment --courses ../shared/courses/au2011 --out results/au2011 --ghost-bound
+      the original courses under every mode, beside the published numbers
+  simlink experiment --modes paper,tuned --no-plots
+      the project's 24-course matrix (missions/)
+  simlink experiment --mavlink --out results/links
+      latency x loss over UDP, the service against simlink fleet
+  simlink experiment --mavlink --latencies 0,500 --losses 0.1 --duration 120 --jobs 1
+"""
+
+COURSE_EPILOG = """examples:
+  simlink course generate --planes 16 --field 1000 --seed 3 -o my.course
+  simlink course check ../shared/courses/au2011/*.course
+"""
+
+GENERATE_EPILOG = """examples:
+  simlink course generate --planes 16 --field 1000 --seed 3 -o my.course
+  simlink course generate --planes 32 --field 500 --seed 7 --waypoints 20 -o dense.course
+"""
+
+CHECK_EPILOG = """examples:
+  simlink course check my.course
+  simlink course check ../shared/courses/au2011/*.course missions/matrix/*.course
+"""
+
 
 def _param_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", action="append", metavar="NAME=VALUE", default=[],
@@ -42,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("score", help="fly course files in the 1 Hz simulator and score them",
-                       description="Fly each course for 600 s at 1 Hz under an avoidance mode; one result per course.")
+                       description="Fly each course for 600 s at 1 Hz under an avoidance mode; one result per course.",
+                       epilog=SCORE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("courses", nargs="+", type=Path, metavar="COURSE")
     s.add_argument("--avoidance", choices=apf.MODES, default="paper")
     s.add_argument("--duration", type=int, default=sim.DURATION_S, help="seconds (default 600)")
@@ -52,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("experiment", help="every course in a folder under every avoidance mode",
                        description="Run every course under every mode; print the per-cell table beside the "
-                                   "original team's published numbers; write JSON, CSV and the paper's figures 16-19.")
+                                   "original team's published numbers; write JSON, CSV and the paper's figures 16-19.",
+                       epilog=EXPERIMENT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("--courses", type=Path, default=None, help="folder of *.course files (default: missions/)")
     e.add_argument("--out", type=Path, default=Path("results/experiment"), help="output folder")
     e.add_argument("--modes", default=",".join(apf.MODES), help=f"comma-separated (default {','.join(apf.MODES)})")
@@ -70,25 +103,30 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-progress", action="store_true")
     _param_args(e)
 
-    c = sub.add_parser("course", help="course files")
+    c = sub.add_parser("course", help="course files", epilog=COURSE_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     csub = c.add_subparsers(dest="course_command", metavar="ACTION")
-    g = csub.add_parser("generate", help="a random course with the original generator's settings")
+    g = csub.add_parser("generate", help="a random course with the original generator's settings",
+                        epilog=GENERATE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     g.add_argument("--planes", type=int, required=True, choices=[4, 8, 16, 32])
     g.add_argument("--field", type=int, required=True, choices=[500, 1000], help="field side, metres")
     g.add_argument("--seed", type=int, required=True)
     g.add_argument("--waypoints", type=int, default=50)
     g.add_argument("-o", "--output", type=Path, required=True)
-    chk = csub.add_parser("check", help="read course files and report what they hold, or the first error")
+    chk = csub.add_parser("check", help="read course files and report what they hold, or the first error",
+                          epilog=CHECK_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     chk.add_argument("courses", nargs="+", type=Path)
 
     f = sub.add_parser("fleet", help="fly a course as fake ArduPlane autopilots on MAVLink",
-                       description="Every aircraft of a course as its own MAVLink endpoint (own UDP socket).")
+                       description="Every aircraft of a course as its own MAVLink endpoint (own UDP socket).",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     try:
         from . import fleet_cli
     except ImportError:  # pragma: no cover - while the fleet is being built
         fleet_cli = None
     if fleet_cli is not None:
         fleet_cli.add_arguments(f)
+        f.epilog = fleet_cli.EPILOG
     f.set_defaults(fleet_cli=fleet_cli)
     return ap
 

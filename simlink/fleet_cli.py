@@ -22,6 +22,15 @@ from .impair import Impairment
 
 PROG = "simlink fleet"
 
+EPILOG = """examples:
+  simlink fleet missions/demo_8_500m.course --gcs udpout:127.0.0.1:14550
+      eight fake ArduPlanes in AUTO, for groundstation run --connect udpin:127.0.0.1:14550
+  simlink fleet my.course --latency-ms 250 --loss 0.1 --seed 2 --truth truth.json --tlog fleet.tlog
+      impaired links, the ground truth and a .tlog at exit
+  simlink fleet my.course --speed 10 --clock-origin 12345.678 --duration 600 --json
+      ten times real time on a clock shared with groundstation run --sim-clock 10@12345.678
+"""
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("course", metavar="COURSE", help="course file: each plane flies its own waypoints in AUTO")
@@ -127,10 +136,15 @@ def run(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description="Fly a course as fake ArduPlane autopilots on MAVLink/UDP.")
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description="Fly a course as fake ArduPlane autopilots on MAVLink/UDP.",
+                                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return parser
+
+
+def main(argv=None) -> int:
+    return run(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":
