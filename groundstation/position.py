@@ -10,8 +10,8 @@ Field definitions (MAVLink common.xml, message 33, GLOBAL_POSITION_INT):
   UINT16_MAX".
 
 A position is refused (with the reason) when it cannot be where an aircraft is: INT32_MAX or
-INT32_MIN in lat/lon (the "unknown" placeholder of MAVLink's int32 degE7 fields, sent by
-autopilots and bridges without a fix), exactly 0/0 (a default, all-zero location: what a
+INT32_MIN in lat/lon (the message defines no "unknown" for them; these extremes, outside any
+real degE7 coordinate, are the placeholder senders without a fix use), exactly 0/0 (a default, all-zero location: what a
 sender with no position yet puts in the message, not an aircraft in the Gulf of Guinea), latitude or
 longitude out of range, or any field that is not a finite number (a message built in Python,
 not read off the wire). An unknown or out-of-range ``hdg`` is not a reason to refuse the

@@ -100,3 +100,18 @@ def test_replay_refuses_what_the_track_refuses(tmp_path):
             [gpi(4000, INT32_MIN, INT32_MIN), gpi(5000, 0, 0)]
     craft = replay.tracks(replay.read_tlog(str(_tlog(tmp_path / "eq.tlog", fixes))).records)
     assert len(craft[1].t) == 3
+
+
+def test_simlink_autopilot_encodes_what_the_decoder_reads():
+    # simlink only encodes GLOBAL_POSITION_INT (simlink.autopilot); the decoder reads its
+    # message back to the autopilot's own state, in the same units
+    from simlink.autopilot import Autopilot
+    ap = Autopilot(1, (32.6, -85.49, 400.0), [(32.61, -85.49, 400.0)], 100.0, heading=45.0, boot_ms=50_000)
+    m = [m for m in ap.tick(100.0) if m.get_type() == "GLOBAL_POSITION_INT"][0]
+    p = decode_global_position_int(m)
+    assert p.time_boot_s == 50.0
+    assert (p.lat, p.lon) == pytest.approx((ap.lat, ap.lon), abs=1e-7)
+    assert p.alt_rel == pytest.approx(ap.alt_rel, abs=1e-3)
+    assert p.alt_amsl == pytest.approx(ap.home[2] + ap.alt_rel, abs=1e-3)
+    assert p.heading == pytest.approx(45.0) and p.course() == pytest.approx(45.0, abs=0.1)
+    assert p.ground_speed == pytest.approx(ap.p.d_onesec, abs=0.01) and p.vd == 0.0
