@@ -11,11 +11,11 @@ Field definitions (MAVLink common.xml, message 33, GLOBAL_POSITION_INT):
 
 A position is refused (with the reason) when it cannot be where an aircraft is: INT32_MAX or
 INT32_MIN in lat/lon (the message defines no "unknown" for them; these extremes, outside any
-real degE7 coordinate, are the placeholder senders without a fix use), exactly 0/0 (a default, all-zero location: what a
-sender with no position yet puts in the message, not an aircraft in the Gulf of Guinea), latitude or
-longitude out of range, or any field that is not a finite number (a message built in Python,
-not read off the wire). An unknown or out-of-range ``hdg`` is not a reason to refuse the
-position: the heading is then None.
+real degE7 coordinate, are the placeholder senders without a fix use), exactly 0/0 (a default,
+all-zero location: what a sender with no position yet puts in the message, not an aircraft in
+the Gulf of Guinea), latitude or longitude out of range, or any field that is not a finite
+number (a message built in Python, not read off the wire). An unknown or out-of-range ``hdg``
+is not a reason to refuse the position: the heading is then None.
 """
 
 from __future__ import annotations
