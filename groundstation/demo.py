@@ -52,14 +52,16 @@ def progress_line(status: dict | None, elapsed: float, duration: float) -> str:
 
     Only the snapshot, never the live service: the service's loop adds vehicles and changes
     their state while this runs in another thread. Entries with a "guided" machine are our
-    aircraft (the rest is ADS-B traffic); "min_separation_m" is shown when the status has it.
+    aircraft (the rest is ADS-B traffic); "interventions" (top level) and "min_separation_m" (per
+    aircraft) are used when the status has them.
     """
     head = f"  [{elapsed:4.0f}/{duration:.0f} s] "
     if not status:
         return head + "waiting for the service's first status"
     ours = [e for e in status.get("tracks", []) if "guided" in e]
     held = sum(1 for e in ours if e["guided"].get("holding"))
-    interventions = sum(int(e["guided"].get("interventions", 0)) for e in ours)
+    # the service's own count when its status carries one, else the guided machines' sum
+    interventions = status.get("interventions", sum(int(e["guided"].get("interventions", 0)) for e in ours))
     seps = [e["min_separation_m"] for e in ours if e.get("min_separation_m") is not None]
     ms = f"{min(seps):.0f} m" if seps else "-"
     return (f"{head}{len(ours)} aircraft, {held} in GUIDED, {interventions} interventions, "

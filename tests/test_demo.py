@@ -61,6 +61,12 @@ def test_progress_before_the_first_status(tmp_path):
     assert demo.read_status(tmp_path / "half.json") is None
 
 
+def test_progress_line_prefers_the_services_count():
+    st = status([{"sysid": 1, "guided": {"holding": False, "interventions": 1}}])
+    assert "1 interventions" in demo.progress_line(st, 5.0, 60.0)
+    assert "4 interventions" in demo.progress_line({**st, "interventions": 4}, 5.0, 60.0)
+
+
 def test_progress_line_reads_what_the_service_writes(tmp_path):
     svc = Service(Config(connect=["udpin:127.0.0.1:0"], status=str(tmp_path / "s.json")))   # never opened
     svc.started = 0.0
