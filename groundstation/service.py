@@ -18,8 +18,6 @@ import selectors
 import signal
 import time
 
-import numpy as np
-
 from .clock import Clock
 from .links import Link, LinkError, TlogWriter, mavlink, parse_url
 from .station import COMMAND_FORMS, POLICIES, Config, GroundStation, Send, Vehicle  # noqa: F401 (re-exported)
@@ -35,7 +33,7 @@ class Service:
         self.links: list[Link] = [parse_url(i, url, cfg.sysid, cfg.compid) for i, url in enumerate(cfg.connect)]
         self.core = GroundStation(cfg, len(self.links))
         self.senders = {l.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for l in self.links}
-        self.tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
+        self.tlog = TlogWriter(cfg.tlog, clock=self.clock.unix) if cfg.tlog else None
         self.forward: Link | None = parse_url(len(self.links), cfg.forward, cfg.sysid, cfg.compid) if cfg.forward else None
         self.sel = selectors.DefaultSelector()
         self.next_open: dict[int, float] = {}
@@ -117,6 +115,13 @@ class Service:
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
 
+    def open_links(self) -> None:
+        """Listen (and dial) now, before the first loop turn: a caller that starts aircraft
+        right after wants none of their first messages lost."""
+        for link in self.links + ([self.forward] if self.forward else []):
+            if not link.up:
+                self._open(link, self.clock())
+
     def hand_back_all(self, timeout: float = 10.0) -> None:
         """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO before exit."""
         held = self.core.holding()
@@ -151,9 +156,7 @@ class Service:
         period = 1.0 / cfg.tick_hz
         next_tick = self.started + period
         stop_at = self.started + cfg.duration if cfg.duration else math.inf
-        for link in self.links + ([self.forward] if self.forward else []):
-            if not link.up:
-                self._open(link, self.started)
+        self.open_links()
         if cfg.status:
             self.write_status(self.started)
         while not self.stop_requested:
@@ -208,7 +211,7 @@ class Service:
         core = self.core
 
         def pct(values, q):
-            return round(float(np.percentile(list(values), q)), 3) if values else None
+            return round(values.percentile(q), 3) if len(values) else None
         return {
             "duration_s": round(now - self.started, 2), "ticks": core.ticks, "missed_ticks": self.missed_ticks,
             "avoidance": self.cfg.avoidance, "policy": self.cfg.policy, "command": self.cfg.command,

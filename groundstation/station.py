@@ -45,6 +45,7 @@ from .fleet import APFState, Fleet
 from .handover import Handover
 from .mission import MissionClient
 from .params import PAPER, Params
+from .percentiles import Percentiles
 from .rtt import RttEstimator
 from .tracks import ClockOffset, Track
 
@@ -288,9 +289,9 @@ class GroundStation:
         self.last_rx = 0.0
         self.invalid_positions = 0
         self.interventions = 0
-        # bounded, for long runs: the last decisions' costs, and the last interventions
-        self.decision_ms: deque[float] = deque(maxlen=4096)
-        self.decision_latency_ms: deque[float] = deque(maxlen=4096)
+        # bounded, for long runs: the decisions' costs in a fixed histogram, the last interventions
+        self.decision_ms = Percentiles()
+        self.decision_latency_ms = Percentiles()
         self.interventions_log: deque[dict] = deque(maxlen=256)
 
     # -- messages -------------------------------------------------------------------------------
@@ -429,9 +430,10 @@ class GroundStation:
         self._monitor(tracks, vehicles, pic.fleet)
         if cfg.avoidance != "none":
             out += self._act(d, pic, tracks, vehicles, controlled, now)
-        self.decision_ms.append((time.perf_counter() - t0) * 1000)
+        ms = (time.perf_counter() - t0) * 1000
+        self.decision_ms.add(ms)
         if self.last_rx:
-            self.decision_latency_ms.append((now - self.last_rx) * 1000 + self.decision_ms[-1])
+            self.decision_latency_ms.add((now - self.last_rx) * 1000 + ms)
         return out
 
     def _act(self, d, pic: Picture, tracks, vehicles, controlled, now: float) -> list[Send]:
@@ -509,12 +511,13 @@ class GroundStation:
     # -- reports --------------------------------------------------------------------------------
     def vehicle_status(self, v: Vehicle, now: float) -> dict:
         return {**v.track.status(now, self.cfg.lost_timeout), "autopilot": v.profile.name,
+                "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
                 "mission_items": len(v.place.items or []), "mission_current": v.place.reported,
                 "mission_expected": v.place.expected, "guided": v.guided.summary()}
 
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
-                "ticks": self.ticks,
+                "ticks": self.ticks, "interventions": self.interventions,
                 "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
                 + [t.status(now, self.cfg.lost_timeout) for t in self.traffic.values()]}
 
