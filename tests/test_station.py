@@ -1,0 +1,288 @@
+"""The ground station's sans-IO core against simlink's autopilots: no socket, simulated time.
+
+A :class:`World` holds ``simlink.autopilot.Autopilot`` aircraft and a ``simlink.impair.Link``
+each way per aircraft; every message is packed to bytes and parsed back, as the shell would.
+The core's ``on_message``/``poll``/``tick`` are called on the world's clock, and what they
+return is delivered to the aircraft it names. Nothing here is a hand-written plane.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from groundstation import geo
+from groundstation.commands import copies_for_loss
+from groundstation.handover import State
+from groundstation.service import Config, Service
+from groundstation.station import GroundStation, MissionPlace, heartbeat_message
+from simlink.autopilot import Autopilot, Mode, Packer
+from simlink.impair import Impairment, Link
+
+LAT0, LON0 = -35.36, 149.16
+
+
+def east(m):
+    lat, lon = geo.destination(LAT0, LON0, 90.0 if m >= 0 else 270.0, abs(m))
+    return float(lat), float(lon)
+
+
+def wp(m, alt=100.0):
+    return (*east(m), alt)
+
+
+def north_of(lat, lon, m):
+    la, lo = geo.destination(lat, lon, 0.0 if m >= 0 else 180.0, abs(m))
+    return float(la), float(lo)
+
+
+class World:
+    def __init__(self, planes, cfg=None, impairment=Impairment(), dt=0.05):
+        self.cfg = cfg or Config(connect=["sim"], download_missions=True)
+        self.gs = GroundStation(self.cfg, links=1)
+        self.planes = {p.sysid: p for p in planes}
+        self.pack = {p.sysid: Packer(p.sysid) for p in planes}
+        self.gcs = mavlink.MAVLink(None, srcSystem=self.cfg.sysid, srcComponent=self.cfg.compid)
+        self.down = {s: Link(impairment, f"down{s}") for s in self.planes}
+        self.up = {s: Link(impairment, f"up{s}") for s in self.planes}
+        self.parser = {s: mavlink.MAVLink(None) for s in self.planes}
+        self.aparser = {s: mavlink.MAVLink(None) for s in self.planes}
+        self.now, self.dt = 0.0, dt
+        self.next_tick = 1.0
+        self.sent = []            # (time, sysid or None, message) from the core
+        self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
+
+    def _to_planes(self, sends):
+        for s in sends:
+            frame = s.msg.pack(self.gcs)
+            self.gcs.seq = (self.gcs.seq + 1) % 256
+            self.sent.append((self.now, s.sysid, s.msg))
+            for sysid in ([s.sysid] if s.sysid is not None else list(self.planes)):
+                self.up[sysid].send(frame, self.now)
+
+    def run(self, seconds, each_tick=None):
+        end = self.now + seconds
+        while self.now < end - 1e-9:
+            self.now = round(self.now + self.dt, 6)
+            for sysid, ap in self.planes.items():
+                for frame in self.up[sysid].due(self.now):
+                    for m in self.aparser[sysid].parse_buffer(frame) or []:
+                        for r in ap.handle(m, self.now):
+                            self.down[sysid].send(self.pack[sysid].pack(r), self.now)
+                for r in ap.tick(self.now):
+                    self.down[sysid].send(self.pack[sysid].pack(r), self.now)
+                for frame in self.down[sysid].due(self.now):
+                    for m in self.parser[sysid].parse_buffer(frame) or []:
+                        self._to_planes(self.gs.on_message(0, m, self.now))
+            self._to_planes(self.gs.poll(self.now))
+            if self.now >= self.next_tick - 1e-9:
+                self.next_tick += 1.0
+                self._to_planes(self.gs.tick(self.now))
+                if each_tick:
+                    each_tick(self)
+
+    def vehicle(self, sysid):
+        return self.gs.vehicles[(0, sysid)]
+
+    def sent_to(self, sysid, kind):
+        return [(t, m) for t, s, m in self.sent if s == sysid and m.get_type() == kind]
+
+
+def head_on(gap=700.0, **kw):
+    """A at the origin flying east, B ``gap`` m east flying west, each with a mission whose
+    first waypoint is the other's start (so in AUTO they meet head-on) and a second beyond."""
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(gap), wp(gap + 600.0), wp(gap + 1200.0)], 0.0, heading=90.0, **kw)
+    b = Autopilot(2, wp(gap), [wp(0.0), wp(-600.0), wp(-1200.0)], 0.0, heading=270.0, **kw)
+    return a, b
+
+
+# ------------------------------------------------------------------------------------------
+# steering the right way
+# ------------------------------------------------------------------------------------------
+def test_head_on_each_aircraft_is_steered_off_to_its_right_and_forward_and_they_pass():
+    a, b = head_on()
+    w = World([a, b])
+    closest = []
+    w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+    for sysid, ap, course in ((1, a, 90.0), (2, b, 270.0)):
+        targets = w.sent_to(sysid, "MISSION_ITEM_INT")
+        assert targets, f"aircraft {sysid} was never steered"
+        t0, first = targets[0]
+        # the first target, seen from where the aircraft flew: ahead (not behind it) and to the
+        # right of its course (the tuned field's head-on bias, as the rules of the air turn)
+        lat, lon = first.x / 1e7, first.y / 1e7
+        rel = float(geo.wrap180(float(geo.bearing(LAT0 if sysid == 1 else east(700.0)[0], ap.home[1], lat, lon)) - course))
+        assert 0.0 < rel < 90.0, (sysid, rel)
+    assert min(closest) > separation_floor(), min(closest)
+    # and without the service they would have met within a collision
+    a2, b2 = head_on()
+    w2 = World([a2, b2], cfg=Config(connect=["sim"], avoidance="none"))
+    closest2 = []
+    w2.run(60.0, each_tick=lambda w: closest2.append(float(geo.distance(a2.lat, a2.lon, b2.lat, b2.lon))))
+    assert min(closest2) < 12.0
+
+
+def separation_floor():
+    return 24.0            # the original rules' conflict distance: kept apart by more than this
+
+
+# ------------------------------------------------------------------------------------------
+# the intervene policy: hold, look-ahead, resume
+# ------------------------------------------------------------------------------------------
+def test_an_aircraft_is_held_hold_s_past_its_last_repulsion_and_resumes_at_the_item_it_should_be_on():
+    a, b = head_on()
+    w = World([a, b])
+    first_wp = {1: a.course_waypoints[0], 2: b.course_waypoints[0]}
+    passed = {1: False, 2: False}          # ground truth: came within d_thres of item 1 while held
+    resumed = {}                           # the autopilot's own item when the hand-back completed
+    repulsions = {1: [], 2: []}
+
+    def watch(w):
+        for s, ap in ((1, a), (2, b)):
+            v = w.vehicle(s)
+            if v.last_repelled == w.now:
+                repulsions[s].append(w.now)
+            if v.guided.holding and geo.distance(ap.lat, ap.lon, *first_wp[s]) < w.cfg.params.d_thres:
+                passed[s] = True
+            if v.guided.handbacks and s not in resumed:
+                resumed[s] = (ap.current_seq, ap.mode)
+
+    w.run(120.0, each_tick=watch)
+    for s in (1, 2):
+        v = w.vehicle(s)
+        assert v.guided.interventions >= 1 and v.guided.handbacks >= 1, s
+        sc = w.sent_to(s, "MISSION_SET_CURRENT")
+        assert sc, s
+        t_release, msg = sc[0]
+        # released only once hold_s had passed since the last repulsion before it
+        reps = [t for t in repulsions[s] if t < t_release]
+        assert reps and t_release - reps[-1] >= w.cfg.hold_s - 1e-6
+        # and steered every tick from the first repulsion until then (targets each second)
+        steered = {round(t) for t, _ in w.sent_to(s, "MISSION_ITEM_INT") if reps[0] <= t < t_release}
+        assert steered >= {float(t) for t in range(int(reps[0]), int(t_release))}
+        # the hand-back's item is the one it should be on: item 2 if it passed item 1 while
+        # held, else item 1 again; and the autopilot really resumed there, in AUTO
+        want = 2 if passed[s] else 1
+        assert msg.seq == want and resumed[s] == (want, Mode.AUTO), (s, msg.seq, resumed[s], passed[s])
+
+
+def test_targets_lie_lookahead_seconds_of_flight_ahead():
+    a, b = head_on()
+    w = World([a, b])
+    seen = []
+
+    def watch(w):                          # each new target, with where the aircraft was
+        items = w.sent_to(1, "MISSION_ITEM_INT")
+        if items and (not seen or items[-1][0] > seen[-1][0]):
+            seen.append((items[-1][0], items[-1][1], a.lat, a.lon))
+
+    w.run(40.0, each_tick=watch)
+    assert seen
+    for t, m, lat, lon in seen:
+        d = float(geo.distance(lat, lon, m.x / 1e7, m.y / 1e7))
+        # 15 s at the Easystar's 11.176 m/s from the fix the tick used (at most 0.25 s old)
+        assert d == pytest.approx(w.cfg.lookahead_s * 11.176, abs=0.25 * 11.176 + 3.0), d
+
+
+def test_mission_place_never_resumes_at_home_or_past_the_missions_end():
+    p = MissionPlace(first_seq=1)
+    assert p.resume_seq == 1
+    p.items = [(1, 0.0, 0.0, 100.0), (2, 0.0, 0.001, 100.0), (3, 0.0, 0.002, 100.0)]
+    p.on_mission_current(0, held=False)
+    assert p.resume_seq == 1
+    p.on_mission_current(2, held=False)
+    p.advance_past(0.0, 0.001, 12.0)          # passed item 2 while held: item 3 next
+    assert p.expected == 3 and p.resume_seq == 3
+    p.advance_past(0.0, 0.002, 12.0)          # and the last one: the mission has no item 4
+    assert p.expected == 4 and p.resume_seq == 3
+    assert MissionPlace(first_seq=0).resume_seq == 0    # PX4: no home item
+
+
+# ------------------------------------------------------------------------------------------
+# lost tracks, ADS-B traffic, copies, sequence numbers
+# ------------------------------------------------------------------------------------------
+def test_a_lost_track_is_avoided_at_its_prediction_for_a_bounded_time_and_never_commanded():
+    a, b = head_on(gap=500.0)
+    w = World([a, b])
+    w.run(3.0)
+    b.alive = False                        # falls silent: its prediction flies on west
+    lost_at, cmds_after = None, []
+    for _ in range(40):
+        w.run(1.0)
+        v = w.vehicle(2)
+        if lost_at is None and v.track.is_lost(w.now, w.cfg.lost_timeout):
+            lost_at = w.now
+            n_b = len([x for x in w.sent if x[1] == 2 and x[2].get_type() != "HEARTBEAT"])
+    assert lost_at is not None
+    after = [x for x in w.sent if x[1] == 2 and x[0] > lost_at + 0.05
+             and x[2].get_type() in ("COMMAND_LONG", "MISSION_ITEM_INT", "MISSION_SET_CURRENT")]
+    assert after == []                    # never commanded once lost
+    assert w.vehicle(1).guided.interventions >= 1     # A avoided B's prediction
+    track_b = w.vehicle(2).track
+    assert track_b in w.gs.live(lost_at) and track_b not in w.gs.live(track_b.fix.t + w.cfg.forget_after + 0.5)
+
+
+def test_adsb_traffic_is_avoided_and_never_commanded():
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(2000.0)], 0.0, heading=90.0)
+    w = World([a])
+    icao = 0xABCDEF
+
+    def traffic(w):
+        # a non-cooperative aircraft flying west at 11 m/s along A's line, 600 m out at t=0
+        lat, lon = east(600.0 - 11.0 * w.now)
+        msg = mavlink.MAVLink_adsb_vehicle_message(
+            icao, int(lat * 1e7), int(lon * 1e7), mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC, 200000,
+            27000, 1100, 0, b"INTRUDR", mavlink.ADSB_EMITTER_TYPE_LIGHT, 0, 0x1F, 0)
+        parsed = mavlink.MAVLink(None).parse_buffer(msg.pack(mavlink.MAVLink(None, srcSystem=200, srcComponent=1)))[0]
+        w._to_planes(w.gs.on_message(0, parsed, w.now))
+
+    w.run(40.0, each_tick=traffic)
+    assert icao in w.gs.traffic and not w.gs.traffic[icao].cooperative
+    assert all(s in (1, None) for _, s, _ in w.sent)          # nothing addressed to the traffic
+    assert w.vehicle(1).guided.interventions >= 1
+    t, first = w.sent_to(1, "MISSION_ITEM_INT")[0]
+    rel = float(geo.wrap180(float(geo.bearing(LAT0, LON0, first.x / 1e7, first.y / 1e7)) - 90.0))
+    assert rel > 0.0                                          # off to the right, not into it
+
+
+def test_each_aircraft_gets_the_copies_its_own_link_loss_calls_for():
+    a, b = head_on(gap=3000.0)
+    w = World([a, b])
+    w.down[2] = Link(Impairment(loss=0.3), "lossy")
+    w.run(60.0)
+    lb = w.vehicle(2).track.loss.fraction
+    assert lb == pytest.approx(0.3, abs=0.05)
+    assert w.vehicle(1).guided.copies == 1
+    assert w.vehicle(2).guided.copies == copies_for_loss(lb) == 3
+    w2 = World(list(head_on(gap=3000.0)), cfg=Config(connect=["sim"], redundancy=2))
+    w2.run(2.0)
+    assert w2.vehicle(1).guided.copies == 2
+
+
+def test_one_round_trip_estimate_per_vehicle_measures_the_link():
+    a, b = head_on(gap=3000.0)
+    w = World([a, b], impairment=Impairment(latency_ms=250.0))
+    w.run(20.0)
+    v = w.vehicle(1)
+    assert v.rtt is v.guided.rtt is v.mission.rtt is v.track.clock.estimator
+    assert v.rtt.srtt == pytest.approx(0.5, abs=0.06)
+    assert v.track.clock.one_way_delay == pytest.approx(0.25, abs=0.03)
+
+
+def test_every_frame_the_service_sends_carries_the_next_sequence_number():
+    svc = Service(Config(connect=["udpin:127.0.0.1:0"], download_missions=False))
+    frames = []
+
+    class Wire:
+        index = 0
+
+        def send(self, frame, sysid=None):
+            frames.append(frame)
+
+    parser = mavlink.MAVLink(None)
+    svc.send(Wire(), [heartbeat_message() for _ in range(300)], None)
+    seqs = [parser.parse_buffer(f)[0].get_seq() for f in frames]
+    assert seqs == [k % 256 for k in range(300)]
