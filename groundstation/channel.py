@@ -37,6 +37,7 @@ class Kind(enum.Enum):
     TARGET = "target"
     MODE = "mode"
     SET_CURRENT = "set-current"
+    INTERVAL = "interval"          # MAV_CMD_SET_MESSAGE_INTERVAL (groundstation.telemetry)
 
 
 @dataclass
@@ -152,9 +153,8 @@ class CommandChannel:
         if not addressed_to(msg, self.own_system, self.own_component):
             return None
         command, code = int(msg.command), int(msg.result)
-        for kind in (Kind.TARGET, Kind.MODE):
-            cmd = self.pending.get(kind)
-            if cmd is None or cmd.ack_command != command:
+        for kind, cmd in list(self.pending.items()):
+            if cmd.ack_command is None or cmd.ack_command != command:
                 continue
             if code == mavlink.MAV_RESULT_IN_PROGRESS:
                 # command.md: keep waiting, with a much longer timeout, for the final result

@@ -74,6 +74,9 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                         "DO_REPOSITION (ArduPlane, PX4), or SET_POSITION_TARGET_GLOBAL_INT (PX4 OFFBOARD). "
                         "Default: each autopilot's own (ArduPlane guided-item, PX4 reposition); a form an "
                         "autopilot does not steer by is replaced by its default, with a warning")
+    r.add_argument("--telemetry-hz", type=float, default=4.0, metavar="HZ",
+                   help="GLOBAL_POSITION_INT rate asked of every aircraft by SET_MESSAGE_INTERVAL, with "
+                        "REQUEST_DATA_STREAM as fallback (default 4; ArduPlane sends 1 unasked; 0 asks nothing)")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
     r.add_argument("--tick-hz", type=float, default=1.0, help="decisions per second (default 1, the paper's)")
@@ -151,7 +154,7 @@ def cmd_run(args) -> int:
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
-                 command=args.command, sysid=args.sysid, compid=args.compid, course=course,
+                 command=args.command, telemetry_hz=args.telemetry_hz, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)

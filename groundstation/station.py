@@ -39,6 +39,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import apf, geo, predict, separation
 from .autopilots import AutopilotProfile, profile_for
+from .channel import CommandChannel
 from .commands import CommandForm, RetryPolicy, Target, copies_for_loss
 from .course import Course
 from .fleet import APFState, Fleet
@@ -47,6 +48,7 @@ from .mission import MissionClient
 from .params import PAPER, Params
 from .percentiles import Percentiles
 from .rtt import RttEstimator
+from .telemetry import TelemetryPolicy, TelemetryRequest
 from .tracks import ClockOffset, Track
 
 log = logging.getLogger("groundstation")
@@ -78,6 +80,7 @@ class Config:
     reconnect_s: float = 2.0
     download_missions: bool = True
     redundancy: int | None = None   # copies of each command; None: from each link's loss (copies_for_loss)
+    telemetry_hz: float = 4.0       # GLOBAL_POSITION_INT rate asked of every aircraft (0: ask nothing)
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -159,6 +162,10 @@ class Vehicle:
         self.form = command_form_for(profile, cfg.command)
         self.guided = Handover(sysid, compid, profile=profile, form=self.form, retry=RetryPolicy(),
                                rtt=self.rtt, own_system=cfg.sysid, own_component=cfg.compid, pipeline=True)
+        # its own channel: SET_MESSAGE_INTERVAL's acks never answer a guided command
+        self.telemetry = TelemetryRequest(
+            CommandChannel(sysid, compid, retry=RetryPolicy(), rtt=self.rtt, own_system=cfg.sysid,
+                           own_component=cfg.compid), TelemetryPolicy(want_hz=cfg.telemetry_hz))
         self.mission_requested_at: float | None = None
         self.conflicts = 0
         self.min_sep = math.inf
@@ -314,13 +321,19 @@ class GroundStation:
             v.track.loss.on_seq(compid, msg.get_seq())
         if kind == "HEARTBEAT" and compid == v.compid:
             v.track.on_heartbeat(msg, now)
+            if not v.seen:
+                out += [Send(link, sysid, m) for m in v.telemetry.start(now)]
             v.seen = True
         elif kind == "GLOBAL_POSITION_INT":
             if not v.track.on_global_position_int(msg, now):
                 self.invalid_positions += 1
-            elif v.guided.holding:
-                f = v.track.fix
-                v.place.advance_past(f.lat, f.lon, self.p.d_thres)
+            else:
+                v.telemetry.on_position(msg.time_boot_ms / 1000.0)
+                if v.guided.holding:
+                    f = v.track.fix
+                    v.place.advance_past(f.lat, f.lon, self.p.d_thres)
+        elif kind == "COMMAND_ACK":
+            out += [Send(link, sysid, m) for m in v.telemetry.on_command_ack(msg, now)]
         elif kind == "MISSION_CURRENT":
             v.place.on_mission_current(msg.seq, v.guided.holding)
         elif kind == "TIMESYNC":
@@ -386,6 +399,8 @@ class GroundStation:
             if v.mission.busy:
                 msgs += v.mission.poll(now)
             msgs += v.guided.poll(now)
+            if v.seen:
+                msgs += v.telemetry.poll(now)
             out += [Send(v.link, v.sysid, m) for m in msgs]
             self._log_events(v)
         return out
@@ -513,7 +528,8 @@ class GroundStation:
         return {**v.track.status(now, self.cfg.lost_timeout), "autopilot": v.profile.name,
                 "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
                 "mission_items": len(v.place.items or []), "mission_current": v.place.reported,
-                "mission_expected": v.place.expected, "guided": v.guided.summary()}
+                "mission_expected": v.place.expected, "guided": v.guided.summary(),
+                "telemetry": v.telemetry.summary()}
 
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
@@ -537,6 +553,7 @@ class GroundStation:
                 "clock_offset_s": None if v.track.clock.offset is None else round(v.track.clock.offset, 4),
                 "rtt_s": None if v.rtt.srtt is None else round(v.rtt.srtt, 4),
                 "invalid_positions": v.track.invalid,
+                "telemetry_hz": v.telemetry.summary()["measured_hz"], "telemetry_asked": v.telemetry.state.value,
             })
         return out
 

@@ -648,6 +648,24 @@ class Autopilot:
         s.next_ms = self.t_ms + (s.interval_ms or 0)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    # GCS_MAVLINK::handle_request_data_stream: the old stream groups, no acknowledgement;
+    # STREAM_POSITION carries MSG_LOCATION (GLOBAL_POSITION_INT), STREAM_EXTRA1 ATTITUDE.
+    _DATA_STREAMS = {mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
+                     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,)}
+
+    def _on_request_data_stream(self, msg, now):
+        if msg.start_stop not in (0, 1):
+            return []                                 # neither start nor stop: ignored
+        hz = msg.req_message_rate if msg.start_stop == 1 else 0
+        if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL:
+            ids = [i for ids in self._DATA_STREAMS.values() for i in ids]
+        else:
+            ids = self._DATA_STREAMS.get(msg.req_stream_id, ())
+        for msgid in ids:
+            # a rate of 0 stops the stream (ArduPilot: interval 0 for the stream's messages)
+            self._set_interval(msgid, 1e6 / hz if hz > 0 else -1)
+        return []
+
     def _set_current(self, seq: int) -> bool:
         if self.personality.home_item and seq == 0:
             seq = 1                                   # home is not flown; the mission starts at 1
@@ -746,6 +764,7 @@ class Autopilot:
         "MISSION_CLEAR_ALL": _on_mission,
         "MISSION_SET_CURRENT": _on_mission,
         "SET_POSITION_TARGET_GLOBAL_INT": _on_position_target,
+        "REQUEST_DATA_STREAM": _on_request_data_stream,
     }
 
     # ======================================================================================

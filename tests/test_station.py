@@ -286,3 +286,45 @@ def test_every_frame_the_service_sends_carries_the_next_sequence_number():
     svc.send(Wire(), [heartbeat_message() for _ in range(300)], None)
     seqs = [parser.parse_buffer(f)[0].get_seq() for f in frames]
     assert seqs == [k % 256 for k in range(300)]
+
+
+# ------------------------------------------------------------------------------------------
+# telemetry rate
+# ------------------------------------------------------------------------------------------
+def test_an_aircraft_streaming_at_1_hz_is_asked_for_4_and_delivers_it():
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0, rate_hz=1.0)   # ArduPlane's default
+    w = World([a])
+    w.run(15.0)
+    v = w.vehicle(1)
+    asks = w.sent_to(1, "COMMAND_LONG")
+    assert [(m.command, m.param1, m.param2) for _, m in asks if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL] == \
+        [(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 250000.0)]
+    assert v.telemetry.state.value == "granted"
+    assert v.telemetry.measured_hz == pytest.approx(4.0, abs=0.1)
+    assert v.guided.stats.sent == 0              # a separate channel: no guided command counted
+
+
+def test_a_refused_interval_falls_back_to_request_data_stream():
+    class OldStreams(Autopilot):
+        def _command(self, msg, is_int, now):
+            if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                return mavlink.MAV_RESULT_DENIED, []
+            return super()._command(msg, is_int, now)
+
+    a = OldStreams(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0, rate_hz=1.0)
+    w = World([a])
+    w.run(15.0)
+    v = w.vehicle(1)
+    rds = w.sent_to(1, "REQUEST_DATA_STREAM")
+    assert [(m.req_stream_id, m.req_message_rate, m.start_stop) for _, m in rds] == [(mavlink.MAV_DATA_STREAM_POSITION, 4, 1)]
+    assert v.telemetry.refusals == ["MAV_RESULT_DENIED"] and v.telemetry.measured_hz == pytest.approx(4.0, abs=0.1)
+
+
+def test_an_aircraft_that_forgets_the_rate_is_asked_again():
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0, rate_hz=1.0)
+    w = World([a])
+    w.run(12.0)
+    a._set_interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0)   # back to its 1 Hz default
+    w.run(25.0)
+    v = w.vehicle(1)
+    assert v.telemetry.requests == 2 and v.telemetry.measured_hz == pytest.approx(4.0, abs=0.1)
