@@ -48,6 +48,8 @@ class AutopilotProfile:
     # (GCS_MAVLINK::_set_mode_common); PX4 reads the main mode from param2 and the sub mode
     # from param3 (Commander::handle_command, VEHICLE_CMD_DO_SET_MODE)
     split_mode_params: bool = False
+    # parameter name -> groundstation.performance.Performance field: how it flies
+    performance_params: Mapping[str, str] = field(default_factory=dict)
 
     def set_mode_params(self, mode: int) -> tuple[float, float]:
         """(param2, param3) of DO_SET_MODE for ``mode``."""
@@ -81,7 +83,11 @@ ARDUPLANE = AutopilotProfile(
     "ArduPlane", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, auto=10,
     hold={f: 15 for f in CommandForm},
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
-    names=dict(mavutil.mode_mapping_apm), home_at_seq0=True)
+    names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
+    # ArduPlane/Parameters.cpp (AIRSPEED_CRUISE m/s, ROLL_LIMIT_DEG, WP_LOITER_RAD m since 4.5;
+    # TRIM_ARSPD_CM and LIM_ROLL_CD before); AP_L1_Control.cpp NAVL1_PERIOD s
+    performance_params={"AIRSPEED_CRUISE": "cruise_mps", "ROLL_LIMIT_DEG": "bank_limit_deg",
+                        "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s"})
 
 PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_OFFBOARD = px4_mode(4, 3), px4_mode(4, 4), px4_mode(4, 5), px4_mode(6)
 PX4 = AutopilotProfile(
@@ -92,7 +98,10 @@ PX4 = AutopilotProfile(
     names={px4_mode(1): "MANUAL", px4_mode(2): "ALTCTL", px4_mode(3): "POSCTL",
            PX4_AUTO_LOITER: "AUTO_LOITER", PX4_AUTO_MISSION: "AUTO_MISSION", PX4_AUTO_RTL: "AUTO_RTL",
            PX4_OFFBOARD: "OFFBOARD"},
-    home_at_seq0=False, split_mode_params=True)
+    home_at_seq0=False, split_mode_params=True,
+    # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s
+    performance_params={"FW_AIRSPD_TRIM": "cruise_mps", "FW_R_LIM": "bank_limit_deg",
+                        "NAV_LOITER_RAD": "loiter_radius_m", "NPFG_PERIOD": "nav_period_s"})
 
 PROFILES = {p.autopilot: p for p in (ARDUPLANE, PX4)}
 

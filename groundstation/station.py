@@ -47,6 +47,7 @@ from .handover import Handover
 from .mission import MissionClient
 from .params import PAPER, Params
 from .percentiles import Percentiles
+from .performance import ParamReader
 from .rtt import RttEstimator
 from .telemetry import TelemetryPolicy, TelemetryRequest
 from .tracks import ClockOffset, Track
@@ -166,6 +167,8 @@ class Vehicle:
         self.telemetry = TelemetryRequest(
             CommandChannel(sysid, compid, retry=RetryPolicy(), rtt=self.rtt, own_system=cfg.sysid,
                            own_component=cfg.compid), TelemetryPolicy(want_hz=cfg.telemetry_hz))
+        self.params = ParamReader(sysid, compid, profile.performance_params, rtt=self.rtt,
+                                  own_system=cfg.sysid, own_component=cfg.compid)
         self.mission_requested_at: float | None = None
         self.conflicts = 0
         self.min_sep = math.inf
@@ -322,18 +325,21 @@ class GroundStation:
         if kind == "HEARTBEAT" and compid == v.compid:
             v.track.on_heartbeat(msg, now)
             if not v.seen:
-                out += [Send(link, sysid, m) for m in v.telemetry.start(now)]
+                out += [Send(link, sysid, m) for m in v.telemetry.start(now) + v.params.start(now)]
             v.seen = True
         elif kind == "GLOBAL_POSITION_INT":
             if not v.track.on_global_position_int(msg, now):
                 self.invalid_positions += 1
             else:
                 v.telemetry.on_position(msg.time_boot_ms / 1000.0)
+                v.params.perf.observe_speed(math.hypot(v.track.fix.vn, v.track.fix.ve))
                 if v.guided.holding:
                     f = v.track.fix
                     v.place.advance_past(f.lat, f.lon, self.p.d_thres)
         elif kind == "COMMAND_ACK":
             out += [Send(link, sysid, m) for m in v.telemetry.on_command_ack(msg, now)]
+        elif kind in ("PARAM_VALUE", "PARAM_ERROR"):
+            v.params.on_message(msg, now)
         elif kind == "MISSION_CURRENT":
             v.place.on_mission_current(msg.seq, v.guided.holding)
         elif kind == "TIMESYNC":
@@ -400,7 +406,7 @@ class GroundStation:
                 msgs += v.mission.poll(now)
             msgs += v.guided.poll(now)
             if v.seen:
-                msgs += v.telemetry.poll(now)
+                msgs += v.telemetry.poll(now) + v.params.poll(now)
             out += [Send(v.link, v.sysid, m) for m in msgs]
             self._log_events(v)
         return out
@@ -529,7 +535,7 @@ class GroundStation:
                 "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
                 "mission_items": len(v.place.items or []), "mission_current": v.place.reported,
                 "mission_expected": v.place.expected, "guided": v.guided.summary(),
-                "telemetry": v.telemetry.summary()}
+                "telemetry": v.telemetry.summary(), "performance": v.params.perf.as_dict()}
 
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
@@ -554,6 +560,7 @@ class GroundStation:
                 "rtt_s": None if v.rtt.srtt is None else round(v.rtt.srtt, 4),
                 "invalid_positions": v.track.invalid,
                 "telemetry_hz": v.telemetry.summary()["measured_hz"], "telemetry_asked": v.telemetry.state.value,
+                "performance": v.params.perf.as_dict(), "params_missing": list(v.params.missing),
             })
         return out
 

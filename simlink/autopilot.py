@@ -98,6 +98,10 @@ class Personality:
     reposition_mode: Mode                # the mode DO_REPOSITION's change-mode flag enters
     rtl_at_mission_end: bool             # ArduPlane: RTL; PX4: loiter at the last waypoint
     flight_sw_version: int
+    # the airframe's performance under this autopilot's own parameter names:
+    # cruise speed m/s, bank limit deg, loiter radius m, navigation period s
+    param_names: tuple = ()
+    param_error_replies: bool = True     # ArduPilot 4.7 answers an unknown name with PARAM_ERROR
 
     def mode_of(self, custom_mode: int) -> Mode | None:
         for mode, number in self.custom_modes.items():
@@ -135,6 +139,9 @@ ARDUPLANE = Personality(
     home_item=True, guided_items=True, position_target_modes=frozenset({Mode.GUIDED}),
     reposition_mode=Mode.GUIDED, rtl_at_mission_end=True,
     flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL,
+    # ArduPlane/Parameters.cpp: AIRSPEED_CRUISE, ROLL_LIMIT_DEG, WP_LOITER_RAD; AP_L1_Control: NAVL1_PERIOD
+    param_names=("AIRSPEED_CRUISE", "ROLL_LIMIT_DEG", "WP_LOITER_RAD", "NAVL1_PERIOD"),
+    param_error_replies=True,
 )
 # PX4: MANUAL 1, AUTO 4 with sub modes LOITER 3, MISSION 4, RTL 5; OFFBOARD 6 (px4_custom_mode.h).
 PX4 = Personality(
@@ -145,6 +152,10 @@ PX4 = Personality(
     home_item=False, guided_items=False, position_target_modes=frozenset({Mode.OFFBOARD}),
     reposition_mode=Mode.LOITER, rtl_at_mission_end=False,
     flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL,
+    # fw_pos_control / navigator parameters; PX4 has no L1 period since NPFG: FW_PN_R_SLEW_MAX aside,
+    # its path period is NPFG_PERIOD
+    param_names=("FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD"),
+    param_error_replies=False,
 )
 PERSONALITIES = {p.name: p for p in (ARDUPLANE, PX4)}
 
@@ -230,6 +241,7 @@ class Autopilot:
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: Stream(period, period),
             mavlink.MAVLINK_MSG_ID_ATTITUDE: Stream(period, period),
         }
+        self.params = self._default_params()
         self._enter(mode if mode in personality.custom_modes else Mode.AUTO)
 
     # ======================================================================================
@@ -648,6 +660,51 @@ class Autopilot:
         s.next_ms = self.t_ms + (s.interval_ms or 0)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    # -- parameters ---------------------------------------------------------------------------
+    def _default_params(self) -> dict:
+        """The kinematic Easystar's performance under the autopilot's names: it cruises at
+        d_onesec, and turning at dtheta_max at that speed is the bank tan(phi) = v*omega/g; it
+        loiters at r_turn; its guidance converges within one turn (period 2*pi/omega)."""
+        v, omega = self.p.d_onesec, math.radians(self.p.dtheta_max)
+        values = (v, math.degrees(math.atan(v * omega / GRAVITY)), self.p.r_turn, 2.0 * math.pi / omega)
+        return dict(zip(self.personality.param_names, values))
+
+    def _param_value(self, name: str):
+        index = list(self.params).index(name)
+        return mavlink.MAVLink_param_value_message(name.encode(), float(self.params[name]),
+                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(self.params), index)
+
+    def _on_param_request_read(self, msg, now):
+        # GCS_MAVLINK::param_io_timer: by index, or by name when param_index is -1; an unknown
+        # one is answered with PARAM_ERROR(MAV_PARAM_ERROR_DOES_NOT_EXIST) (send_param_error)
+        names = list(self.params)
+        if msg.param_index >= 0:
+            name = names[msg.param_index] if msg.param_index < len(names) else None
+        else:
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+            name = name.rstrip("\x00")
+        if name in self.params:
+            return [self._param_value(name)]
+        if not self.personality.param_error_replies:
+            return []
+        return [mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    (name or "").encode()[:16], msg.param_index,
+                                                    mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)]
+
+    def _on_param_request_list(self, msg, now):
+        return [self._param_value(n) for n in self.params]
+
+    def _on_param_set(self, msg, now):
+        # handle_param_set: an unknown name is refused (PARAM_ERROR); a set one is echoed
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = name.rstrip("\x00")
+        if name not in self.params or not math.isfinite(msg.param_value):
+            return [] if not self.personality.param_error_replies else [
+                mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(), name.encode()[:16],
+                                                    -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)]
+        self.params[name] = float(msg.param_value)
+        return [self._param_value(name)]
+
     # GCS_MAVLINK::handle_request_data_stream: the old stream groups, no acknowledgement;
     # STREAM_POSITION carries MSG_LOCATION (GLOBAL_POSITION_INT), STREAM_EXTRA1 ATTITUDE.
     _DATA_STREAMS = {mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
@@ -765,6 +822,9 @@ class Autopilot:
         "MISSION_SET_CURRENT": _on_mission,
         "SET_POSITION_TARGET_GLOBAL_INT": _on_position_target,
         "REQUEST_DATA_STREAM": _on_request_data_stream,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_SET": _on_param_set,
     }
 
     # ======================================================================================

@@ -328,3 +328,41 @@ def test_an_aircraft_that_forgets_the_rate_is_asked_again():
     w.run(25.0)
     v = w.vehicle(1)
     assert v.telemetry.requests == 2 and v.telemetry.measured_hz == pytest.approx(4.0, abs=0.1)
+
+
+# ------------------------------------------------------------------------------------------
+# the aircraft's own performance
+# ------------------------------------------------------------------------------------------
+def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
+    from simlink.autopilot import PX4
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
+    b = Autopilot(2, wp(-500.0), [wp(-3000.0)], 0.0, heading=270.0, personality=PX4)
+    a.params["AIRSPEED_CRUISE"] = 22.0          # as ArduPlane SITL's plane.parm sets it
+    a.params["ROLL_LIMIT_DEG"] = 65.0
+    w = World([a, b])
+    w.run(10.0)
+    pa, pb = w.vehicle(1).params, w.vehicle(2).params
+    assert pa.done and pa.missing == [] and pb.done and pb.missing == []
+    assert pa.perf.read == {"AIRSPEED_CRUISE": 22.0, "ROLL_LIMIT_DEG": 65.0,
+                            "WP_LOITER_RAD": pytest.approx(a.p.r_turn), "NAVL1_PERIOD": pytest.approx(16.0)}
+    assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD"}
+    # the kinematic Easystar turns 22.5 deg/s at 11.176 m/s: its bank limit says so back
+    assert pb.perf.observed_mps == pytest.approx(11.176, abs=0.05)
+    assert pb.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)
+    # g tan(65 deg) / v, with v the 11.176 m/s the aircraft is really seen flying
+    assert pa.perf.turn_rate_dps == pytest.approx(math.degrees(9.80665 * math.tan(math.radians(65.0)) / 11.176), rel=0.01)
+
+
+def test_a_parameter_the_aircraft_does_not_have_is_given_up():
+    class Old(Autopilot):          # answers nothing for NAVL1_PERIOD, as a build without it
+        def _default_params(self):
+            p = super()._default_params()
+            p.pop("NAVL1_PERIOD")
+            return p
+
+    a = Old(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
+    w = World([a])
+    w.run(10.0)
+    r = w.vehicle(1).params
+    assert r.done and r.missing == ["NAVL1_PERIOD"] and r.perf.nav_period_s is None
+    assert len(w.sent_to(1, "PARAM_REQUEST_READ")) == 4      # PARAM_ERROR answered it at once: no retry

@@ -1,0 +1,124 @@
+"""An aircraft's own performance, read from its parameters and its flight. Sans-IO.
+
+The APF's constants are the paper's Easystar (11.176 m/s, 22.5 deg of heading a second, at
+once). A real aircraft is something else: ArduPlane SITL's stock plane cruises at 22 m/s and
+banks to 65 deg. :class:`ParamReader` reads, by the parameter protocol
+(mavlink-devguide services/parameter.md: PARAM_REQUEST_READ by name, param_index -1), the few
+parameters that say how an aircraft flies, under its autopilot's own names
+(:data:`~groundstation.autopilots.AutopilotProfile.performance_params`); ArduPilot 4.7 answers
+PARAM_VALUE, or PARAM_ERROR for a name it does not have (GCS_MAVLINK::param_io_timer and
+send_param_error); an older one or PX4 may answer nothing, so a name is retried and then
+given up. :class:`Performance` holds what was read and the speed the aircraft is seen flying.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .mission import addressed_to
+from .rtt import RttEstimator
+
+GRAVITY = 9.80665
+
+
+@dataclass
+class Performance:
+    """What is known of how one aircraft flies (None: not known)."""
+
+    cruise_mps: float | None = None        # AIRSPEED_CRUISE / FW_AIRSPD_TRIM
+    bank_limit_deg: float | None = None    # ROLL_LIMIT_DEG / FW_R_LIM
+    loiter_radius_m: float | None = None   # WP_LOITER_RAD / NAV_LOITER_RAD
+    nav_period_s: float | None = None      # NAVL1_PERIOD / NPFG_PERIOD
+    observed_mps: float | None = None      # ground speed, smoothed over its fixes
+    read: dict = field(default_factory=dict)   # parameter name -> value, as the aircraft sent it
+
+    @property
+    def speed_mps(self) -> float | None:
+        return self.observed_mps if self.observed_mps is not None else self.cruise_mps
+
+    @property
+    def turn_rate_dps(self) -> float | None:
+        """A coordinated turn at the bank limit: omega = g tan(phi) / v."""
+        v, phi = self.speed_mps, self.bank_limit_deg
+        if v is None or phi is None or v <= 1.0:
+            return None
+        return math.degrees(GRAVITY * math.tan(math.radians(min(abs(phi), 80.0))) / v)
+
+    def observe_speed(self, mps: float) -> None:
+        if mps >= 0.0 and math.isfinite(mps):
+            self.observed_mps = mps if self.observed_mps is None else 0.9 * self.observed_mps + 0.1 * mps
+
+    def as_dict(self) -> dict:
+        r = (lambda x: None if x is None else round(x, 2))
+        return {"cruise_mps": r(self.cruise_mps), "bank_limit_deg": r(self.bank_limit_deg),
+                "loiter_radius_m": r(self.loiter_radius_m), "nav_period_s": r(self.nav_period_s),
+                "observed_mps": r(self.observed_mps), "turn_rate_dps": r(self.turn_rate_dps),
+                "params": dict(self.read)}
+
+
+class ParamReader:
+    """Reads named parameters of one vehicle into a :class:`Performance`."""
+
+    def __init__(self, target_system: int, target_component: int, names: dict[str, str], *,
+                 rtt: RttEstimator, own_system: int = 255, own_component: int = 190,
+                 timeout: float = 1.0, attempts: int = 3):
+        self.target_system, self.target_component = int(target_system), int(target_component)
+        self.own_system, self.own_component = int(own_system), int(own_component)
+        self.names = dict(names)                  # parameter name -> Performance field
+        self.rtt = rtt
+        self.timeout, self.attempts = float(timeout), int(attempts)
+        self.perf = Performance()
+        self.missing: list[str] = []
+        self._pending: dict[str, tuple[int, float]] = {}   # name -> (attempts, deadline)
+
+    @property
+    def done(self) -> bool:
+        return not self._pending
+
+    def start(self, now: float) -> list:
+        out = []
+        for name in self.names:
+            if name not in self.perf.read and name not in self.missing:
+                out += self._ask(name, 1, now)
+        return out
+
+    def _ask(self, name: str, attempt: int, now: float) -> list:
+        self._pending[name] = (attempt, now + self.rtt.floor(self.timeout, 2.0))
+        return [mavlink.MAVLink_param_request_read_message(
+            self.target_system, self.target_component, name.encode(), -1)]
+
+    def on_message(self, msg, now: float) -> list:
+        kind = msg.get_type()
+        if kind not in ("PARAM_VALUE", "PARAM_ERROR") or msg.get_srcSystem() != self.target_system:
+            return []
+        if kind == "PARAM_ERROR" and not addressed_to(msg, self.own_system, self.own_component):
+            return []
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = name.rstrip("\x00")
+        if name not in self.names:
+            return []
+        self._pending.pop(name, None)
+        if kind == "PARAM_ERROR" or not math.isfinite(msg.param_value):
+            if name not in self.missing:
+                self.missing.append(name)
+            return []
+        # PARAM_VALUE is also sent unasked when the parameter changes (handle_param_set
+        # notifies every channel): a new value is taken whenever it comes
+        self.perf.read[name] = float(msg.param_value)
+        setattr(self.perf, self.names[name], float(msg.param_value))
+        return []
+
+    def poll(self, now: float) -> list:
+        out = []
+        for name, (attempt, deadline) in list(self._pending.items()):
+            if now < deadline:
+                continue
+            if attempt >= self.attempts:
+                del self._pending[name]
+                self.missing.append(name)
+                continue
+            out += self._ask(name, attempt + 1, now)
+        return out
