@@ -234,7 +234,9 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
             dts = np.array([tracks[k].age(now + tracks[k].clock.one_way_delay) for k in rows])
             px, py, ph = predict.toward_goals(x0[rows], y0[rows], fh, speed[rows], gx[rows], gy[rows], dts, p)
             x[rows], y[rows], heading[rows] = px, py, ph
-    fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None)
+    # each aircraft at the speed it is seen flying (the tuned field's closest points of approach
+    # need it: a 22 m/s ArduPlane is not the paper's 11.176 m/s Easystar)
+    fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed)
     return Picture(fleet, p, lat, lon, speed)
 
 
