@@ -1,4 +1,12 @@
-"""Prediction toward a known goal with the airframe's turn limit."""
+"""Prediction toward a known goal with the airframe's turn limit.
+
+The expected end points are hand-worked circle geometry, not the predictor's output: turning
+at omega = dtheta_max (rad/s) at speed v traces a circle of radius R = v / omega; after turning
+dpsi the aircraft is a chord 2 R sin(dpsi / 2) from where it started, along the bearing
+heading0 + dpsi / 2.
+"""
+
+import math
 
 import numpy as np
 import pytest
@@ -6,15 +14,46 @@ import pytest
 from groundstation import predict
 from groundstation.params import PAPER as P
 
+V = 11.176                                   # Easystar cruise, m/s (25 mph)
+OMEGA = math.radians(P.dtheta_max)           # rad/s
+R = V / OMEGA                                # turn radius, 28.46 m at 22.5 deg/s
 
-def test_turns_at_most_dtheta_max_then_flies_straight_at_the_goal():
-    # heading north, goal due east far away: 2 s of flight turns 45 deg, not 90
-    x, y, h = predict.toward_goals([0.0], [0.0], [0.0], [11.176], [5000.0], [0.0], [2.0], P)
-    assert h[0] == pytest.approx(45.0, abs=0.5)
-    # 5 s: the turn is complete (90 deg after 4 s), then straight east
-    x, y, h = predict.toward_goals([0.0], [0.0], [0.0], [11.176], [5000.0], [0.0], [5.0], P)
-    assert h[0] == pytest.approx(90.0, abs=0.6)
-    assert np.hypot(x[0], y[0]) < 5 * 11.176
+
+def arc_end(dpsi_deg):
+    """(east, north) after turning right by dpsi from heading north at the origin."""
+    dpsi = math.radians(dpsi_deg)
+    chord = 2 * R * math.sin(dpsi / 2)
+    return chord * math.sin(dpsi / 2), chord * math.cos(dpsi / 2)
+
+
+@pytest.mark.parametrize("step, tol", [
+    # with a 1 ms step the Euler integration is the circle to within centimetres
+    (0.001, 0.02),
+    # the default 0.1 s step turns before it moves, so each step flies the heading half a step
+    # (1.125 deg) ahead of the arc's: over the 21.8 m chord that is 21.8 * sin(1.125 deg) =
+    # 0.43 m of lateral error, hence 0.5 m
+    (0.1, 0.5),
+])
+def test_two_seconds_of_turning_ends_on_the_circle(step, tol):
+    # heading north, goal due east far away: 2 s at 22.5 deg/s turns 45 deg, not 90
+    x, y, h = predict.toward_goals([0.0], [0.0], [0.0], [V], [5000.0], [0.0], [2.0], P, step=step)
+    ex, ey = arc_end(2.0 * P.dtheta_max)
+    assert h[0] == pytest.approx(45.0, abs=1e-6)
+    assert math.hypot(x[0] - ex, y[0] - ey) < tol, ((x[0], y[0]), (ex, ey))
+    # the distance from the start is the chord 2 R sin(22.5 deg) = 21.78 m; a slower aircraft
+    # (or one that does not move while turning) ends short of it
+    assert math.hypot(x[0], y[0]) == pytest.approx(2 * R * math.sin(math.radians(22.5)), abs=tol)
+
+
+# at the default step the quarter circle's 40.2 m chord is flown 1.125 deg ahead of the arc:
+# 40.2 * sin(1.125 deg) = 0.79 m, hence 0.9 m
+@pytest.mark.parametrize("step, tol", [(0.001, 0.03), (0.1, 0.9)])
+def test_turn_completes_then_flies_straight_at_the_goal(step, tol):
+    # the goal is due east of where the quarter circle ends, (R, R): 4 s turn 90 deg to face
+    # it, the fifth second flies V metres straight east
+    x, y, h = predict.toward_goals([0.0], [0.0], [0.0], [V], [5000.0], [R], [5.0], P, step=step)
+    assert h[0] == pytest.approx(90.0, abs=0.5)
+    assert math.hypot(x[0] - (R + V), y[0] - R) < tol, ((x[0], y[0]), (R + V, R))
 
 
 def test_no_goal_flies_straight_and_zero_dt_stays():
