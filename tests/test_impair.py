@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import pytest
 
 from simlink.impair import Impairment, Link
@@ -79,7 +81,11 @@ def test_duplicates_are_identical_copies():
     extra = len(got) - len(pkts)
     assert 500 < extra < 700 and link.stats.duplicated == extra
     assert set(got) == set(pkts)
-    assert sorted(got) == sorted(pkts + [p for p in pkts if got.count(p) == 2])
+    # every packet arrives once or, if duplicated, exactly twice (packets() are all distinct,
+    # so a byte-identical copy is the only way to see one twice)
+    times = Counter(got)
+    assert set(times.values()) == {1, 2}
+    assert sum(1 for k in times.values() if k == 2) == extra
 
 
 def test_reorder_swaps_but_never_loses():

@@ -284,6 +284,7 @@ def test_download_accepts_legacy_mission_item_and_converts_degrees():
     c = new_client()
     run(c, plane, c.start_download(0.0))
     assert c.done, c.error
+    assert len(c.mission.items) == 1 + 3                     # home and the three waypoints
     for it, (lat, lon, alt) in zip(c.mission.items[1:], course(3)):
         assert it.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
         # MISSION_ITEM carries float32 degrees (~4e-6 deg at this latitude): the reason
@@ -476,6 +477,7 @@ def test_upload_then_download_round_trip():
     d = new_client()
     run(d, plane, d.start_download(10.0), t0=10.0, until=70.0)
     assert d.done
+    assert len(d.mission.waypoints()) == 4                   # zip() would stop at the shorter
     for (lat, lon, alt), (elat, elon, ealt) in zip(d.mission.waypoints(), course(4)):
         assert lat == pytest.approx(elat, abs=1e-7) and lon == pytest.approx(elon, abs=1e-7) and alt == ealt
 

@@ -9,6 +9,7 @@ import pytest
 from groundstation import geo, replay
 from groundstation.cli import main as gs_main
 from groundstation.links import mavlink
+from groundstation.params import PAPER as P
 
 T0 = 1_800_000_000.0
 LAT0, LON0 = 32.6, -85.49
@@ -49,7 +50,19 @@ def test_counts_by_the_original_rules(tmp_path):
     assert e["sysids"] == [1, 2] and e["collision"]
     assert e["closest_m"] == pytest.approx(0.5, abs=0.05) and e["closest_at_s"] == 30.0
     assert rep.log["complete"] and rep.log["stopped"] is None
-    assert rep.advisories, "a pair closing to 0 m must draw APF advisories"
+    # the paper's field reaches alpha * d_collision = 60 m, so a pair 30.5 m apart or closer
+    # repels every second from t = 0 to 30: 31 advisories each, the intruder is the other
+    # aircraft at the gap 30.5 - t, and each turns away: 1 (to the west) left, 2 right, by at
+    # most dtheta_max
+    assert P.alpha * P.d_collision >= 30.5
+    for s, other, side in ((1, 2, -1), (2, 1, +1)):
+        adv = [a for a in rep.advisories if a["sysid"] == s]
+        assert [a["t_s"] for a in adv] == [float(t) for t in range(31)], adv
+        for a in adv:
+            assert a["intruder"] == other
+            assert a["distance_m"] == pytest.approx(30.5 - a["t_s"], abs=0.06)
+            assert side * a["turn"] > 0 and abs(a["turn"]) <= P.dtheta_max, a
+    assert len(rep.advisories) == 62
 
 
 def test_truncated_log_replays_up_to_the_damage(tmp_path):
@@ -68,15 +81,18 @@ def test_corrupt_log_stops_and_says_where(tmp_path):
     data = bytearray(path.read_bytes())
     rec = replay.read_tlog(str(path))
     middle = len(data) // 2
-    # find a record boundary near the middle and break the frame's magic byte
-    pos = 0
+    # find a record boundary near the middle and break the frame's magic byte; a record is an
+    # 8-byte timestamp and a MAVLink 2 frame (0xFD, payload length at +1, 10 header bytes and a
+    # 2-byte CRC, unsigned), counted here without the reader's help
+    pos, n = 0, 0
     while pos < middle:
-        flen = replay._frame_length(bytes(data), pos + 8)
-        pos += 8 + flen
+        assert data[pos + 8] == 0xFD and data[pos + 10] & 0x01 == 0     # MAVLink 2, not signed
+        pos += 8 + 10 + data[pos + 9] + 2
+        n += 1
     data[pos + 8] = 0x55
     (tmp_path / "bad.tlog").write_bytes(bytes(data))
     rep, _ = replay.analyse(str(tmp_path / "bad.tlog"))
-    assert rep.log["stopped"] == f"corrupt at byte {pos} ({rep.log['stopped'].split('(')[1].split(')')[0]}): byte 0x55 where a MAVLink frame should start"
+    assert rep.log["stopped"] == f"corrupt at byte {pos} (record {n + 1}): byte 0x55 where a MAVLink frame should start"
     assert rep.log["bytes_read"] == pos
     assert 0 < rep.log["frames"] < rec.frames
 
@@ -94,8 +110,11 @@ def test_cli_json_and_plot(tmp_path, capsys):
     path = write_log(tmp_path / "two.tlog")
     assert gs_main(["replay", str(path), "--json", "--plot", str(tmp_path / "p.png")]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("aircraft", "duration_s", "conflicts", "collisions", "encounters"):
-        assert key in out
+    # the same hand-worked counts as test_counts_by_the_original_rules, through the JSON
+    assert [a["sysid"] for a in out["aircraft"]] == [1, 2]
+    assert out["duration_s"] == pytest.approx(30.0)
+    assert (out["conflicts"], out["collisions"]) == (24, 12)
+    assert len(out["encounters"]) == 1 and out["encounters"][0]["closest_m"] == pytest.approx(0.5, abs=0.05)
     assert (tmp_path / "p.png").stat().st_size > 1000
 
 

@@ -102,6 +102,7 @@ def test_one_au2011_course_matches_its_score_file():
     ref = scorefile.load(root / "scores" / "NoAvoidance" / "final_8_500m_1_test.score")
     r = sim.score(c, "none")
     assert (r.waypoints, r.conflicts, r.collisions, r.dead) == (ref.waypoints, ref.conflicts, ref.collisions, ref.dead)
+    assert len(r.per_plane) == len(ref.rows) == 8          # zip() would stop at the shorter
     for ours, theirs in zip(r.per_plane, ref.rows):
         assert ours.waypoints == theirs.waypoints
         assert ours.distance == pytest.approx(theirs.distance, abs=1e-3)
@@ -109,16 +110,24 @@ def test_one_au2011_course_matches_its_score_file():
     assert r.path_ratio == pytest.approx(ref.path_ratio, abs=1e-5)
 
 
-def test_no_avoidance_totals_within_2_percent_of_published():
+def test_no_avoidance_totals_within_half_a_percent_of_published():
     root = au2011_or_skip()
     tot = np.zeros(3)
     exact = 0
-    for f in sorted(root.glob("*.course")):
+    files = sorted(root.glob("*.course"))
+    assert len(files) == 24
+    for f in files:
         c = course.load(f)
         r = sim.score(c, "none")
         ref = scorefile.load(root / "scores" / "NoAvoidance" / f"{c.name}_test.score")
         tot += (r.waypoints, r.conflicts, r.collisions)
         exact += (r.waypoints, r.conflicts, r.collisions) == (ref.waypoints, ref.conflicts, ref.collisions)
+    # the published NoAvoidance totals (the sums of the 24 score files)
     published = np.array([1703, 742, 147])
-    assert np.all(np.abs(tot - published) <= 0.02 * published), tot
-    assert exact >= 13, f"only {exact} of 24 courses match their score files"
+    # 18 of the 24 courses reproduce their score file exactly; the other six differ by a few
+    # waypoints and conflicts either way (the 32-plane courses most), which in sum is 4
+    # waypoints (0.23 %) and 3 conflicts (0.40 %) short and no collision off. 0.5 % (8 waypoints, 3.7 conflicts) and one collision leave no room for
+    # another course to go wrong by more than a couple of events.
+    assert np.all(np.abs(tot[:2] - published[:2]) <= 0.005 * published[:2]), tot
+    assert abs(tot[2] - published[2]) <= 1, tot
+    assert exact >= 18, f"only {exact} of 24 courses match their score files"

@@ -189,8 +189,11 @@ def test_garbage_bytes_and_impossible_values_are_counted_and_ignored(tmp_path, s
     assert len(real) == 2 and all(a["seen"] for a in real)
     assert s["garbled_bytes_events"] > 0
     assert s["invalid_positions"] > 0
+    # the junk's HEARTBEATs (component 1, fixed wing, ArduPilot) make sysid 99 an aircraft: it
+    # must be listed, or the check below would pass over an empty list
     ghost = [a for a in s["aircraft"] if a["sysid"] == 99]
-    assert all(a["commands_sent"] == 0 for a in ghost)         # never commanded on bad positions
+    assert len(ghost) == 1, s["aircraft"]
+    assert ghost[0]["commands_sent"] == 0                      # never commanded on bad positions
 
 
 @pytest.mark.e2e
@@ -205,11 +208,13 @@ def test_sigterm_hands_every_held_aircraft_back_to_auto(tmp_path, start_fleet, s
     svc.proc.send_signal(signal.SIGTERM)
     assert svc.proc.wait(15) == 0, svc.log[-3000:]
     s = svc.summary()
+    # all three aircraft, or all() below holds over whatever subset was discovered
+    assert sorted(a["sysid"] for a in s["aircraft"]) == [1, 2, 3], s["aircraft"]
     assert all(a["interventions"] > 0 for a in s["aircraft"])
     assert all(not a["held_at_exit"] for a in s["aircraft"]), s["aircraft"]
     fp.wait(25)
     t = json.loads(truth.read_text())
-    assert all(m == "AUTO" for m in final_modes(t)), final_modes(t)
+    assert final_modes(t) == ["AUTO"] * 3, final_modes(t)
 
 
 class FlakyTcpVehicle(threading.Thread):
