@@ -79,15 +79,44 @@ def check_mavproxy_log(path: Path, truth: dict) -> replay.Report:
     return rep
 
 
+# How far the replay's closest approach may be from the truth's. Both sample the same whole
+# seconds (the truth every simulated second, the replay on a 1 Hz grid phased on the first fix),
+# so what separates them is time, not space: the replay places each aircraft by MAVProxy's
+# wall-clock stamp of its 4 Hz GLOBAL_POSITION_INT, which trails the fleet's simulated instant
+# by a jitter of up to ~25 ms per aircraft in this log (stamp minus time_boot_ms), and the grid
+# is phased on one aircraft's stamp. 45 ms of timing at the largest closing speed, head-on
+# 2 x 11.176 m/s, is 1.0 m; a replay whose closest approach is off by a whole metre fails.
+CLOSEST_TOL_M = 1.0
+
+
+def truth_closest(truth: dict) -> list[tuple[list[int], float, float]]:
+    """(sysids, t, dist) of each pair's closest second in the fleet's ground truth."""
+    sysid = dict(zip(truth["plane_ids"], truth["sysids"]))
+    best: dict = {}
+    for e in truth["encounters"]:
+        key = tuple(sorted((sysid[e["a"]], sysid[e["b"]])))
+        if key not in best or e["dist"] < best[key][1]:
+            best[key] = (e["t"], e["dist"])
+    return sorted(([list(k), t, d] for k, (t, d) in best.items()), key=lambda r: r[1])
+
+
 def test_committed_mavproxy_log_replays_to_its_truth():
     truth = json.loads(TRUTH.read_text())
     rep = check_mavproxy_log(LOG, truth)
     assert LOG.stat().st_size < 300_000
-    # the file is fixed, so is its replay
-    assert (rep.conflicts, rep.collisions) == (7, 2)
-    assert [(e["sysids"], e["closest_at_s"], e["collision"]) for e in rep.encounters] == [
-        ([2, 4], 8.0, True), ([1, 2], 18.0, True), ([1, 4], 22.0, False)]
-    assert [e["closest_m"] for e in rep.encounters] == pytest.approx([8.4, 5.7, 18.5], abs=0.1)
+    want = truth_closest(truth)
+    # the truth file's closest approaches: sysids 2-4 8.69 m at 8 s, 1-2 4.83 m at 18 s, 1-4
+    # 18.88 m at 22 s (read from the file, not from the replay)
+    assert [r[0] for r in want] == [[2, 4], [1, 2], [1, 4]]
+    assert [(e["sysids"], e["closest_at_s"]) for e in rep.encounters] == [(k, t) for k, t, _ in want]
+    for e, (k, t, d) in zip(rep.encounters, want):
+        assert abs(e["closest_m"] - d) < CLOSEST_TOL_M, (k, e["closest_m"], d)
+        assert e["collision"] == (d < 12.0)
+    # every truth collision is a replay collision; of the truth's conflict-seconds, those within
+    # a metre of 24 m may fall either side (replay_truth.SLACK)
+    assert rep.collisions == sum(1 for e in truth["encounters"] if e["dist"] < 12.0)
+    near = sum(1 for e in truth["encounters"] if 23.0 < e["dist"] < 25.0)
+    assert abs(rep.conflicts - len(truth["encounters"])) <= near
 
 
 def find_mavproxy() -> str | None:
