@@ -146,4 +146,7 @@ def test_tuned_scores_small_matrix_courses_without_collisions(name):
     assert r.collisions == 0
     assert r.dead == 0
     none = sim.score(c, "none", P, ghost=True)
-    assert r.waypoints >= 0.8 * none.waypoints               # avoidance must not stall the fleet
+    # avoidance must not stall the fleet: measured, tuned reaches 89 of the baseline's 90
+    # (apf_4_500m_1) and 102 of 103 (apf_8_1000m_1), 99 %; 96 % leaves a margin of about two
+    # waypoints over what was measured, where 80 % let a fifth of the fleet's progress go
+    assert r.waypoints >= 0.96 * none.waypoints, (r.waypoints, none.waypoints)

@@ -53,8 +53,19 @@ def test_telemetry_decodes_with_the_right_units(shared):
         assert 3.2 * elapsed <= len(gpi) <= 4.5 * elapsed + 1   # 4 Hz
         last = gpi[-1]
         lat0, lon0, alt0 = course.routes[sysid - 1].start
-        # degrees * 1e7, near the start (at most ~11 m/s for the few seconds flown so far)
-        assert float(geo.distance(last.lat / 1e7, last.lon / 1e7, lat0, lon0)) < 11.2 * 60
+        # degrees * 1e7: inside the course's box (its start and waypoints, the 500 m field)
+        # widened by how far a mission can carry an aircraft out of it: a waypoint counts as
+        # reached d_thres (12 m) away, and the turn to the next one is at most a half circle
+        # of radius R = v / omega = 11.176 m/s / 22.5 deg/s = 28.5 m, i.e. 2 R further out
+        route = course.routes[sysid - 1]
+        lats = np.r_[lat0, route.waypoints[:, 0]]
+        lons = np.r_[lon0, route.waypoints[:, 1]]
+        frame = geo.LocalFrame.around(lats, lons)
+        ex, ny = frame.to_local(lats, lons)
+        x, y = frame.to_local(last.lat / 1e7, last.lon / 1e7)
+        margin = PAPER.d_thres + 2 * PAPER.d_onesec / math.radians(PAPER.dtheta_max)
+        assert ex.min() - margin <= float(x) <= ex.max() + margin, (float(x), ex.min(), ex.max())
+        assert ny.min() - margin <= float(y) <= ny.max() + margin, (float(y), ny.min(), ny.max())
         assert last.relative_alt == round(alt0 * 1000) and last.alt == round((alt0 + 200) * 1000)   # mm
         assert math.hypot(last.vx, last.vy) == pytest.approx(PAPER.d_onesec * 100, abs=2)           # cm/s
         assert 0 <= last.hdg < 36000                                                                # cdeg
@@ -230,7 +241,13 @@ def test_ground_truth_counts_conflicts_and_collisions(tmp_path, gcs, start_fleet
     assert fp.wait(20) == 0
     truth = json.loads(truth_path.read_text())
     assert truth["duration_s"] == 40 and len(truth["positions"]) == 41
-    assert truth["collisions"] >= 1 and truth["conflicts"] >= truth["collisions"]
+    # by hand: both start heading north (the autopilot's default) and turn at 22.5 deg/s onto
+    # the parallel toward each other, a quarter circle of R = 11.176 / 0.3927 = 28.5 m each, so
+    # at t = 4 s they are 200 - 2 R = 143.1 m apart and close at 2 x 11.176 m/s: 31.3 m at
+    # 9 s, 9.0 m at 10 s (a collision), 13.4 m at 11 s after passing, 35.7 m at 12 s. Two
+    # conflict-seconds and one collision; with deletion, both die at 10 s: one of each. The
+    # nearest threshold is 1.4 m away, more than the 4 Hz flight step's 0.6 m off the circle.
+    assert (truth["conflicts"], truth["collisions"]) == ((1, 1) if delete else (2, 1)), truth["encounters"]
     hits = [e for e in truth["encounters"] if e["collision"]]
     assert all(e["dist"] < 12 for e in hits) and {hits[0]["a"], hits[0]["b"]} == {0, 1}
     alive = [p["alive"] for p in truth["per_plane"]]
