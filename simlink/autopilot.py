@@ -211,7 +211,9 @@ class Autopilot:
         items = [Item.waypoint(0, lat, lon, alt) for lat, lon, alt in wps]
         if personality.home_item:
             items = [self._home_item()] + items
-        self.mission = MissionServer(items, on_change=self._mission_changed)
+        # ArduPilot asks for upload items with the legacy MISSION_REQUEST, PX4 with _INT
+        self.mission = MissionServer(items, on_change=self._mission_changed,
+                                     legacy_requests=personality.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
         self.current_seq = self._first_nav(0)
         self.mission_complete = False
 

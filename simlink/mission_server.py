@@ -6,8 +6,12 @@ send back; ``tick(now)`` returns re-requests and timeouts. No sockets, no clock 
 Behaviour follows ArduPilot's ``MissionItemProtocol`` (libraries/GCS_MAVLink):
 
 * upload: MISSION_COUNT starts a transfer (``count`` above capacity: MAV_MISSION_NO_SPACE;
-  ``count`` 0 completes at once); the vehicle asks for each item with MISSION_REQUEST_INT, and
-  re-asks when no item arrived for 1 s (``wp_recv_timeout_ms``); after 8 s without an item
+  ``count`` 0 completes at once); the vehicle asks for each item with the legacy
+  MISSION_REQUEST, as ArduPilot's ``MissionItemProtocol::queued_request_send`` does
+  (``mavlink_msg_mission_request_send``; ArduPilot PR #15067, which would have switched it to
+  MISSION_REQUEST_INT, was closed unmerged to keep older GCSs working), or with
+  MISSION_REQUEST_INT when built with ``legacy_requests=False`` (PX4), and re-asks when no
+  item arrived for 1 s (``wp_recv_timeout_ms``); after 8 s without an item
   (``upload_timeout_ms``) it gives up with MISSION_ACK MAV_MISSION_OPERATION_CANCELLED;
   the last item is answered with MISSION_ACK MAV_MISSION_ACCEPTED;
 * an item whose ``seq`` is not the one requested gets MAV_MISSION_INVALID_SEQUENCE, and the
@@ -17,8 +21,16 @@ Behaviour follows ArduPilot's ``MissionItemProtocol`` (libraries/GCS_MAVLink):
   restart);
 * an item when no upload is in progress gets MAV_MISSION_ERROR (GCS_MAVLINK::handle_mission_item);
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT -> MISSION_ITEM_INT,
-  MISSION_REQUEST (the float form) -> MISSION_ITEM; a ``seq`` past the end gets
-  MAV_MISSION_INVALID_SEQUENCE; both are refused with MAV_MISSION_DENIED while an upload runs;
+  MISSION_REQUEST (the float form) -> MISSION_ITEM (``MissionItemProtocol::handle_mission_request``
+  converts with ``AP_Mission::convert_MISSION_ITEM_INT_to_MISSION_ITEM``); both are refused with
+  MAV_MISSION_DENIED while an upload runs;
+* a request for a ``seq`` past the end (``seq >= count``; seq 0, home, is always readable):
+  ``MissionItemProtocol_Waypoints::get_item`` returns MAV_MISSION_INVALID_SEQUENCE, and
+  ``MissionItemProtocol::handle_mission_request_int`` first "educate[s] the GCS on the actual
+  size of the mission" with a MISSION_COUNT, then sends MISSION_ACK(INVALID_SEQUENCE);
+  ``handle_mission_request`` (legacy) sends only the MISSION_ACK. This is ArduPilot master
+  since PR #29223 (2025); before it, ``get_item`` sent the MISSION_COUNT for both forms and
+  the ack carried MAV_MISSION_ERROR. A GCS must treat either as the end of its download;
 * mission types other than MAV_MISSION_TYPE_MISSION get MAV_MISSION_UNSUPPORTED (this vehicle
   has no fence or rally store: GCS_MAVLINK answers so when it has no protocol for the type).
 
@@ -128,10 +140,12 @@ def ack(msg, result: int, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION):
 class MissionServer:
     """Holds the mission items and runs transfers. ``on_change(items)`` fires after an upload."""
 
-    def __init__(self, items: list[Item] | None = None, max_items: int = MAX_ITEMS, on_change=None):
+    def __init__(self, items: list[Item] | None = None, max_items: int = MAX_ITEMS, on_change=None,
+                 legacy_requests: bool = True):
         self.items: list[Item] = [replace(it, seq=i) for i, it in enumerate(items or [])]
         self.max_items = max_items
         self.on_change = on_change
+        self.legacy_requests = legacy_requests     # ArduPilot: MISSION_REQUEST; PX4: _INT
         self.receiving = False
         self._incoming: list[Item] = []
         self._count = 0
@@ -159,7 +173,14 @@ class MissionServer:
             if self.receiving:
                 return [ack(msg, mavlink.MAV_MISSION_DENIED)]
             if not 0 <= msg.seq < len(self.items):
-                return [ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE)]
+                # MissionItemProtocol_Waypoints::get_item: INVALID_SEQUENCE; the INT handler
+                # tells the GCS the real count first (handle_mission_request_int)
+                refuse = [ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE)]
+                if kind == "MISSION_REQUEST_INT":
+                    return [mavlink.MAVLink_mission_count_message(
+                        msg.get_srcSystem(), msg.get_srcComponent(), len(self.items),
+                        mavlink.MAV_MISSION_TYPE_MISSION)] + refuse
+                return refuse
             item = self.items[msg.seq]
             if kind == "MISSION_REQUEST_INT":
                 return [item.to_int_msg(msg.get_srcSystem(), msg.get_srcComponent())]
@@ -210,8 +231,10 @@ class MissionServer:
 
     def _request(self, now: float):
         self._last_request = now
-        return mavlink.MAVLink_mission_request_int_message(self._dest[0], self._dest[1], len(self._incoming),
-                                                           mavlink.MAV_MISSION_TYPE_MISSION)
+        # MissionItemProtocol::queued_request_send: mavlink_msg_mission_request_send
+        make = (mavlink.MAVLink_mission_request_message if self.legacy_requests
+                else mavlink.MAVLink_mission_request_int_message)
+        return make(self._dest[0], self._dest[1], len(self._incoming), mavlink.MAV_MISSION_TYPE_MISSION)
 
     def tick(self, now: float) -> list:
         if not self.receiving:

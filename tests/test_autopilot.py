@@ -228,7 +228,7 @@ def upload(ap, items, now, sysid=GCS_SYS):
     """Drive an upload to the end the way a well-behaved GCS does; returns the final MISSION_ACK."""
     out = ap.handle(gcs(mavlink.MAVLink_mission_count_message(1, 1, len(items), 0), sysid=sysid), now)
     for _ in range(len(items) + 1):
-        req = of_type(out, "MISSION_REQUEST_INT")
+        req = of_type(out, "MISSION_REQUEST")
         acks = of_type(out, "MISSION_ACK")
         if acks:
             return acks[-1]
@@ -276,9 +276,9 @@ def test_out_of_sequence_item_gets_invalid_sequence_and_the_upload_carries_on():
     ap.tick(100.0)
     items = [Item.waypoint(i, 32.601, -85.489 - i * 1e-3, 300.0) for i in range(3)]
     out = ap.handle(gcs(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)), 100.1)
-    assert only(out, "MISSION_REQUEST_INT").seq == 0
+    assert only(out, "MISSION_REQUEST").seq == 0
     assert only(ap.handle(gcs(items[1].to_int_msg(1, 1)), 100.2), "MISSION_ACK").type == mavlink.MAV_MISSION_INVALID_SEQUENCE
-    assert only(ap.handle(gcs(items[0].to_int_msg(1, 1)), 100.3), "MISSION_REQUEST_INT").seq == 1
+    assert only(ap.handle(gcs(items[0].to_int_msg(1, 1)), 100.3), "MISSION_REQUEST").seq == 1
     # a repeat of an item already stored is out of sequence too
     assert only(ap.handle(gcs(items[0].to_int_msg(1, 1)), 100.4), "MISSION_ACK").type == mavlink.MAV_MISSION_INVALID_SEQUENCE
     ap.handle(gcs(items[1].to_int_msg(1, 1)), 100.5)
@@ -301,14 +301,14 @@ def test_upload_retries_and_times_out():
     ap = make()
     ap.tick(100.0)
     ap.handle(gcs(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)), 100.0)
-    assert only(ap.tick(100.0 + REQUEST_RETRY_S + 0.1), "MISSION_REQUEST_INT").seq == 0   # asked again
+    assert only(ap.tick(100.0 + REQUEST_RETRY_S + 0.1), "MISSION_REQUEST").seq == 0   # asked again
     out = []
     t = 100.0 + REQUEST_RETRY_S + 0.1
     while t < 100.0 + UPLOAD_TIMEOUT_S + 0.2:
         t += 0.1
         out += ap.tick(t)
     assert only(out, "MISSION_ACK").type == mavlink.MAV_MISSION_OPERATION_CANCELLED
-    assert 5 <= len(of_type(out, "MISSION_REQUEST_INT")) <= 8
+    assert 5 <= len(of_type(out, "MISSION_REQUEST")) <= 8
     assert len(download(ap, t)) == 4                     # the old mission is untouched
 
 

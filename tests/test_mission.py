@@ -531,3 +531,95 @@ def test_mission_item_from_message_in_mission_frame_keeps_raw_params():
     it = MissionItem.from_message(msg, home_at_seq0=True)
     assert it.x == 7 and it.y == 9 and it.lat is None and it.lon is None and not it.is_home
     assert Mission([it]).waypoints() == []
+
+
+# ------------------------------------------------------------------------------------------
+# against simlink's vehicle side: the same client, the fake ArduPlane the e2e tests fly
+# ------------------------------------------------------------------------------------------
+from simlink.autopilot import ARDUPLANE, PX4, Autopilot       # noqa: E402
+from simlink.mission_server import Item, MissionServer        # noqa: E402
+
+
+def simlink_server(waypoints, cls=MissionServer, **kw):
+    """simlink's MissionServer holding HOME at seq 0 and ``waypoints`` after it, as ArduPlane."""
+    items = [Item.waypoint(0, *HOME, frame=mavlink.MAV_FRAME_GLOBAL)]
+    items += [Item.waypoint(i + 1, lat, lon, alt) for i, (lat, lon, alt) in enumerate(waypoints)]
+    return cls(items, **kw)
+
+
+def test_simlink_server_answers_a_request_past_the_end_as_ardupilot_master():
+    # MissionItemProtocol::handle_mission_request_int: get_item refuses seq >= count with
+    # INVALID_SEQUENCE, and the INT handler sends the real MISSION_COUNT first; the legacy
+    # handle_mission_request sends only the MISSION_ACK
+    srv = simlink_server(course(2))
+    parse = Link().parser["up"]
+    up = mavlink.MAVLink(None, srcSystem=GCS_ID[0], srcComponent=GCS_ID[1])
+
+    def ask(msg):
+        return srv.handle(parse.parse_buffer(msg.pack(up))[0], 0.0)
+
+    out = ask(mavlink.MAVLink_mission_request_int_message(*PLANE_ID, 3, 0))
+    assert [m.get_type() for m in out] == ["MISSION_COUNT", "MISSION_ACK"]
+    assert out[0].count == 3 and (out[0].target_system, out[0].target_component) == GCS_ID
+    assert out[1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    out = ask(mavlink.MAVLink_mission_request_message(*PLANE_ID, 3, 0))
+    assert [(m.get_type(), m.type) for m in out] == [("MISSION_ACK", mavlink.MAV_MISSION_INVALID_SEQUENCE)]
+    # in range, the legacy request is answered in the legacy form: MISSION_ITEM, float degrees
+    (item,) = ask(mavlink.MAVLink_mission_request_message(*PLANE_ID, 2, 0))
+    assert item.get_type() == "MISSION_ITEM" and item.seq == 2
+    assert (item.x, item.y, item.z) == pytest.approx(course(2)[1], abs=1e-5)
+
+
+def test_download_from_simlink_fails_when_the_mission_shrinks_under_it():
+    class Shrinking(MissionServer):
+        def handle(self, msg, now):
+            out = super().handle(msg, now)
+            if msg.get_type() == "MISSION_REQUEST_LIST":
+                self.items = self.items[:2]      # someone else uploads a shorter mission
+            return out
+
+    srv = simlink_server(course(3), Shrinking)
+    c = new_client()
+    link, _ = run(c, srv, c.start_download(0.0))
+    # the request for seq 2 of what is now a 2-item mission: MISSION_COUNT(2) tells the client
+    assert [r.seq for r in link.sent("up", "MISSION_REQUEST_INT")] == [0, 1, 2]
+    assert [m.count for m in link.sent("down", "MISSION_COUNT")] == [4, 2]
+    assert c.failed and "mission changed during download (count 4 -> 2)" in c.error
+    assert [a.type for a in link.sent("up", "MISSION_ACK")] == [mavlink.MAV_MISSION_OPERATION_CANCELLED]
+
+
+def test_upload_to_simlink_server_over_legacy_requests():
+    srv = simlink_server([])
+    mission = waypoint_mission(course(4), home=HOME)
+    c = new_client()
+    link, _ = run(c, srv, c.start_upload(mission, 0.0))
+    assert c.done and not c.failed, c.error
+    # ArduPilot's queued_request_send asks with the legacy MISSION_REQUEST, every time
+    assert [r.seq for r in link.sent("down", "MISSION_REQUEST")] == list(range(5))
+    assert link.sent("down", "MISSION_REQUEST_INT") == []
+    # answered with MISSION_ITEM_INT only (the spec: treat MISSION_REQUEST as _INT)
+    assert [m.seq for m in link.sent("up", "MISSION_ITEM_INT")] == list(range(5))
+    assert link.sent("up", "MISSION_ITEM") == []
+    assert [a.type for a in link.sent("down", "MISSION_ACK")] == [mavlink.MAV_MISSION_ACCEPTED]
+    assert srv.uploads == 1 and len(srv.items) == 5
+    for it, (lat, lon, alt) in zip(srv.items[1:], course(4)):
+        assert (it.x, it.y, it.z) == (int(round(lat * 1e7)), int(round(lon * 1e7)), alt)
+
+
+@pytest.mark.parametrize("personality, request_kind", [(ARDUPLANE, "MISSION_REQUEST"), (PX4, "MISSION_REQUEST_INT")])
+def test_upload_then_download_through_simlink_autopilot(personality, request_kind):
+    ap = Autopilot(PLANE_ID[0], (HOME[0], HOME[1], 100.0), course(2), 0.0, personality=personality)
+    wps = course(5)
+    home0 = personality is ARDUPLANE
+    c = new_client(home_at_seq0=home0)
+    link, t = run(c, ap, c.start_upload(waypoint_mission(wps, home=HOME, home_at_seq0=home0), 0.0))
+    assert c.done, c.error
+    n = len(wps) + home0
+    assert [r.seq for r in link.sent("down", request_kind)] == list(range(n))
+    d = new_client(home_at_seq0=home0)
+    run(d, ap, d.start_download(t), t0=t, until=t + 60)
+    assert d.done, d.error
+    back = d.mission.waypoints()
+    assert len(back) == len(wps)
+    for (lat, lon, alt), (elat, elon, ealt) in zip(back, wps):
+        assert (lat, lon, alt) == (pytest.approx(elat, abs=1e-7), pytest.approx(elon, abs=1e-7), ealt)

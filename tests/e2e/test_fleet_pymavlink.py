@@ -80,11 +80,12 @@ def test_a_mission_uploaded_then_downloaded_comes_back_equal(shared):
     items = [M.MAVLink_mission_item_int_message(sysid, 1, k, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT,
                                                 0, 1, 0, 0, 0, 0, int((32.6 + 0.001 * k) * 1e7),
                                                 int((-85.49 + 0.0007 * k) * 1e7), 120 + k, 0) for k in range(5)]
-    msg = gcs.request(sysid, M.MAVLink_mission_count_message(sysid, 1, len(items), 0), "MISSION_REQUEST_INT")
+    # ArduPilot asks for upload items with the legacy MISSION_REQUEST (queued_request_send)
+    msg = gcs.request(sysid, M.MAVLink_mission_count_message(sysid, 1, len(items), 0), "MISSION_REQUEST")
     while True:
-        assert msg.get_type() == "MISSION_REQUEST_INT", msg
+        assert msg.get_type() == "MISSION_REQUEST", msg
         assert (msg.target_system, msg.target_component) == (GCS_SYSID, GCS_COMPID)
-        msg = gcs.request(sysid, items[msg.seq], "MISSION_REQUEST_INT" if msg.seq < len(items) - 1 else "MISSION_ACK")
+        msg = gcs.request(sysid, items[msg.seq], "MISSION_REQUEST" if msg.seq < len(items) - 1 else "MISSION_ACK")
         if msg.get_type() == "MISSION_ACK":
             assert msg.type == M.MAV_MISSION_ACCEPTED
             break
@@ -124,10 +125,10 @@ def test_bad_sequences_get_the_right_mission_ack_errors(shared):
                                                   int(32.601e7), int(-85.489e7), 100, 0)
     ack = gcs.request(sysid, item(0, current=2), "MISSION_ACK")          # guided item in AUTO
     assert ack.type == M.MAV_MISSION_ERROR
-    req = gcs.request(sysid, M.MAVLink_mission_count_message(sysid, 1, 3, 0), "MISSION_REQUEST_INT")
+    req = gcs.request(sysid, M.MAVLink_mission_count_message(sysid, 1, 3, 0), "MISSION_REQUEST")
     assert req.seq == 0
     assert gcs.request(sysid, item(2), "MISSION_ACK").type == M.MAV_MISSION_INVALID_SEQUENCE
-    assert gcs.request(sysid, item(0), "MISSION_REQUEST_INT").seq == 1
+    assert gcs.request(sysid, item(0), "MISSION_REQUEST").seq == 1
     # an upload abandoned by the GCS is cancelled by the vehicle (8 s, ArduPilot's upload timeout)
     ack = gcs.wait(lambda m: m.get_type() == "MISSION_ACK" and m.get_srcSystem() == sysid, timeout=12)
     assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
