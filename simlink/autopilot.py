@@ -699,8 +699,15 @@ class Autopilot:
             self.mission.clear([self._home_item()] if self.personality.home_item else [])
             return [mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
         if kind == "MISSION_SET_CURRENT":
-            self._set_current(msg.seq)
-            return [self._mission_current()]
+            # GCS_MAVLINK::handle_mission_set_current: only when AP_Mission::set_current_cmd
+            # succeeds (it refuses an index >= num_commands) is MISSION_CURRENT sent, carrying
+            # exactly the requested seq ("Some GCSs use the fact we return exactly the same
+            # mission sequence number in this packet as an ACK"); a refusal sends nothing
+            if not self._set_current(msg.seq):
+                return []
+            cur = self._mission_current()
+            cur.seq = int(msg.seq)
+            return [cur]
         return self.mission.handle(msg, now)
 
     def _guided_item(self, msg):

@@ -351,6 +351,22 @@ def test_mission_set_current():
     assert ack.result == mavlink.MAV_RESULT_FAILED and ap.current_seq == 2
 
 
+@pytest.mark.parametrize("seq", [4, 5, 40, 65535])
+def test_mission_set_current_past_the_end_is_refused_without_an_echo(seq):
+    # home and three waypoints: items 0..3. GCS_MAVLINK::handle_mission_set_current sends
+    # MISSION_CURRENT only when AP_Mission::set_current_cmd succeeds, and that refuses an index
+    # >= num_commands; a GCS takes an echo of any seq for success, so none may come back
+    ap = make()
+    ap.tick(100.0)
+    assert len(ap.mission.items) == 4
+    out = ap.handle(gcs(mavlink.MAVLink_mission_set_current_message(1, 1, seq)), 100.1)
+    assert of_type(out, "MISSION_CURRENT") == [], out
+    assert ap.current_seq == 1
+    # the last item is in the mission: accepted and echoed exactly
+    cur = only(ap.handle(gcs(mavlink.MAVLink_mission_set_current_message(1, 1, 3)), 100.2), "MISSION_CURRENT")
+    assert cur.seq == 3 and ap.current_seq == 3
+
+
 # --- flight behaviour -------------------------------------------------------------------------
 
 def test_auto_reaches_waypoints_in_order_then_returns_home():
