@@ -78,3 +78,70 @@ def test_reboot_resets_the_clock_filter():
     c.on_boot_time(500.0, 1000.0)
     c.on_boot_time(1.0, 1001.0)                  # boot clock went back: a reboot
     assert c.offset == pytest.approx(1000.0)
+
+
+# --- ADS-B traffic (ADSB_VEHICLE, common.xml) ---------------------------------------------------
+# lat/lon int32 degE7, altitude int32 mm (ASL), heading uint16 cdeg, hor_velocity uint16 cm/s,
+# tslc uint8 seconds since the last communication with the transponder.
+ALL_VALID = (mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE | mavlink.ADSB_FLAGS_VALID_HEADING
+             | mavlink.ADSB_FLAGS_VALID_VELOCITY | mavlink.ADSB_FLAGS_VALID_CALLSIGN)
+
+
+def adsb(lat=32.6, lon=-85.49, alt_mm=152_400, heading_cdeg=27_000, speed_cms=5_144, tslc=2,
+         icao=0xABCDEF, callsign=b"N123AB", flags=ALL_VALID):
+    m = mavlink.MAVLink_adsb_vehicle_message(icao, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                             mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC, alt_mm, heading_cdeg, speed_cms,
+                                             0, callsign, mavlink.ADSB_EMITTER_TYPE_LIGHT, tslc, flags, 1200)
+    # through the wire format, so that field types (signed lat/lon, uint16 heading) are real
+    return mavlink.MAVLink(None).parse_buffer(m.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))[0]
+
+
+def test_adsb_units_position_altitude_velocity_heading_and_age():
+    t = Track(-1, 0xABCDEF, cooperative=False)
+    assert t.on_adsb_vehicle(adsb(), 1000.0)
+    f = t.fix
+    assert (f.lat, f.lon) == (pytest.approx(32.6, abs=1e-7), pytest.approx(-85.49, abs=1e-7))    # degE7
+    assert f.alt == pytest.approx(152.4)                     # 152 400 mm = 500 ft
+    assert f.heading == pytest.approx(270.0)                 # 27 000 cdeg: due west
+    # 5 144 cm/s (100 kt) toward 270 deg: all of it west
+    assert (f.vn, f.ve) == (pytest.approx(0.0, abs=1e-9), pytest.approx(-51.44))
+    assert f.t == pytest.approx(1000.0 - 2.0) and f.rx == 1000.0          # heard 2 s ago (tslc)
+    assert "ABCDEF" in t.label and "N123AB" in t.label
+    # 3 s later the report is 5 s old: 5 * 51.44 m west, nothing north, no turn seen yet
+    lat, lon, de, dn, hdg, speed, pad = t.predicted(1003.0, P)
+    assert (de, dn) == (pytest.approx(-5 * 51.44), pytest.approx(0.0, abs=1e-6))
+    assert speed == pytest.approx(51.44) and hdg == pytest.approx(270.0)
+
+
+def test_adsb_northeast_and_the_southern_western_hemisphere():
+    t = Track(-1, 1, cooperative=False)
+    # 4 500 cdeg = 45 deg at 1 000 cm/s: 7.071 m/s north and east; fresh (tslc 0)
+    assert t.on_adsb_vehicle(adsb(lat=-35.363261, lon=-149.165230, heading_cdeg=4_500, speed_cms=1_000, tslc=0,
+                                  alt_mm=-2_500), 50.0)
+    f = t.fix
+    assert (f.lat, f.lon) == (pytest.approx(-35.363261, abs=1e-7), pytest.approx(-149.16523, abs=1e-7))
+    assert f.alt == pytest.approx(-2.5)                     # below sea level is allowed (int32)
+    assert (f.vn, f.ve) == (pytest.approx(10 / math.sqrt(2)), pytest.approx(10 / math.sqrt(2)))
+    assert f.t == 50.0
+
+
+def test_adsb_turn_rate_from_successive_reports():
+    t = Track(-1, 1, cooperative=False)
+    t.on_adsb_vehicle(adsb(heading_cdeg=35_000, tslc=0), 10.0)        # 350 deg
+    t.on_adsb_vehicle(adsb(heading_cdeg=1_000, tslc=0), 12.0)         # 10 deg, across north
+    assert t.turn_rate == pytest.approx(10.0)               # +20 deg in 2 s, not -340
+
+
+@pytest.mark.parametrize("lat, lon", [(91.0, 0.0), (0.0, 181.0), (0.0, 0.0), (-90.5, 10.0)])
+def test_adsb_impossible_positions_are_counted_and_ignored(lat, lon):
+    t = Track(-1, 1, cooperative=False)
+    assert not t.on_adsb_vehicle(adsb(lat=lat, lon=lon), 1.0)
+    assert t.fix is None and t.invalid == 1
+
+
+@pytest.mark.xfail(strict=True, reason="Track.on_adsb_vehicle ignores ADSB_VEHICLE.flags: a report without "
+                   "ADSB_FLAGS_VALID_COORDS is taken as a position (tracks.py is being rewritten elsewhere)")
+def test_adsb_report_without_valid_coordinates_is_not_a_position():
+    t = Track(-1, 1, cooperative=False)
+    assert not t.on_adsb_vehicle(adsb(flags=ALL_VALID & ~mavlink.ADSB_FLAGS_VALID_COORDS), 1.0)
+    assert t.fix is None
