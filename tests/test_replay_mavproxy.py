@@ -15,8 +15,9 @@ commands. What is particular to MAVProxy's log, and is checked here:
 * aircraft that report at the same instant are stamped a few milliseconds apart, so the
   first second of the replay grid (phased on the first fix) holds only the first aircraft.
 
-The live test regenerates such a log, if MAVProxy is installed (MAVPROXY=path/to/mavproxy.py,
-mavproxy.py on PATH, or /tmp/mavproxy-venv/bin/mavproxy.py), and is skipped otherwise.
+The live test regenerates such a log with MAVProxy, which ``./run test`` installs (the peers
+extra; also found as MAVPROXY=path/to/mavproxy.py, on PATH, or /tmp/mavproxy-venv/bin), and
+is skipped only where it could not be installed.
 """
 
 from __future__ import annotations
@@ -120,7 +121,9 @@ def test_committed_mavproxy_log_replays_to_its_truth():
 
 
 def find_mavproxy() -> str | None:
-    for cand in (os.environ.get("MAVPROXY"), shutil.which("mavproxy.py"), "/tmp/mavproxy-venv/bin/mavproxy.py"):
+    # the peers extra installs it beside the interpreter running the tests (./run test)
+    beside = str(Path(sys.executable).parent / "mavproxy.py")
+    for cand in (os.environ.get("MAVPROXY"), beside, shutil.which("mavproxy.py"), "/tmp/mavproxy-venv/bin/mavproxy.py"):
         if cand and os.path.isfile(cand) and os.access(cand, os.X_OK):
             return cand
     return None
