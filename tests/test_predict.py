@@ -26,19 +26,26 @@ def arc_end(dpsi_deg):
     return chord * math.sin(dpsi / 2), chord * math.cos(dpsi / 2)
 
 
+def fly(*args, step=None):
+    kw = {} if step is None else {"step": step}
+    return predict.toward_goals(*args, P, **kw)
+
+
 @pytest.mark.parametrize("step, tol", [
     # with a 1 ms step the Euler integration is the circle to within centimetres
     (0.001, 0.02),
     # the default 0.1 s step turns before it moves, so each step flies the heading half a step
     # (1.125 deg) ahead of the arc's: over the 21.8 m chord that is 21.8 * sin(1.125 deg) =
     # 0.43 m of lateral error, hence 0.5 m
-    (0.1, 0.5),
+    (None, 0.5),
 ])
-def test_two_seconds_of_turning_ends_on_the_circle(step, tol):
-    # heading north, goal due east far away: 2 s at 22.5 deg/s turns 45 deg, not 90
-    x, y, h = predict.toward_goals([0.0], [0.0], [0.0], [V], [5000.0], [0.0], [2.0], P, step=step)
+@pytest.mark.parametrize("side", [+1, -1])
+def test_two_seconds_of_turning_ends_on_the_circle(step, tol, side):
+    # heading north, goal due east (or west) far away: 2 s at 22.5 deg/s turns 45 deg, not 90
+    x, y, h = fly([0.0], [0.0], [0.0], [V], [side * 5000.0], [0.0], [2.0], step=step)
     ex, ey = arc_end(2.0 * P.dtheta_max)
-    assert h[0] == pytest.approx(45.0, abs=1e-6)
+    ex *= side                                   # a left turn is the mirror image
+    assert h[0] == pytest.approx(45.0 if side > 0 else 315.0, abs=1e-6)
     assert math.hypot(x[0] - ex, y[0] - ey) < tol, ((x[0], y[0]), (ex, ey))
     # the distance from the start is the chord 2 R sin(22.5 deg) = 21.78 m; a slower aircraft
     # (or one that does not move while turning) ends short of it
@@ -47,13 +54,40 @@ def test_two_seconds_of_turning_ends_on_the_circle(step, tol):
 
 # at the default step the quarter circle's 40.2 m chord is flown 1.125 deg ahead of the arc:
 # 40.2 * sin(1.125 deg) = 0.79 m, hence 0.9 m
-@pytest.mark.parametrize("step, tol", [(0.001, 0.03), (0.1, 0.9)])
+@pytest.mark.parametrize("step, tol", [(0.001, 0.03), (None, 0.9)])
 def test_turn_completes_then_flies_straight_at_the_goal(step, tol):
     # the goal is due east of where the quarter circle ends, (R, R): 4 s turn 90 deg to face
-    # it, the fifth second flies V metres straight east
-    x, y, h = predict.toward_goals([0.0], [0.0], [0.0], [V], [5000.0], [R], [5.0], P, step=step)
+    # it, the fifth second flies V metres straight east. From (1000, -500): only offsets count
+    x0, y0 = 1000.0, -500.0
+    x, y, h = fly([x0], [y0], [0.0], [V], [x0 + 5000.0], [y0 + R], [5.0], step=step)
     assert h[0] == pytest.approx(90.0, abs=0.5)
-    assert math.hypot(x[0] - (R + V), y[0] - R) < tol, ((x[0], y[0]), (R + V, R))
+    assert math.hypot(x[0] - (x0 + R + V), y[0] - (y0 + R)) < tol, ((x[0], y[0]), (x0 + R + V, y0 + R))
+
+
+def test_a_turn_across_north_wraps_the_heading():
+    # heading 350, goal at bearing 30 far away: one second turns 22.5 deg to 12.5, and the
+    # aircraft flies the chord on the mean heading 350 + 11.25 = 1.25 deg
+    gx, gy = 5000 * math.sin(math.radians(30)), 5000 * math.cos(math.radians(30))
+    x, y, h = fly([0.0], [0.0], [350.0], [V], [gx], [gy], [1.0], step=0.001)
+    assert h[0] == pytest.approx(12.5, abs=1e-6)
+    chord = 2 * R * math.sin(math.radians(22.5) / 2)
+    assert x[0] == pytest.approx(chord * math.sin(math.radians(1.25)), abs=0.01)
+    assert y[0] == pytest.approx(chord * math.cos(math.radians(1.25)), abs=0.01)
+
+
+def test_a_time_that_is_not_a_whole_number_of_steps_is_flown_exactly():
+    # 0.25 s is two and a half default steps: 2.5 m at 10 m/s straight at a goal ahead, not 3
+    x, y, h = fly([0.0], [0.0], [0.0], [10.0], [0.0], [1000.0], [0.25])
+    assert (x[0], y[0], h[0]) == pytest.approx((0.0, 2.5, 0.0), abs=1e-9)
+
+
+def test_half_a_goal_is_no_goal_and_negative_time_stays():
+    # a goal with one coordinate missing is no goal: straight on, heading kept
+    x, y, h = fly([0.0, 0.0], [0.0, 0.0], [90.0, 90.0], [10.0, 10.0], [np.nan, 0.0], [1000.0, np.nan], [1.0, 1.0])
+    assert x.tolist() == pytest.approx([10.0, 10.0]) and y.tolist() == pytest.approx([0.0, 0.0], abs=1e-9)
+    assert h.tolist() == [90.0, 90.0]
+    x, y, h = fly([3.0], [4.0], [10.0], [10.0], [100.0], [100.0], [-1.0])
+    assert (x[0], y[0], h[0]) == (3.0, 4.0, 10.0)
 
 
 def test_no_goal_flies_straight_and_zero_dt_stays():

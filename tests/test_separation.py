@@ -107,6 +107,7 @@ def test_min_separation_is_the_nearest_neighbour():
     # a 3-4-5 triangle and a far one: 5, 5 and the far one's distance to (3, 4)
     d = separation.min_separation([0.0, 3.0, 100.0], [0.0, 4.0, 0.0])
     assert d == pytest.approx([5.0, 5.0, math.hypot(97.0, 4.0)])
+    assert separation.min_separation([0.0, 6.0], [0.0, 8.0]) == pytest.approx([10.0, 10.0])   # a pair
     assert separation.min_separation([1.0], [2.0]).tolist() == [math.inf]
     assert separation.min_separation([], []).tolist() == []
 
