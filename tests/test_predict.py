@@ -95,3 +95,20 @@ def test_no_goal_flies_straight_and_zero_dt_stays():
                                    [np.nan, 100.0], [np.nan, 100.0], [1.0, 0.0], P)
     assert (x[0], y[0], h[0]) == pytest.approx((10.0, 0.0, 90.0), abs=1e-6)
     assert (x[1], y[1], h[1]) == (3.0, 4.0, 10.0)
+
+
+def test_the_goal_is_taken_relative_to_the_aircraft():
+    # from (1000, 0) heading east, a goal 1000 m due north: a 90 deg left turn, done in 4 s at
+    # (1000 + R, R); the goal is then atan(R / (1000 - R)) = 1.7 deg west of north, flown at
+    # for the last 2 s
+    x, y, h = fly([1000.0], [0.0], [90.0], [V], [1000.0], [1000.0], [6.0], step=0.001)
+    off = math.atan2(R, 1000.0 - R)
+    assert h[0] == pytest.approx(360.0 - math.degrees(off), abs=0.2)
+    assert x[0] == pytest.approx(1000.0 + R - 2 * V * math.sin(off), abs=0.1)
+    assert y[0] == pytest.approx(R + 2 * V * math.cos(off), abs=0.1)
+
+
+def test_rows_with_negative_time_stay_put_beside_rows_that_fly():
+    x, y, h = fly([0.0, 5.0], [0.0, 5.0], [0.0, 0.0], [10.0, 10.0], [0.0, 5.0], [1000.0, 1000.0], [1.0, -0.5])
+    assert (x[0], y[0]) == pytest.approx((0.0, 10.0), abs=1e-9)
+    assert (x[1], y[1], h[1]) == (5.0, 5.0, 0.0)
