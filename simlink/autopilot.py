@@ -222,7 +222,9 @@ class Autopilot:
         items = [Item.waypoint(0, lat, lon, alt) for lat, lon, alt in wps]
         if personality.home_item:
             items = [self._home_item()] + items
-        self.mission = MissionServer(items, on_change=self._mission_changed)
+        # ArduPilot asks for upload items with the legacy MISSION_REQUEST, PX4 with _INT
+        self.mission = MissionServer(items, on_change=self._mission_changed,
+                                     legacy_requests=personality.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
         self.current_seq = self._first_nav(0)
         self.mission_complete = False
 
@@ -772,8 +774,15 @@ class Autopilot:
             self.mission.clear([self._home_item()] if self.personality.home_item else [])
             return [mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
         if kind == "MISSION_SET_CURRENT":
-            self._set_current(msg.seq)
-            return [self._mission_current()]
+            # GCS_MAVLINK::handle_mission_set_current: only when AP_Mission::set_current_cmd
+            # succeeds (it refuses an index >= num_commands) is MISSION_CURRENT sent, carrying
+            # exactly the requested seq ("Some GCSs use the fact we return exactly the same
+            # mission sequence number in this packet as an ACK"); a refusal sends nothing
+            if not self._set_current(msg.seq):
+                return []
+            cur = self._mission_current()
+            cur.seq = int(msg.seq)
+            return [cur]
         return self.mission.handle(msg, now)
 
     def _guided_item(self, msg):
