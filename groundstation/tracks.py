@@ -23,6 +23,8 @@ from .params import Params
 from .position import decode_global_position_int
 from .rtt import RttEstimator
 
+ADSB_FLAGS_VALID_COORDS = 1      # MAVLink ADSB_FLAGS bit 0
+
 
 @dataclass
 class Fix:
@@ -155,6 +157,11 @@ class Track:
         return True
 
     def on_adsb_vehicle(self, msg, now: float) -> bool:
+        # ADSB_VEHICLE.flags (MAVLink ADSB_FLAGS): without ADSB_FLAGS_VALID_COORDS the lat/lon
+        # fields carry no position
+        if not msg.flags & ADSB_FLAGS_VALID_COORDS:
+            self.invalid += 1
+            return False
         lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (msg.lat == 0 and msg.lon == 0):
             self.invalid += 1

@@ -139,8 +139,6 @@ def test_adsb_impossible_positions_are_counted_and_ignored(lat, lon):
     assert t.fix is None and t.invalid == 1
 
 
-@pytest.mark.xfail(strict=True, reason="Track.on_adsb_vehicle ignores ADSB_VEHICLE.flags: a report without "
-                   "ADSB_FLAGS_VALID_COORDS is taken as a position (tracks.py is being rewritten elsewhere)")
 def test_adsb_report_without_valid_coordinates_is_not_a_position():
     t = Track(-1, 1, cooperative=False)
     assert not t.on_adsb_vehicle(adsb(flags=ALL_VALID & ~mavlink.ADSB_FLAGS_VALID_COORDS), 1.0)
