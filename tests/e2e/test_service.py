@@ -49,6 +49,17 @@ class ServiceProcess:
         self._out.close()
         self._err.close()
 
+    def wait_listening(self, links: int = 1, timeout: float = 20.0) -> None:
+        """Until the service says its links are open (it logs "... open" as each one is), so
+        that nothing the aircraft send first is lost; not a fixed sleep."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            opened = [ln for ln in self.err_path.read_text().splitlines() if ln.endswith(" open")]
+            if len(opened) >= links or self.proc.poll() is not None:
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"the service never opened its links:\n{self.log[-2000:]}")
+
     def summary(self) -> dict:
         s = last_json(self.out_path.read_text())
         assert s is not None, f"no summary; stderr:\n{self.err_path.read_text()[-3000:]}"
@@ -92,7 +103,7 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     speed, origin = 2.0, time.monotonic()
     clock = ("--sim-clock", f"{speed}@{origin}")
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 72, *clock)
-    time.sleep(1.0)                                   # listening before the aircraft speak
+    svc.wait_listening()                              # listening before the aircraft speak
     with_truth, without_truth = tmp_path / "with.json", tmp_path / "without.json"
     fclock = ("--clock-origin", origin, "--speed", speed)
     # the fleets outlive the service by 10 s: the hand-back at its exit must find them flying
@@ -119,7 +130,7 @@ def test_one_udpin_port_many_aircraft_each_command_reaches_only_its_own(tmp_path
     course = write_course(tmp_path / "three.course", 3, 500, seed=5)
     port = free_udp_port()
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 12, "--policy", "steer")
-    time.sleep(1.0)
+    svc.wait_listening()
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 14, "--json")
     assert svc.wait(40) == 0, svc.log[-3000:]
     assert fp.wait(20) == 0
@@ -138,7 +149,7 @@ def test_two_links_each_carrying_sysid_1(tmp_path, start_fleet, start_service):
     pa, pb = free_udp_port(), free_udp_port()
     svc = start_service("--connect", f"udpin:127.0.0.1:{pa}", "--connect", f"udpin:127.0.0.1:{pb}",
                         "--duration", 10, "--policy", "steer")
-    time.sleep(1.0)
+    svc.wait_listening()
     fa = start_fleet(one, f"udpout:127.0.0.1:{pa}", "--duration", 12)
     fb = start_fleet(one, f"udpout:127.0.0.1:{pb}", "--duration", 12)
     assert svc.wait(40) == 0, svc.log[-3000:]
@@ -178,7 +189,7 @@ def test_garbage_bytes_and_impossible_values_are_counted_and_ignored(tmp_path, s
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10)
-    time.sleep(1.0)
+    svc.wait_listening()
     junk = GarbageSender(port, 8.0)
     junk.start()
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 12)
@@ -200,11 +211,20 @@ def test_garbage_bytes_and_impossible_values_are_counted_and_ignored(tmp_path, s
 def test_sigterm_hands_every_held_aircraft_back_to_auto(tmp_path, start_fleet, start_service):
     course = write_course(tmp_path / "three.course", 3, 500, seed=5)
     port = free_udp_port()
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer")
-    time.sleep(1.0)
+    status = tmp_path / "status.json"
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer", "--status", status)
+    svc.wait_listening()
     truth = tmp_path / "truth.json"
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 20, "--truth", truth)
-    time.sleep(9.0)
+    # SIGTERM once the service holds all three (its own status says so), however long that takes
+    end = time.monotonic() + 15
+    while time.monotonic() < end:
+        st = json.loads(status.read_text()) if status.exists() else {"tracks": []}
+        held = [t for t in st["tracks"] if t.get("guided", {}).get("state") == "holding"]
+        if len(held) == 3:
+            break
+        time.sleep(0.1)
+    assert len(held) == 3, st["tracks"]
     svc.proc.send_signal(signal.SIGTERM)
     assert svc.proc.wait(15) == 0, svc.log[-3000:]
     s = svc.summary()
@@ -267,7 +287,7 @@ def test_a_link_that_dies_is_reported_and_retried_and_the_others_carry_on(tmp_pa
     try:
         svc = start_service("--connect", f"tcp:127.0.0.1:{vehicle.port}", "--connect", f"udpin:127.0.0.1:{port}",
                             "--duration", 14)
-        time.sleep(1.0)
+        svc.wait_listening(links=2)
         fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 15)
         assert svc.wait(40) == 0, svc.log[-3000:]
         fp.wait(20)
@@ -289,7 +309,7 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
     port = free_udp_port()
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10, "--policy", "steer",
                         "--command", form)
-    time.sleep(1.0)
+    svc.wait_listening()
     truth = tmp_path / "truth.json"
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 12, "--json", "--truth", truth,
                      "--personality", personality)
@@ -301,9 +321,14 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
         assert a["commands_sent"] >= 5 and a["commands_acknowledged"] >= 3 and a["commands_failed"] == 0, a
     for p in fleet["per_plane"]:
         assert p["guided_targets"] >= 5, p
-    # seconds 3 to 7 of the fleet: after the first command, before the hand-back at exit
-    modes = [m for snap in json.loads(truth.read_text())["positions"][3:8] for m in snap["mode"]]
-    assert set(modes) == {"GUIDED"}, set(modes)
+    # judged on the fleet's own per-second truth, not on a window of wall-clock seconds: each
+    # aircraft went into GUIDED once, stayed there while steered (most of the service's 10 s),
+    # and was handed back to AUTO at the service's exit
+    snaps = json.loads(truth.read_text())["positions"]
+    for k in range(len(snaps[0]["mode"])):
+        seq = "".join("G" if snap["mode"][k] == "GUIDED" else ("A" if snap["mode"][k] == "AUTO" else "?") for snap in snaps)
+        runs = [r for r in seq.split("A") if r]
+        assert len(runs) == 1 and set(runs[0]) == {"G"} and len(runs[0]) >= 6 and seq.endswith("A"), (k, seq)
 
 
 @pytest.mark.e2e
@@ -316,7 +341,7 @@ def test_forward_tlog_and_status_keep_a_gcs_in_the_picture(tmp_path, gcs, start_
     tlog, status = tmp_path / "svc.tlog", tmp_path / "status.json"
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 12, "--forward", gcs.url,
                         "--tlog", tlog, "--status", status)
-    time.sleep(1.0)
+    svc.wait_listening()
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 14)
     gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2, timeout=10)
     # the GCS asks aircraft 2 for its AUTOPILOT_VERSION through the service
