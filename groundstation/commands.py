@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+from .mission import MISSION
 
 # SET_POSITION_TARGET_GLOBAL_INT.type_mask bits are "ignore" flags: keep x, y, z, ignore
 # velocity, acceleration, yaw and yaw rate (0x0DF8, the usual position-only mask).

@@ -19,7 +19,7 @@ import signal
 import time
 
 from .clock import Clock
-from .links import Link, LinkError, TlogWriter, mavlink, parse_url
+from .links import Link, LinkError, TlogWriter, mavlink, pack_frame, parse_url
 from .station import COMMAND_FORMS, POLICIES, Config, GroundStation, Send, Vehicle  # noqa: F401 (re-exported)
 
 log = logging.getLogger("groundstation")
@@ -74,10 +74,7 @@ class Service:
     def send(self, link: Link, msgs, sysid: int | None) -> None:
         mav = self.senders[link.index]
         for m in msgs:
-            frame = m.pack(mav)
-            # pack() stamps the sequence number but, unlike MAVLink.send(), does not advance it:
-            # a receiver counts its losses from these (MAVLink serialization, "packet sequence")
-            mav.seq = (mav.seq + 1) % 256
+            frame = pack_frame(mav, m)
             link.send(frame, sysid)
             if self.tlog:
                 self.tlog.write(frame)

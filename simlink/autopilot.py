@@ -51,6 +51,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation import geo
+from groundstation.links import pack_frame
 from groundstation.params import PAPER, Params
 
 from . import airframe
@@ -172,10 +173,7 @@ class Packer:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
 
     def pack(self, msg) -> bytes:
-        data = msg.pack(self.mav)
-        # MAVLink.send() would advance the sequence; pack() alone does not.
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return data
+        return pack_frame(self.mav, msg)
 
 
 @dataclass

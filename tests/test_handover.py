@@ -21,6 +21,7 @@ from groundstation.autopilots import PX4 as PX4_PROFILE
 from groundstation.autopilots import PX4_AUTO_LOITER, PX4_AUTO_MISSION
 from groundstation.commands import CommandForm, RetryPolicy, Target
 from groundstation.handover import TRANSITIONS, Event, Handover, State
+from groundstation.links import pack_frame
 from simlink.autopilot import PX4, Autopilot, Mode
 
 GCS_ID = (255, 190)
@@ -59,8 +60,7 @@ class Harness:
 
     def send(self, direction, msgs):
         for m in msgs:
-            buf = m.pack(self.mav[direction])
-            self.mav[direction].seq = (self.mav[direction].seq + 1) % 256
+            buf = pack_frame(self.mav[direction], m)
             d = self.parser[direction].parse_buffer(buf)[0]
             key = (direction, d.get_type())
             k = self.counts.get(key, 0)

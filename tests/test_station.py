@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from groundstation import geo
 from groundstation.commands import copies_for_loss
 from groundstation.handover import State
+from groundstation.links import pack_frame
 from groundstation.service import Config, Service
 from groundstation.station import GroundStation, MissionPlace, heartbeat_message
 from simlink.autopilot import Autopilot, Mode, Packer
@@ -57,8 +58,7 @@ class World:
 
     def _to_planes(self, sends):
         for s in sends:
-            frame = s.msg.pack(self.gcs)
-            self.gcs.seq = (self.gcs.seq + 1) % 256
+            frame = pack_frame(self.gcs, s.msg)
             self.sent.append((self.now, s.sysid, s.msg))
             for sysid in ([s.sysid] if s.sysid is not None else list(self.planes)):
                 self.up[sysid].send(frame, self.now)
@@ -366,3 +366,18 @@ def test_a_parameter_the_aircraft_does_not_have_is_given_up():
     r = w.vehicle(1).params
     assert r.done and r.missing == ["NAVL1_PERIOD"] and r.perf.nav_period_s is None
     assert len(w.sent_to(1, "PARAM_REQUEST_READ")) == 4      # PARAM_ERROR answered it at once: no retry
+
+
+def test_the_cores_records_stay_bounded_in_a_long_run():
+    a, b = head_on(gap=3000.0)
+    w = World([a, b])
+    w.run(30.0)
+    gs = w.gs
+    size = len(gs.decision_ms.bins)
+    for k in range(100_000):            # a day of decisions at 1 Hz, and more
+        gs.decision_ms.add(0.1 + (k % 997) * 0.01)
+    assert len(gs.decision_ms.bins) == size and gs.decision_ms.count == 100_000 + gs.ticks
+    assert gs.interventions_log.maxlen is not None
+    for k in range(10_000):
+        gs.interventions_log.append({"t": k})
+    assert len(gs.interventions_log) == gs.interventions_log.maxlen

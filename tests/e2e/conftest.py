@@ -15,9 +15,11 @@ import time
 from pathlib import Path
 
 import pytest
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation import course as course_mod      # (groundstation sets MAVLINK20 for mavutil)
+from groundstation.links import pack_frame
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -85,8 +87,7 @@ class Gcs:
 
     def send(self, sysid: int, msg) -> None:
         """Send ``msg`` on the socket that ``sysid`` was heard from."""
-        self.sock.sendto(msg.pack(self.mav), self.addr[sysid])
-        self.mav.seq = (self.mav.seq + 1) % 256
+        self.sock.sendto(pack_frame(self.mav, msg), self.addr[sysid])
 
     def request(self, sysid: int, msg, kind: str, timeout: float = 3.0, retries: int = 2):
         """Send and wait for a reply of type ``kind`` from ``sysid``."""
