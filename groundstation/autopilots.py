@@ -50,6 +50,9 @@ class AutopilotProfile:
     split_mode_params: bool = False
     # parameter name -> groundstation.performance.Performance field: how it flies
     performance_params: Mapping[str, str] = field(default_factory=dict)
+    # position-target setpoints re-sent this often while held (0: once per steer). PX4 refuses
+    # OFFBOARD without a live stream and leaves it after COM_OF_LOSS_T; it wants more than 2 Hz
+    setpoint_hz: float = 0.0
 
     def set_mode_params(self, mode: int) -> tuple[float, float]:
         """(param2, param3) of DO_SET_MODE for ``mode``."""
@@ -98,7 +101,7 @@ PX4 = AutopilotProfile(
     names={px4_mode(1): "MANUAL", px4_mode(2): "ALTCTL", px4_mode(3): "POSCTL",
            PX4_AUTO_LOITER: "AUTO_LOITER", PX4_AUTO_MISSION: "AUTO_MISSION", PX4_AUTO_RTL: "AUTO_RTL",
            PX4_OFFBOARD: "OFFBOARD"},
-    home_at_seq0=False, split_mode_params=True,
+    home_at_seq0=False, split_mode_params=True, setpoint_hz=4.0,
     # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s
     performance_params={"FW_AIRSPD_TRIM": "cruise_mps", "FW_R_LIM": "bank_limit_deg",
                         "NAV_LOITER_RAD": "loiter_radius_m", "NPFG_PERIOD": "nav_period_s"})

@@ -138,6 +138,7 @@ class Handover:
         self._mode_answered_at = -math.inf
         self._mode_refusal: str | None = None       # the last mode command's failure, if any
         self._pt_target: Target | None = None       # last point sent as position-target
+        self._pt_sent_at = -math.inf
         self._events: list[str] = []
         self.transitions: list[tuple[State, Event, State]] = []
 
@@ -221,8 +222,12 @@ class Handover:
         return out
 
     def poll(self, now: float) -> list:
-        """Retries due at ``now``, and the next step of a hand-back."""
+        """Retries due at ``now``, the setpoint stream, and the next step of a hand-back."""
         out, answers = self.channel.poll(now)
+        hz = self.profile.setpoint_hz
+        if (self.form is CommandForm.POSITION_TARGET and hz > 0 and self.state is State.HOLDING
+                and self.want_target is not None and now - self._pt_sent_at >= 1.0 / hz):
+            out += self._send_target(now)
         for a in answers:
             out += self._on_answer(a, now)
         out += self._returning(now)
@@ -304,11 +309,15 @@ class Handover:
     def _hold(self, target: Target, now: float, reassert: bool) -> list:
         self.want_target = target
         out: list = []
+        streamed = self.form is CommandForm.POSITION_TARGET and self.profile.setpoint_hz > 0
+        if streamed:
+            # the stream first: PX4 enters OFFBOARD only with setpoints already arriving
+            out += self._send_target(now)
         if self.form.needs_guided_mode and (reassert or not self.modes.in_mode(self.guided_mode, now)):
             out += self._ensure_mode(self.guided_mode, now)
             if self.form is not CommandForm.POSITION_TARGET and not self.pipeline:
                 return out   # guided-item outside GUIDED earns MAV_MISSION_ERROR: it follows the ack
-        return out + self._send_target(now)
+        return out if streamed else out + self._send_target(now)
 
     # FREE -> OVERRIDDEN
     def _note_refused(self, before: State, now: float) -> list:
@@ -456,6 +465,7 @@ class Handover:
                 self.channel.stats.sent += 1
                 self._pt_target = t
             self.channel.stats.transmissions += 1
+            self._pt_sent_at = now
             return [encode_position_target(t, ts, tc, int(now * 1000))]
         pending = self.channel.get(Kind.TARGET)
         if pending is not None and pending.target.key == t.key:

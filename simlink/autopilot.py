@@ -338,7 +338,23 @@ class Autopilot:
         self.t_ms += STEP_MS
         if self.mode == Mode.AUTO and not self.mission_complete:
             self._check_mission()
+        if self.mode == Mode.OFFBOARD:
+            self._check_offboard_stream()
         self._check_truth()
+
+    def _check_offboard_stream(self) -> None:
+        """PX4's offboard-loss failsafe: in OFFBOARD with no setpoint for COM_OF_LOSS_T seconds
+        (Commander: offboard_control_mode timeout, COM_OF_LOSS_T default 1 s), it leaves
+        OFFBOARD for the COM_OBL_RC_ACT action. PX4's default action is Position mode; the fake
+        takes Hold (AUTO_LOITER, circling where it is) instead, an assumption for an aircraft
+        with no pilot on the sticks that was not checked against PX4, and says so in a
+        STATUSTEXT."""
+        now = self.now_of(self.t_ms)
+        last = self._last_setpoint[0] if self._last_setpoint is not None else -math.inf
+        if now - last > OFFBOARD_SETPOINT_TIMEOUT_S:
+            self._enter(Mode.LOITER)
+            self.stats["offboard_losses"] = self.stats.get("offboard_losses", 0) + 1
+            self._events.append(_statustext(mavlink.MAV_SEVERITY_WARNING, "Failsafe: no offboard, Hold"))
 
     def _inv(self, lat, lon):
         """(azimuth here->there, azimuth there->here, distance), one geodesic on the aircraft's Earth."""

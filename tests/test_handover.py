@@ -527,3 +527,25 @@ def test_a_duplicate_ack_of_the_superseded_target_is_not_taken_for_the_new_ones(
     assert c.channel.pending[next(iter(c.channel.pending))].target == T2     # still awaiting its answer
     h.advance(4.0)
     assert c.flying_target == T2 and flies_toward(ap, T2)
+
+
+def test_px4_offboard_needs_the_setpoint_stream_and_fails_safe_without_it():
+    ap = Autopilot(1, (LAT0, LON0, 100.0), WAYPOINTS, 0.0, personality=PX4, mode=Mode.AUTO)
+    c = Handover(1, 1, profile=PX4_PROFILE, form=CommandForm.POSITION_TARGET,
+                 own_system=GCS_ID[0], own_component=GCS_ID[1])
+    h = started(c, ap)
+    h.steer(T1, then=3.0)
+    assert ap.mode is Mode.OFFBOARD and flies_toward(ap, T1)
+    sp = [t for t, _ in h.up("SET_POSITION_TARGET_GLOBAL_INT")]
+    # streamed at 4 Hz (on the harness's 50 ms steps), above the 2 Hz PX4 wants, and the first
+    # setpoint ahead of the OFFBOARD request
+    assert len(sp) >= 11 and max(b - a for a, b in zip(sp, sp[1:])) <= 0.25 + 0.05 + 1e-6
+    assert sp[0] <= h.up("COMMAND_LONG")[0][0]
+    h.advance(10.0)
+    assert ap.mode is Mode.OFFBOARD                    # held as long as the stream flows
+    # the stream stops (the link dies): COM_OF_LOSS_T later PX4 leaves OFFBOARD for Hold
+    h.drop = lambda d, m, k: d == "up"
+    h.advance(2.0)
+    assert ap.mode is Mode.LOITER and ap.stats["offboard_losses"] == 1
+    h.advance(1.5)
+    assert c.state is State.OVERRIDDEN      # AUTO_LOITER is not this form's mode: someone else's
