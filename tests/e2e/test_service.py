@@ -92,7 +92,8 @@ def final_modes(truth: dict) -> list[str]:
 
 
 @pytest.mark.e2e
-def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet, start_service):
+@pytest.mark.parametrize("personality, form", [("arduplane", None), ("px4", "reposition"), ("px4", "position-target")])
+def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet, start_service, personality, form):
     """70 simulated seconds of the demo course, flown twice at once: without the service it has
     collisions, under it none, and every aircraft it took into GUIDED is back in AUTO at the end.
 
@@ -102,10 +103,12 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     port = free_udp_port()
     speed, origin = 2.0, time.monotonic()
     clock = ("--sim-clock", f"{speed}@{origin}")
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 72, *clock)
+    # PX4 both ways it can be steered: DO_REPOSITION (AUTO_LOITER) and an OFFBOARD setpoint stream
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 72, *clock,
+                        *(("--command", form) if form else ()))
     svc.wait_listening()                              # listening before the aircraft speak
     with_truth, without_truth = tmp_path / "with.json", tmp_path / "without.json"
-    fclock = ("--clock-origin", origin, "--speed", speed)
+    fclock = ("--clock-origin", origin, "--speed", speed, "--personality", personality)
     # the fleets outlive the service by 10 s: the hand-back at its exit must find them flying
     f_with = start_fleet(DEMO, f"udpout:127.0.0.1:{port}", "--duration", 82, "--truth", with_truth, *fclock)
     f_without = start_fleet(DEMO, gcs.url, "--duration", 82, "--truth", without_truth, *fclock)
@@ -118,6 +121,7 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     guarded = [e for e in with_["encounters"] if e["t"] <= 72.0]
     assert not any(e["collision"] for e in guarded), f"with the service: {guarded}"
     assert len(s["aircraft"]) == 8 and all(a["seen"] for a in s["aircraft"])
+    assert {a["form"] for a in s["aircraft"]} == {form or "guided-item"}
     assert s["interventions"] > 0
     assert all(not a["held_at_exit"] for a in s["aircraft"]), s["aircraft"]
     assert sum(a["handbacks"] for a in s["aircraft"]) >= sum(a["interventions"] for a in s["aircraft"]) - 0
