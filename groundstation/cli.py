@@ -14,6 +14,7 @@ from pathlib import Path
 
 from . import apf
 from .course import CourseError
+from .links import PortInUse
 from .params import PAPER
 
 EPILOG = """examples:
@@ -77,6 +78,10 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--telemetry-hz", type=float, default=4.0, metavar="HZ",
                    help="GLOBAL_POSITION_INT rate asked of every aircraft by SET_MESSAGE_INTERVAL, with "
                         "REQUEST_DATA_STREAM as fallback (default 4; ArduPlane sends 1 unasked; 0 asks nothing)")
+    r.add_argument("--state", metavar="FILE", default=None,
+                   help="the journal of the aircraft held, rewritten atomically at each change and read at "
+                        "start, so that a restart after a crash hands back what the crashed run held "
+                        "(default: one file per --connect set under ~/.local/state/groundstation)")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
     r.add_argument("--tick-hz", type=float, default=1.0, help="decisions per second (default 1, the paper's)")
@@ -154,7 +159,7 @@ def cmd_run(args) -> int:
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
-                 command=args.command, telemetry_hz=args.telemetry_hz, sysid=args.sysid, compid=args.compid, course=course,
+                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)
@@ -220,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     except (CourseError, ValueError, FileNotFoundError) as exc:
         print(f"groundstation {args.command_name}: {exc}", file=sys.stderr)
         return 1
+    except PortInUse as exc:
+        print(f"groundstation {args.command_name}: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         return 130
     return 2

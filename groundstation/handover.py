@@ -15,6 +15,7 @@ States::
       │                                                                              │
       └──────────────────────────────── AUTO seen ◀──────────────────────────────────┘
     HOLDING, SETTING_CURRENT, RETURNING ──someone else's mode──▶ OVERRIDDEN ──AUTO/GUIDED──▶ FREE
+    FREE ──adopt (our journal)──▶ HOLDING        FREE ──found in GUIDED──▶ HELD_ELSEWHERE ──AUTO──▶ FREE
 
 * HOLDING: the vehicle is ours, in GUIDED (or on its way there) flying ``want_target``.
 * SETTING_CURRENT: hand-back, step one: MISSION_SET_CURRENT(seq) while still in GUIDED.
@@ -28,6 +29,10 @@ States::
   request went out; until then AUTO is asked for again, at most once per backoff cap.
 * OVERRIDDEN: a mode this service never asks for (a failsafe RTL, the pilot's MANUAL): the
   machine sends nothing until a heartbeat shows AUTO or GUIDED again.
+* HELD_ELSEWHERE: first heard in GUIDED with no journal of ours saying we put it there (a
+  pilot's GCS, another service): never taken over silently; nothing is sent until it is seen
+  back in AUTO. A journal entry instead *adopts* it: HOLDING on its last target, so that the
+  service hands it back (or keeps it, if it is still repelled) as if it had never stopped.
 
 Mode changes are COMMAND_LONG MAV_CMD_DO_SET_MODE; on MAV_RESULT_UNSUPPORTED the machine falls
 back, for good, to the legacy SET_MODE message, which ArduPilot acknowledges with a COMMAND_ACK
@@ -60,6 +65,7 @@ class State(enum.Enum):
     SETTING_CURRENT = "setting-current"
     RETURNING = "returning"
     OVERRIDDEN = "overridden"
+    HELD_ELSEWHERE = "held-elsewhere"
 
 
 class Event(enum.Enum):
@@ -71,6 +77,9 @@ class Event(enum.Enum):
     AUTO_SEEN = "auto-seen"                # a heartbeat in AUTO after the AUTO request
     FOREIGN_MODE = "foreign-mode"          # a heartbeat in a mode we never ask for
     OURS_MODE = "ours-mode"                # a heartbeat in AUTO or GUIDED again
+    ADOPT = "adopt"                        # our journal says a previous run of ours holds it
+    FOUND_HELD = "found-held"              # first heard in GUIDED, and no journal of ours says why
+    IN_AUTO = "in-auto"                    # a heartbeat in AUTO, whatever we asked
 
 
 HELD = (State.HOLDING, State.SETTING_CURRENT, State.RETURNING)
@@ -94,6 +103,9 @@ TRANSITIONS: dict[tuple[State, Event], tuple[State, str]] = {
     (State.SETTING_CURRENT, Event.FOREIGN_MODE): (State.OVERRIDDEN, "_overridden"),
     (State.RETURNING, Event.FOREIGN_MODE): (State.OVERRIDDEN, "_overridden"),
     (State.OVERRIDDEN, Event.OURS_MODE): (State.FREE, "_allowed_again"),
+    (State.FREE, Event.ADOPT): (State.HOLDING, "_adopted"),
+    (State.FREE, Event.FOUND_HELD): (State.HELD_ELSEWHERE, "_note_held_elsewhere"),
+    (State.HELD_ELSEWHERE, Event.IN_AUTO): (State.FREE, "_allowed_again"),
 }
 
 
@@ -185,14 +197,23 @@ class Handover:
     # -- the service's calls ------------------------------------------------------------------
     def steer(self, target: Target, now: float) -> list:
         """Hold the vehicle in GUIDED and send it ``target`` (an absolute point)."""
-        if self.state is State.OVERRIDDEN:
-            return []       # someone else (pilot, failsafe) has it; never fight them
+        if self.state in (State.OVERRIDDEN, State.HELD_ELSEWHERE):
+            return []       # someone else (pilot, failsafe, another GCS) has it; never fight them
         if not self.modes.known:
             self.want_target = target
             return []       # no heartbeat yet, or none since the vehicle refused: wait for one
         if self.modes.mode not in self.profile.ours(self.form):
             return self._fire(Event.REFUSED_MODE, now)
         return self._fire(Event.STEER, now, target=target)
+
+    def adopt(self, target: Target | None, now: float) -> list:
+        """A previous run of this service held the vehicle (its journal says so) and it is
+        still in GUIDED: hold it again, on the target it was flying."""
+        return self._fire(Event.ADOPT, now, target=target)
+
+    def found_held(self, now: float) -> list:
+        """First heard in GUIDED with nothing of ours to explain it: someone else holds it."""
+        return self._fire(Event.FOUND_HELD, now)
 
     def release(self, mission_seq: int, now: float) -> list:
         """Hand the vehicle back to AUTO at mission item ``mission_seq``."""
@@ -366,7 +387,20 @@ class Handover:
                     f"(was {self.profile.name_of(previous)}): no longer commanding")
         return []
 
-    # OVERRIDDEN -> FREE
+    # FREE -> HOLDING, from the journal
+    def _adopted(self, before: State, now: float, target: Target | None) -> list:
+        self.want_target = target
+        self._flying(target, now)
+        self._event("held by this service's previous run (journal): adopted")
+        return []
+
+    # FREE -> HELD_ELSEWHERE
+    def _note_held_elsewhere(self, before: State, now: float) -> list:
+        self._event(f"found in {self.modes.name()} and no journal of ours says why: held by someone "
+                    "else; not commanding it until it is back in AUTO")
+        return []
+
+    # OVERRIDDEN -> FREE, HELD_ELSEWHERE -> FREE
     def _allowed_again(self, before: State, now: float) -> list:
         self._event(f"mode {self.modes.name()}: commanding allowed again")
         return []
@@ -382,6 +416,8 @@ class Handover:
             self.channel.resolve(Kind.MODE, "HEARTBEAT", now, ok=True)
             self._mode_answered(ok=True, result="HEARTBEAT", now=now)
             out += self._after_mode(cmd.mode, now)
+        if self.modes.shows(self.profile.auto):
+            out += self._fire(Event.IN_AUTO, now)
         if self.modes.mode in self.profile.ours(self.form):
             out += self._fire(Event.OURS_MODE, now)
         else:

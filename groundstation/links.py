@@ -13,6 +13,7 @@ go to every address.
 
 from __future__ import annotations
 
+import errno
 import socket
 import struct
 from typing import Callable
@@ -35,6 +36,10 @@ class LinkError(OSError):
     pass
 
 
+class PortInUse(LinkError):
+    """A udpin port another process already listens on: one active service per airspace."""
+
+
 def new_parser() -> mavlink.MAVLink:
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
@@ -54,6 +59,9 @@ class TlogWriter:
         self.clock = clock
         self.fh = open(path, "ab" if append else "wb")
         self.frames = 0
+
+    def flush(self) -> None:
+        self.fh.flush()
 
     def write(self, frame: bytes) -> None:
         self.fh.write(struct.pack(">Q", int(round(self.clock() * 1e6))) + frame)
@@ -114,12 +122,17 @@ class UdpInLink(Link):
 
     def open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # no SO_REUSEADDR: with it a second service binds the same UDP port without a word and
+        # both command the fleet; an exclusive bind makes the second one fail (UDP has no
+        # TIME_WAIT, so a restart after a crash rebinds at once anyway)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
         try:
             s.bind((self.host, self.port))
         except OSError as exc:
             s.close()
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUse(f"{self.describe()}: UDP port {self.port} is already in use (another groundstation "
+                                f"or GCS listens there): one active service per airspace") from None
             raise LinkError(f"{self.describe()}: cannot listen on {self.host}:{self.port}: {exc.strerror}") from None
         s.setblocking(False)
         self.sock, self.up, self.error = s, True, None

@@ -18,8 +18,11 @@ import selectors
 import signal
 import time
 
+from pathlib import Path
+
+from . import journal
 from .clock import Clock
-from .links import Link, LinkError, TlogWriter, mavlink, pack_frame, parse_url
+from .links import Link, LinkError, PortInUse, TlogWriter, mavlink, pack_frame, parse_url
 from .station import COMMAND_FORMS, POLICIES, Config, GroundStation, Send, Vehicle  # noqa: F401 (re-exported)
 
 log = logging.getLogger("groundstation")
@@ -31,7 +34,21 @@ class Service:
         self.cfg = cfg
         self.clock = clock or Clock()
         self.links: list[Link] = [parse_url(i, url, cfg.sysid, cfg.compid) for i, url in enumerate(cfg.connect)]
-        self.core = GroundStation(cfg, len(self.links))
+        self.journal_path = None
+        inherited = []
+        if cfg.journal:
+            self.journal_path = Path(cfg.state) if cfg.state else journal.default_path(cfg.connect)
+            try:
+                inherited = journal.read(self.journal_path)
+            except journal.JournalError as exc:
+                # a bad journal is said, and set aside (never half-read): start holding nothing
+                log.error("%s; starting as if nothing were held (the file is kept as %s.bad)", exc, self.journal_path)
+                os.replace(self.journal_path, str(self.journal_path) + ".bad")
+            log.info("journal of held aircraft: %s%s", self.journal_path,
+                     f" (the previous run held {len(inherited)}: "
+                     + ", ".join(f"sysid {h.sysid} on link {h.link}" for h in inherited) + ")" if inherited else "")
+        self._journaled: list | None = None
+        self.core = GroundStation(cfg, len(self.links), inherited=inherited)
         self.senders = {l.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for l in self.links}
         self.tlog = TlogWriter(cfg.tlog, clock=self.clock.unix) if cfg.tlog else None
         self.forward: Link | None = parse_url(len(self.links), cfg.forward, cfg.sysid, cfg.compid) if cfg.forward else None
@@ -50,6 +67,8 @@ class Service:
     def _open(self, link: Link, now: float) -> None:
         try:
             link.open()
+        except PortInUse:
+            raise                   # not a link to retry: another service is there (run() stops)
         except (LinkError, OSError, ValueError) as exc:
             if link.error != str(exc):
                 log.warning("%s; retrying every %.0f s", exc, self.cfg.reconnect_s)
@@ -108,9 +127,24 @@ class Service:
 
     def tick(self, now: float) -> None:
         self.deliver(self.core.tick(now))
+        self.write_journal(now)
+        if self.tlog:
+            self.tlog.flush()               # a kill -9 loses at most one tick of the log
 
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
+        self.write_journal(now)
+
+    def write_journal(self, now: float) -> None:
+        """Whenever what we hold changes (a hold, a new target, a release), atomically."""
+        if self.journal_path is None:
+            return
+        held = self.core.held_records(now)
+        key = [(h.link, h.sysid, h.state, h.target, h.resume_seq) for h in held]
+        if key == self._journaled:
+            return
+        journal.write(self.journal_path, held, {"pid": os.getpid(), "connect": self.cfg.connect})
+        self._journaled = key
 
     def open_links(self) -> None:
         """Listen (and dial) now, before the first loop turn: a caller that starts aircraft
@@ -129,7 +163,7 @@ class Service:
         end = self.clock() + timeout
         while self.clock() < end and self.core.holding():
             self._pump(0.05)
-            self.deliver(self.core.poll(self.clock()))
+            self.poll_machines(self.clock())
 
     def _pump(self, timeout: float) -> None:
         now = self.clock()
@@ -173,6 +207,7 @@ class Service:
                 if cfg.status:
                     self.write_status(now)
         self.hand_back_all()
+        self.write_journal(self.clock())
         summary = self.summary(self.clock())
         if cfg.status:
             self.write_status(self.clock())

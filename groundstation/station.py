@@ -82,6 +82,8 @@ class Config:
     download_missions: bool = True
     redundancy: int | None = None   # copies of each command; None: from each link's loss (copies_for_loss)
     telemetry_hz: float = 4.0       # GLOBAL_POSITION_INT rate asked of every aircraft (0: ask nothing)
+    state: str | None = None        # the journal of what we hold; None: journal.default_path(connect)
+    journal: bool = True            # False: keep no journal (tests that do not want one)
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -286,10 +288,15 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
 # The core
 # ------------------------------------------------------------------------------------------
 class GroundStation:
-    """Every vehicle on every link, the APF once a tick, and what to send."""
+    """Every vehicle on every link, the APF once a tick, and what to send.
 
-    def __init__(self, cfg: Config, links: int):
+    ``inherited``: what a previous run's journal says it held (groundstation.journal); each
+    such aircraft is adopted when first heard, if it is still in GUIDED, and then handed back
+    by the next tick unless a repulsion keeps it."""
+
+    def __init__(self, cfg: Config, links: int, inherited: list | None = None):
         cfg.check()
+        self.inherited = {(h.link, h.sysid): h for h in (inherited or [])}
         self.cfg, self.p = cfg, cfg.params
         self.links = int(links)
         self.vehicles: dict[tuple[int, int], Vehicle] = {}
@@ -353,7 +360,10 @@ class GroundStation:
             wps = v.mission.mission.waypoint_items()
             v.place.items = [(it.seq, it.lat, it.lon, it.alt) for it in wps]
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
+        first_heard = kind == "HEARTBEAT" and compid == v.compid and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
+        if first_heard and v.guided.modes.mode is not None:
+            self._take_over_or_not(v, now)
         out += [Send(link, sysid, m) for m in replies]
         self._log_events(v)
         return out
@@ -371,6 +381,43 @@ class GroundStation:
             # a course file's waypoints are the vehicle's mission items 1..n (seq 0 is HOME)
             v.place.items = [(k + 1, lat, lon, alt) for k, (lat, lon, alt) in enumerate(c.routes[sysid - 1].waypoints)]
         return v
+
+    def _take_over_or_not(self, v: Vehicle, now: float) -> None:
+        """The vehicle's first heartbeat: was it left in GUIDED, and by whom?"""
+        h = self.inherited.pop((v.link, v.sysid), None)
+        in_hold = v.guided.modes.shows(v.guided.guided_mode)
+        if h is not None:
+            if in_hold:
+                target = Target(*h.target) if h.target else None
+                v.guided.adopt(target, now)
+                v.last_repelled = -math.inf          # handed back at the next tick unless repelled
+                if v.place.expected is None:
+                    v.place.expected = h.resume_seq
+                log.warning("%s: left in %s by this service's previous run (journal, %s); adopted: "
+                            "handing it back at item %d unless it is still repelled",
+                            v.track.name, v.guided.modes.name(), h.state, v.place.resume_seq)
+            else:
+                log.warning("%s: held by the previous run (journal) but now in %s: nothing to hand back",
+                            v.track.name, v.guided.modes.name())
+        elif in_hold:
+            v.guided.found_held(now)
+            log.warning("%s: found in %s and no journal of ours says why: held by someone else; "
+                        "not commanding it until it is back in AUTO", v.track.name, v.guided.modes.name())
+
+    def held_records(self, now: float) -> list:
+        """What the journal must say now: every aircraft this service holds, and, until they are
+        heard, those a previous run held."""
+        from .journal import Held
+        out = []
+        for v in self.vehicles.values():
+            g = v.guided
+            if not g.holding:
+                continue
+            t = g.flying_target or g.want_target
+            out.append(Held(v.link, v.sysid, g.state.value, (t.lat, t.lon, t.alt) if t else None,
+                            v.place.resume_seq, round(now, 3)))
+        out += [h for k, h in self.inherited.items() if k not in self.vehicles]
+        return out
 
     def _on_timesync(self, v: Vehicle, msg, now: float) -> list[Send]:
         # TIMESYNC: our request carries tc1=0, ts1=our clock in ns; the answer echoes ts1 in

@@ -125,7 +125,8 @@ def test_the_transition_table_is_the_one_these_tests_cover():
         (State.SETTING_CURRENT, Event.CURRENT_SET), (State.SETTING_CURRENT, Event.CURRENT_GAVE_UP),
         (State.RETURNING, Event.AUTO_SEEN), (State.HOLDING, Event.FOREIGN_MODE),
         (State.SETTING_CURRENT, Event.FOREIGN_MODE), (State.RETURNING, Event.FOREIGN_MODE),
-        (State.OVERRIDDEN, Event.OURS_MODE)}
+        (State.OVERRIDDEN, Event.OURS_MODE), (State.FREE, Event.ADOPT), (State.FREE, Event.FOUND_HELD),
+        (State.HELD_ELSEWHERE, Event.IN_AUTO)}
     assert set(TRANSITIONS) == covered       # a new row needs a new test below
     for (state, event), (nxt, action) in TRANSITIONS.items():
         assert hasattr(Handover, action), action
@@ -549,3 +550,34 @@ def test_px4_offboard_needs_the_setpoint_stream_and_fails_safe_without_it():
     assert ap.mode is Mode.LOITER and ap.stats["offboard_losses"] == 1
     h.advance(1.5)
     assert c.state is State.OVERRIDDEN      # AUTO_LOITER is not this form's mode: someone else's
+
+
+# ------------------------------------------------------------------------------------------
+# after a restart: adopted from our journal, or held by someone else
+# ------------------------------------------------------------------------------------------
+def test_an_adopted_aircraft_is_held_on_its_last_target_and_can_be_handed_back():
+    ap = plane(Mode.GUIDED)
+    ap._guide_to(T1.lat, T1.lon)                # as the crashed run left it
+    c = controller()
+    h = started(c, ap)
+    assert c.adopt(T1, h.now) == [] and c.state is State.HOLDING
+    assert took(c, State.FREE, Event.ADOPT, State.HOLDING) and c.flying_target == T1
+    h.release(3, then=3.0)
+    assert c.released and ap.mode is Mode.AUTO and ap.current_seq == 3
+
+
+def test_an_aircraft_someone_else_holds_is_never_taken_until_it_is_back_in_auto():
+    ap = plane(Mode.GUIDED)
+    c = controller()
+    h = started(c, ap)
+    c.found_held(h.now)
+    assert c.state is State.HELD_ELSEWHERE and took(c, State.FREE, Event.FOUND_HELD, State.HELD_ELSEWHERE)
+    n = len(h.log)
+    assert c.steer(T1, h.now) == [] and c.release(2, h.now) == []
+    h.advance(3.0)
+    assert not [x for x in h.log[n:] if x[1] == "up"] and c.state is State.HELD_ELSEWHERE
+    ap.set_mode(Mode.AUTO, h.now)               # its owner handed it back
+    h.advance(1.1)
+    assert c.state is State.FREE and took(c, State.HELD_ELSEWHERE, Event.IN_AUTO, State.FREE)
+    h.steer(T2, then=1.0)
+    assert flies_toward(ap, T2)

@@ -41,9 +41,9 @@ def north_of(lat, lon, m):
 
 
 class World:
-    def __init__(self, planes, cfg=None, impairment=Impairment(), dt=0.05):
+    def __init__(self, planes, cfg=None, impairment=Impairment(), dt=0.05, inherited=None, now=0.0):
         self.cfg = cfg or Config(connect=["sim"], download_missions=True)
-        self.gs = GroundStation(self.cfg, links=1)
+        self.gs = GroundStation(self.cfg, links=1, inherited=inherited)
         self.planes = {p.sysid: p for p in planes}
         self.pack = {p.sysid: Packer(p.sysid) for p in planes}
         self.gcs = mavlink.MAVLink(None, srcSystem=self.cfg.sysid, srcComponent=self.cfg.compid)
@@ -51,8 +51,8 @@ class World:
         self.up = {s: Link(impairment, f"up{s}") for s in self.planes}
         self.parser = {s: mavlink.MAVLink(None) for s in self.planes}
         self.aparser = {s: mavlink.MAVLink(None) for s in self.planes}
-        self.now, self.dt = 0.0, dt
-        self.next_tick = 1.0
+        self.now, self.dt = float(now), dt
+        self.next_tick = self.now + 1.0
         self.sent = []            # (time, sysid or None, message) from the core
         self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
 
@@ -381,3 +381,40 @@ def test_the_cores_records_stay_bounded_in_a_long_run():
     for k in range(10_000):
         gs.interventions_log.append({"t": k})
     assert len(gs.interventions_log) == gs.interventions_log.maxlen
+
+
+# ------------------------------------------------------------------------------------------
+# a crash and a restart
+# ------------------------------------------------------------------------------------------
+def test_after_a_crash_the_restarted_core_hands_back_what_its_journal_says_within_2_s():
+    a, b = head_on(gap=3000.0)
+    c = Autopilot(3, wp(1500.0), [(*north_of(*east(1500.0), 3000.0), 100.0)], 0.0, heading=0.0)
+    w = World([a, b, c], cfg=Config(connect=["sim"], policy="steer"))
+    w.run(8.0)
+    records = w.gs.held_records(w.now)
+    assert sorted(h.sysid for h in records) == [1, 2, 3] and all(h.target for h in records)
+    records = [h for h in records if h.sysid != 3]    # the journal never knew about aircraft 3
+    # kill -9: the core is gone; 5 s of outage, the aircraft circle in GUIDED
+    t = w.now
+    for _ in range(100):
+        t = round(t + 0.05, 6)
+        for ap in (a, b, c):
+            ap.tick(t)
+    assert a.mode is b.mode is c.mode is Mode.GUIDED
+    w2 = World([a, b, c], cfg=Config(connect=["sim"]), inherited=records, now=t)
+    heard, back = {}, {}
+    for _ in range(200):                     # 10 s in 50 ms steps
+        w2.run(0.05)
+        for s, ap in ((1, a), (2, b)):
+            if (0, s) in w2.gs.vehicles and s not in heard:
+                heard[s] = w2.now
+            if ap.mode is Mode.AUTO and s not in back:
+                back[s] = w2.now
+    # back in AUTO within 2 s of being heard again (and of the restart: they speak within 1 s)
+    assert set(back) == {1, 2} and all(back[s] - heard[s] <= 2.0 for s in back), (heard, back, t)
+    assert all(back[s] - t <= 3.0 for s in back)
+    assert w2.gs.inherited == {} and w2.gs.held_records(w2.now) == []
+    # and the one it never held is someone else's: reported, never commanded
+    assert w2.vehicle(3).guided.state is State.HELD_ELSEWHERE and c.mode is Mode.GUIDED
+    assert [m for _, m in w2.sent_to(3, "COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE] == []
+    assert w2.sent_to(3, "MISSION_SET_CURRENT") == [] and w2.sent_to(3, "MISSION_ITEM_INT") == []

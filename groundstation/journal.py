@@ -1,0 +1,130 @@
+"""The journal of what the service holds: written atomically, read back after a crash.
+
+A ``kill -9`` or a power cut leaves aircraft in GUIDED, circling the last target they were
+sent, and a restarted service would not know it had put them there. So the service keeps, in
+one small JSON file, every aircraft it holds (link, sysid, the machine's state, the target it
+flies, the mission item it should resume at), rewritten whenever that changes:
+
+* atomically: write a temporary file beside it, flush and fsync it, rename it over the old one
+  (POSIX rename is atomic), fsync the folder; a crash leaves the old record or the new one,
+  never a torn one;
+* read back strictly: a file that is empty, torn, not JSON, of another version, or with
+  impossible values is a :class:`JournalError` naming the file and what is wrong, and the
+  service then starts as if nothing was held (it says so), never from a half-read record.
+
+The default file is per link set (the same ``--connect`` URLs give the same file), under
+``$XDG_STATE_HOME/groundstation`` (``~/.local/state/groundstation``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+VERSION = 1
+HELD_STATES = ("holding", "setting-current", "returning")
+
+
+class JournalError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Held:
+    """One aircraft as the journal records it."""
+
+    link: int
+    sysid: int
+    state: str                                  # a HELD_STATES name
+    target: tuple[float, float, float] | None   # lat, lon, alt above home, or None
+    resume_seq: int
+    since: float                                # the writer's clock, s
+
+    def as_dict(self) -> dict:
+        return {"link": self.link, "sysid": self.sysid, "state": self.state,
+                "target": list(self.target) if self.target else None,
+                "resume_seq": self.resume_seq, "since": self.since}
+
+
+def default_path(connect: list[str]) -> Path:
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    digest = hashlib.sha1("\n".join(sorted(connect)).encode()).hexdigest()[:12]
+    return base / "groundstation" / f"held-{digest}.json"
+
+
+def write(path: str | Path, held: list[Held], meta: dict | None = None) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    body = json.dumps({"version": VERSION, "meta": meta or {}, "held": [h.as_dict() for h in held]},
+                      indent=1, sort_keys=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(body)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)                      # the rename itself, on the folder
+    finally:
+        os.close(fd)
+
+
+def read(path: str | Path) -> list[Held]:
+    """The aircraft the journal holds; [] when there is no journal. JournalError if it is bad."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    except OSError as exc:
+        raise JournalError(f"{path}: cannot read: {exc.strerror}") from None
+    if not raw.strip():
+        raise JournalError(f"{path}: empty")
+    try:
+        data = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise JournalError(f"{path}: not a journal (torn or garbage: {exc})") from None
+    if not isinstance(data, dict) or data.get("version") != VERSION or not isinstance(data.get("held"), list):
+        raise JournalError(f"{path}: not a version {VERSION} journal")
+    out, seen = [], set()
+    for k, e in enumerate(data["held"]):
+        try:
+            h = _entry(e)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise JournalError(f"{path}: entry {k}: {exc}") from None
+        if (h.link, h.sysid) in seen:
+            raise JournalError(f"{path}: entry {k}: link {h.link} sysid {h.sysid} twice")
+        seen.add((h.link, h.sysid))
+        out.append(h)
+    return out
+
+
+def _entry(e) -> Held:
+    if not isinstance(e, dict):
+        raise ValueError("not an object")
+    link, sysid, seq = e["link"], e["sysid"], e["resume_seq"]
+    for name, v, lo, hi in (("link", link, 0, 1023), ("sysid", sysid, 1, 255), ("resume_seq", seq, 0, 65535)):
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise ValueError(f"{name} {v!r} out of range")
+    if e["state"] not in HELD_STATES:
+        raise ValueError(f"state {e['state']!r}")
+    t = e["target"]
+    if t is not None:
+        if not (isinstance(t, list) and len(t) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                            and math.isfinite(x) for x in t)):
+            raise ValueError(f"target {t!r}")
+        if not (-90 <= t[0] <= 90 and -180 <= t[1] <= 180):
+            raise ValueError(f"target {t!r} out of range")
+        t = (float(t[0]), float(t[1]), float(t[2]))
+    since = e.get("since", 0.0)
+    if not isinstance(since, (int, float)) or isinstance(since, bool) or not math.isfinite(since):
+        raise ValueError(f"since {since!r}")
+    return Held(link, sysid, e["state"], t, seq, float(since))

@@ -1,0 +1,90 @@
+"""The journal of held aircraft: atomic, strict, and a crash never leaves a torn record."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from groundstation import journal
+from groundstation.journal import Held, JournalError
+
+H1 = Held(0, 1, "holding", (-35.36, 149.16, 100.0), 3, 12.5)
+H2 = Held(1, 7, "returning", None, 1, 13.0)
+
+
+def test_what_is_written_is_read_back(tmp_path):
+    p = tmp_path / "j.json"
+    journal.write(p, [H1, H2], {"pid": 1})
+    assert journal.read(p) == [H1, H2]
+    assert not (tmp_path / "j.json.tmp").exists()
+    assert journal.read(tmp_path / "none.json") == []
+
+
+def test_a_crash_mid_write_leaves_the_previous_record(tmp_path, monkeypatch):
+    p = tmp_path / "j.json"
+    journal.write(p, [H1])
+
+    def crash(*a):
+        raise OSError("power cut")             # after the temporary file, before the rename
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(OSError):
+        journal.write(p, [H1, H2])
+    monkeypatch.undo()
+    assert journal.read(p) == [H1]            # the old record, whole
+
+
+@pytest.mark.parametrize("content, says", [
+    (b"", "empty"), (b"   \n", "empty"), (b'{"version": 1, "held": [', "torn"),
+    (b"\x00\xff\xfe garbage", "torn or garbage"), (b"[]", "not a version 1"),
+    (b'{"version": 2, "held": []}', "not a version 1"),
+    (b'{"version": 1, "held": [{"link": 0}]}', "entry 0"),
+    (b'{"version": 1, "held": [{"link": 0, "sysid": 0, "state": "holding", "target": null, "resume_seq": 1}]}', "sysid"),
+    (b'{"version": 1, "held": [{"link": 0, "sysid": 1, "state": "flying", "target": null, "resume_seq": 1}]}', "state"),
+    (b'{"version": 1, "held": [{"link": 0, "sysid": 1, "state": "holding", "target": [91, 0, 0], "resume_seq": 1}]}', "target"),
+    (b'{"version": 1, "held": [{"link": 0, "sysid": 1, "state": "holding", "target": [1, 2, NaN], "resume_seq": 1}]}', "target"),
+    (b'{"version": 1, "held": [{"link": 0, "sysid": 1, "state": "holding", "target": null, "resume_seq": true}]}', "resume_seq"),
+    (b'{"version": 1, "held": [{"link": 0, "sysid": 1, "state": "holding", "target": null, "resume_seq": 1},'
+     b' {"link": 0, "sysid": 1, "state": "holding", "target": null, "resume_seq": 2}]}', "twice"),
+])
+def test_a_bad_journal_is_a_clear_error_never_a_wrong_hand_back(tmp_path, content, says):
+    p = tmp_path / "j.json"
+    p.write_bytes(content)
+    with pytest.raises(JournalError, match=says) as e:
+        journal.read(p)
+    assert str(p) in str(e.value)
+
+
+def test_every_truncation_of_a_good_journal_is_refused_or_whole(tmp_path):
+    p = tmp_path / "j.json"
+    journal.write(p, [H1, H2])
+    good = p.read_bytes()
+    for n in range(len(good)):
+        p.write_bytes(good[:n])
+        try:
+            got = journal.read(p)
+        except JournalError:
+            continue
+        assert got == [H1, H2], n              # a prefix that parses must be the whole record
+
+
+def test_the_default_journal_is_one_per_link_set(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    a = journal.default_path(["udpin:0.0.0.0:14550", "tcp:1.2.3.4:5760"])
+    assert a == journal.default_path(["tcp:1.2.3.4:5760", "udpin:0.0.0.0:14550"])
+    assert a != journal.default_path(["udpin:0.0.0.0:14551"])
+    assert a.parent == tmp_path / "groundstation"
+
+
+def test_the_service_sets_a_bad_journal_aside_and_starts_holding_nothing(tmp_path):
+    from groundstation.service import Config, Service
+    p = tmp_path / "j.json"
+    p.write_text('{"version": 1, "held": [')
+    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert svc.core.inherited == {} and (tmp_path / "j.json.bad").exists() and not p.exists()
+    svc.close()
+    p.write_text(json.dumps({"version": 1, "held": [H1.as_dict()]}))
+    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert list(svc.core.inherited) == [(0, 1)]
+    svc.close()
