@@ -54,6 +54,7 @@ from groundstation import geo
 from groundstation.params import PAPER, Params
 
 from . import airframe
+from . import airframe as _airframe
 from .mission_server import GLOBAL_FRAMES, Item, MissionServer
 from .mission_server import ack as mission_ack
 
@@ -67,8 +68,8 @@ _POS_XY = mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TY
 _VEL_ACC = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
             | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
             | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-_POSITION_TARGET_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, mavlink.MAV_FRAME_GLOBAL})
+_POS_Z = mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 # PX4 drops out of OFFBOARD, and refuses to enter it, without a setpoint this recent (COM_OF_LOSS_T).
 OFFBOARD_SETPOINT_TIMEOUT_S = 1.0
 
@@ -94,14 +95,22 @@ class Personality:
     custom_modes: dict                   # Mode -> custom_mode
     home_item: bool                      # home is mission item 0 (ArduPilot)
     guided_items: bool                   # MISSION_ITEM_INT current=2 is a guided target
-    position_target_modes: frozenset     # modes in which SET_POSITION_TARGET_GLOBAL_INT steers
+    position_target_modes: frozenset     # modes in which SET_POSITION_TARGET_GLOBAL_INT is acted on
     reposition_mode: Mode                # the mode DO_REPOSITION's change-mode flag enters
     rtl_at_mission_end: bool             # ArduPlane: RTL; PX4: loiter at the last waypoint
     flight_sw_version: int
-    # the airframe's performance under this autopilot's own parameter names:
-    # cruise speed m/s, bank limit deg, loiter radius m, navigation period s
-    param_names: tuple = ()
+    # SET_POSITION_TARGET_GLOBAL_INT, in those modes: what of it is flown ("latlon": fly to the
+    # point; "alt": the target altitude only), in which frames, and whether the type_mask must
+    # be position-only (velocities and accelerations ignored)
+    position_target_fields: frozenset = frozenset({"latlon"})
+    position_target_frames: frozenset = frozenset()
+    position_target_position_only: bool = True
+    # the airframe's parameters (ArduPlane's names, simlink.airframe) under this autopilot's own
+    # names; an airframe parameter without an entry here is not on the parameter protocol
+    param_names: dict = field(default_factory=dict)
     param_error_replies: bool = True     # ArduPilot 4.7 answers an unknown name with PARAM_ERROR
+    # telemetry sent unasked: msgid -> period in ms (rate_hz overrides GLOBAL_POSITION_INT and ATTITUDE)
+    stream_periods_ms: dict = field(default_factory=dict)
 
     def mode_of(self, custom_mode: int) -> Mode | None:
         for mode, number in self.custom_modes.items():
@@ -133,15 +142,32 @@ class Personality:
         return flags
 
 
+_M = mavlink
 ARDUPLANE = Personality(
     name="arduplane", autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
     custom_modes={Mode.MANUAL: 0, Mode.AUTO: 10, Mode.RTL: 11, Mode.LOITER: 12, Mode.GUIDED: 15},
-    home_item=True, guided_items=True, position_target_modes=frozenset({Mode.GUIDED}),
+    home_item=True, guided_items=True,
+    # GCS_MAVLINK_Plane::handle_set_position_target_global_int (4.7): in GUIDED only ("don't screw
+    # up failsafes"), silently otherwise; a frame outside mavlink_coordinate_frame_to_location_alt_frame
+    # is refused with a warning; lat/lon are never used: unless the type_mask ignores Z, only the
+    # altitude goes to handle_change_alt_request (next_WP_loc's altitude). Any type_mask.
+    position_target_modes=frozenset({Mode.GUIDED}), position_target_fields=frozenset({"alt"}),
+    position_target_frames=frozenset({_M.MAV_FRAME_GLOBAL, _M.MAV_FRAME_GLOBAL_INT, _M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                      _M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, _M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                                      _M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}),
+    position_target_position_only=False,
     reposition_mode=Mode.GUIDED, rtl_at_mission_end=True,
     flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL,
-    # ArduPlane/Parameters.cpp: AIRSPEED_CRUISE, ROLL_LIMIT_DEG, WP_LOITER_RAD; AP_L1_Control: NAVL1_PERIOD
-    param_names=("AIRSPEED_CRUISE", "ROLL_LIMIT_DEG", "WP_LOITER_RAD", "NAVL1_PERIOD"),
+    # ArduPlane/Parameters.cpp: AIRSPEED_CRUISE, ROLL_LIMIT_DEG, WP_LOITER_RAD, WP_RADIUS;
+    # AP_L1_Control: NAVL1_PERIOD, NAVL1_DAMPING; AP_RollController: RLL2SRV_TCONST, RLL2SRV_RMAX
+    param_names={n: n for n in airframe.ARDUPLANE_PARAM_NAMES},
     param_error_replies=True,
+    # GCS_MAVLink_Parameters.cpp, APM_BUILD_ArduPlane: every SRn_ stream rate defaults to 1 Hz:
+    # SRn_POSITION (GLOBAL_POSITION_INT), SRn_EXTRA1 (ATTITUDE), SRn_EXT_STAT (SYS_STATUS,
+    # MISSION_CURRENT); HEARTBEAT is sent at 1 Hz regardless
+    stream_periods_ms={_M.MAVLINK_MSG_ID_HEARTBEAT: 1000, _M.MAVLINK_MSG_ID_SYS_STATUS: 1000,
+                       _M.MAVLINK_MSG_ID_MISSION_CURRENT: 1000, _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1000,
+                       _M.MAVLINK_MSG_ID_ATTITUDE: 1000},
 )
 # PX4: MANUAL 1, AUTO 4 with sub modes LOITER 3, MISSION 4, RTL 5; OFFBOARD 6 (px4_custom_mode.h).
 PX4 = Personality(
@@ -149,13 +175,24 @@ PX4 = Personality(
     custom_modes={Mode.MANUAL: px4_custom_mode(1), Mode.AUTO: px4_custom_mode(4, 4),
                   Mode.RTL: px4_custom_mode(4, 5), Mode.LOITER: px4_custom_mode(4, 3),
                   Mode.OFFBOARD: px4_custom_mode(6)},
-    home_item=False, guided_items=False, position_target_modes=frozenset({Mode.OFFBOARD}),
+    home_item=False, guided_items=False,
+    # OFFBOARD flies to a position-only setpoint
+    position_target_modes=frozenset({Mode.OFFBOARD}), position_target_fields=frozenset({"latlon"}),
+    position_target_frames=frozenset({_M.MAV_FRAME_GLOBAL_INT, _M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                      _M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, _M.MAV_FRAME_GLOBAL}),
+    position_target_position_only=True,
     reposition_mode=Mode.LOITER, rtl_at_mission_end=False,
     flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL,
-    # fw_pos_control / navigator parameters; PX4 has no L1 period since NPFG: FW_PN_R_SLEW_MAX aside,
-    # its path period is NPFG_PERIOD
-    param_names=("FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD"),
+    # fw_pos_control / navigator parameters; PX4 has no L1 period since NPFG: its path period is
+    # NPFG_PERIOD, its damping NPFG_DAMPING; the acceptance radius NAV_ACC_RAD; the roll time
+    # constant FW_R_TC, roll rate limit FW_R_RMAX. The model under them is still ArduPlane's.
+    param_names={"AIRSPEED_CRUISE": "FW_AIRSPD_TRIM", "ROLL_LIMIT_DEG": "FW_R_LIM", "WP_LOITER_RAD": "NAV_LOITER_RAD",
+                 "NAVL1_PERIOD": "NPFG_PERIOD", "NAVL1_DAMPING": "NPFG_DAMPING", "WP_RADIUS": "NAV_ACC_RAD",
+                 "RLL2SRV_TCONST": "FW_R_TC", "RLL2SRV_RMAX": "FW_R_RMAX"},
     param_error_replies=False,
+    stream_periods_ms={_M.MAVLINK_MSG_ID_HEARTBEAT: 1000, _M.MAVLINK_MSG_ID_SYS_STATUS: 1000,
+                       _M.MAVLINK_MSG_ID_MISSION_CURRENT: 1000, _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 250,
+                       _M.MAVLINK_MSG_ID_ATTITUDE: 250},
 )
 PERSONALITIES = {p.name: p for p in (ARDUPLANE, PX4)}
 
@@ -189,21 +226,28 @@ class Stream:
 class Target:
     lat: float
     lon: float
-    radius: float
-    ccw: bool = False
+    radius: float | None = None         # None: the airframe's loiter radius
+    ccw: bool | None = None             # None: the airframe's default direction
+
+    def circle(self) -> airframe.Circle:
+        return airframe.Circle(self.lat, self.lon, self.radius, self.ccw)
 
 
 class Autopilot:
     def __init__(self, sysid: int, start, waypoints, now: float = 0.0, *, personality: Personality = ARDUPLANE,
-                 rate_hz: float = 4.0, params: Params = PAPER, geod=geo.WGS84, heading: float = 0.0,
-                 mode: Mode = Mode.AUTO, boot_ms: int = 0, home_amsl: float = DEFAULT_HOME_AMSL, compid: int = 1):
+                 rate_hz: float | None = None, params: Params = PAPER, geod=geo.WGS84, heading: float = 0.0,
+                 mode: Mode = Mode.AUTO, boot_ms: int = 0, home_amsl: float = DEFAULT_HOME_AMSL, compid: int = 1,
+                 airframe: str = "easystar", preset: str | None = None, airframe_params: dict | None = None):
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
-        if rate_hz <= 0:
+        if rate_hz is not None and rate_hz <= 0:
             raise ValueError("telemetry rate must be positive")
         self.sysid, self.compid = sysid, compid
         self.personality = personality
         self.p, self.geod = params, geod
+        # how it flies: simlink.airframe (easystar: the paper's kinematics; arduplane: L1 + roll),
+        # its parameters under ArduPlane's names in self.flight.params
+        self.flight = _airframe.make(airframe, params, airframe_params, preset)
         self._t0 = float(now)
         self.boot_ms = int(boot_ms)
         self.t_ms = 0                                   # flight state time, ms since this object came up
@@ -228,19 +272,20 @@ class Autopilot:
 
         self.mode = Mode.MANUAL
         self.target: Target | None = None
+        # the AUTO leg's start (Plane::set_next_WP): prev_WP_loc and auto_state.crosstrack
+        self._leg_start: tuple = (self.lat, self.lon, False)
+        self._turn_angle_key, self._turn_angle = None, 90.0
+        self.guided_alt_rel: float | None = None        # a GUIDED altitude target (we fly level)
         self._last_setpoint: tuple[float, float, float] | None = None   # (now, lat, lon) for OFFBOARD
         self._events: list = []                         # messages raised by flight events, not yet returned
         self.stats = dict(received=0, ignored=0, commands=0, unsupported=0, guided_targets=0,
                           mode_changes=0, waypoints_reached=0, rejected_setpoints=0, gcs_heartbeats=0,
-                          skipped_telemetry=0)
-        period = int(round(1000.0 / rate_hz))
-        self.streams: dict[int, Stream] = {
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: Stream(1000, 1000),
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: Stream(1000, 1000),
-            mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: Stream(1000, 1000),
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: Stream(period, period),
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: Stream(period, period),
-        }
+                          skipped_telemetry=0, altitude_targets=0)
+        periods = dict(personality.stream_periods_ms)
+        if rate_hz is not None:
+            for msgid in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+                periods[msgid] = int(round(1000.0 / rate_hz))
+        self.streams: dict[int, Stream] = {msgid: Stream(periods[msgid], periods[msgid]) for msgid in STREAMS}
         self.params = self._default_params()
         self._enter(mode if mode in personality.custom_modes else Mode.AUTO)
 
@@ -329,12 +374,10 @@ class Autopilot:
 
     def _step(self) -> None:
         dt = STEP_MS / 1000.0
-        commanded = self._commanded_heading()
-        lat, lon, hdg, dist = airframe.step(self.lat, self.lon, self.heading, commanded, dt, self.p, self.geod)
-        new_heading = float(hdg)
-        self.turn_rate = float(geo.wrap180(new_heading - self.heading)) / dt
-        self.lat, self.lon, self.heading = float(lat), float(lon), new_heading
-        self.odometer += float(dist)
+        lat, lon, hdg, dist = self.flight.step(self.lat, self.lon, self.heading, self._nav(), dt, self.geod)
+        self.turn_rate = self.flight.turn_rate
+        self.lat, self.lon, self.heading = lat, lon, hdg
+        self.odometer += dist
         self.t_ms += STEP_MS
         if self.mode == Mode.AUTO and not self.mission_complete:
             self._check_mission()
@@ -344,36 +387,41 @@ class Autopilot:
         """(azimuth here->there, azimuth there->here, distance), one geodesic on the aircraft's Earth."""
         return self.geod.inv(self.lon, self.lat, lon, lat)
 
-    def _commanded_heading(self) -> float:
+    def _nav(self):
+        """What the mode flies: a mission leg, a circle, or nothing (wings level, straight on)."""
         if self.mode == Mode.MANUAL:
-            return self.heading                       # no pilot: wings level, straight on
+            return None                               # no pilot: wings level, straight on
         if self.mode == Mode.AUTO and not self.mission_complete:
             item = self._current_item()
             if item is None or not item.is_nav_position:
-                return self.heading
-            az, _, _ = self._inv(item.lat, item.lon)
-            return az % 360.0
+                return None
+            return self._leg(item)
         if self.target is None:
-            return self.heading
-        return self._loiter_heading(self.target)
+            return None
+        # RTL, LOITER, GUIDED: Plane::update_loiter -> AP_L1_Control::update_loiter (GUIDED and
+        # RTL have auto_state.crosstrack off, so update_loiter_update_nav never takes the
+        # update_waypoint branch); PX4's hold and OFFBOARD circle their point the same way here
+        return self.target.circle()
 
-    def _loiter_heading(self, t: Target) -> float:
-        """Fly to the point and circle it at its radius, in the manner of ArduPlane's L1 loiter.
+    def _leg(self, item) -> airframe.Leg:
+        plat, plon, crosstrack = self._leg_start
+        key = (item.seq, item.lat, item.lon, plat, plon, len(self.mission.items))
+        if key != self._turn_angle_key:
+            # Plane::setup_turn_angle: the turn onto the leg after this one (AP_Mission::
+            # get_next_ground_course_cd), 90 deg when there is none
+            self._turn_angle_key, self._turn_angle = key, 90.0
+            nxt = self._first_nav(item.seq + 1)
+            if nxt is not None and self.mission.items[nxt].is_nav_position:
+                after = self.mission.items[nxt]
+                course = self.geod.inv(plon, plat, item.lon, item.lat)[0]
+                onward = self.geod.inv(item.lon, item.lat, after.lon, after.lat)[0]
+                self._turn_angle = float(geo.wrap180(onward - course))
+        return airframe.Leg((plat, plon), (item.lat, item.lon), crosstrack, self._turn_angle)
 
-        AP_L1_Control::update_loiter has two phases: capture, which steers at the centre (its
-        Nu is the angle between the ground track and the line to the centre), and circle
-        tracking once the aircraft is near the circle. Here: straight at the centre beyond two
-        radii, then blending linearly onto the tangent, so the aircraft settles on the circle
-        at the largest turn rate the airframe allows (r_turn is exactly the radius of a
-        22.5 deg/s turn). A target far ahead is therefore flown straight at, as on the real
-        autopilot; one within a turn radius or two is circled.
-        """
-        inward, _, d = self._inv(t.lat, t.lon)         # azimuth, here, toward the centre
-        outward = (inward + 180.0) % 360.0
-        correction = 90.0 * min(max((d - t.radius) / t.radius, -1.0), 1.0)
-        if t.ccw:
-            return (outward - 90.0 - correction) % 360.0
-        return (outward + 90.0 + correction) % 360.0
+    def _start_leg_here(self) -> None:
+        # Plane::set_next_WP without auto_state.next_wp_crosstrack (starting a mission, a jump
+        # or MISSION_SET_CURRENT: handle_mission_set_current clears it): prev_WP_loc = current_loc
+        self._leg_start = (self.lat, self.lon, False)
 
     # -- mission progress ------------------------------------------------------------------
     def _home_item(self) -> Item:
@@ -406,8 +454,7 @@ class Autopilot:
             if item.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
                 self._enter(Mode.RTL)
                 return
-            _, _, d = self._inv(item.lat, item.lon)
-            if d >= self.p.d_thres:
+            if not self.flight.reached(self.lat, self.lon, self._leg(item), self.geod):
                 return
             self.stats["waypoints_reached"] += 1
             self._events.append(mavlink.MAVLink_mission_item_reached_message(item.seq))
@@ -416,6 +463,13 @@ class Autopilot:
                 self._mission_end()
                 return
             self.current_seq = nxt
+            # Plane::set_next_WP with next_wp_crosstrack: the reached waypoint becomes prev_WP_loc,
+            # unless we are already past the new leg's finish line (then current_loc)
+            self._leg_start = (item.lat, item.lon, True)
+            after = self.mission.items[nxt]
+            if after.is_nav_position and airframe.line_path_proportion(
+                    (item.lat, item.lon), (after.lat, after.lon), (self.lat, self.lon), self.geod) >= 1.0:
+                self._leg_start = (self.lat, self.lon, True)
             self._events.append(self._mission_current())
 
     def _mission_end(self) -> None:
@@ -427,9 +481,9 @@ class Autopilot:
         else:
             # PX4 holds (loiters) at the last mission waypoint, still in mission mode.
             if last is not None:
-                self.target = Target(last.lat, last.lon, self.p.r_turn)
+                self.target = Target(last.lat, last.lon)
             else:
-                self.target = Target(self.lat, self.lon, self.p.r_turn)
+                self.target = Target(self.lat, self.lon)
         self._events.append(self._mission_current())
 
     def _last_nav_item(self) -> Item | None:
@@ -453,16 +507,19 @@ class Autopilot:
         # names a waypoint there, else from the first one.
         if self.current_seq is None or self.current_seq >= len(items) or not items[self.current_seq].is_nav_position:
             self.current_seq = self._first_nav(0)
+        self._start_leg_here()
         self.mission_complete = False if self.current_seq is not None else self.mission_complete
 
     # -- modes -------------------------------------------------------------------------------
     def _enter(self, mode: Mode) -> None:
-        here = Target(self.lat, self.lon, self.p.r_turn)
+        here = Target(self.lat, self.lon)
         if mode == Mode.AUTO:
             if self.mission_complete or self.current_seq is None:
                 # AP_Mission::resume restarts a completed mission from its first item.
                 self.current_seq = self._first_nav(0)
                 self.mission_complete = False
+            if self.mode != Mode.AUTO:
+                self._start_leg_here()                # Mode::enter: "don't cross-track when starting a mission"
             self.mode = mode
             if self.current_seq is None:
                 self._mission_end()
@@ -472,12 +529,13 @@ class Autopilot:
             # location"; LOITER circles where it was entered.
             self.target = here
         elif mode == Mode.RTL:
-            self.target = Target(self.home[0], self.home[1], self.p.r_turn)
+            # Plane::do_RTL: home (no rally points), circled at RTL_RADIUS (0: WP_LOITER_RAD)
+            self.target = Target(self.home[0], self.home[1])
         else:
             self.target = None
         if mode == Mode.OFFBOARD and self._last_setpoint is not None:
             _, lat, lon = self._last_setpoint
-            self.target = Target(lat, lon, self.p.r_turn)
+            self.target = Target(lat, lon)
         self.mode = mode
 
     def set_mode(self, mode: Mode, now: float) -> bool:
@@ -502,10 +560,10 @@ class Autopilot:
             return mavlink.MAV_RESULT_FAILED
         return mavlink.MAV_RESULT_ACCEPTED
 
-    def _guide_to(self, lat: float, lon: float, radius: float | None = None, ccw: bool = False) -> None:
+    def _guide_to(self, lat: float, lon: float, radius: float | None = None, ccw: bool | None = None) -> None:
+        # radius and direction are the airframe's to resolve (airframe.*.resolve)
         self.stats["guided_targets"] += 1
-        r = self.p.r_turn if radius is None else max(float(radius), self.p.r_turn)
-        self.target = Target(lat, lon, r, ccw)
+        self.target = Target(lat, lon, radius, ccw)
 
     # ======================================================================================
     # messages out
@@ -533,7 +591,7 @@ class Autopilot:
             self.personality.custom_modes[self.mode], mavlink.MAV_STATE_ACTIVE, 3)
 
     def _global_position_int(self):
-        v = self.p.d_onesec
+        v = self.flight.speed
         h = math.radians(self.heading)
         return mavlink.MAVLink_global_position_int_message(
             self.time_boot_ms(), int(round(self.lat * 1e7)), int(round(self.lon * 1e7)),
@@ -543,7 +601,7 @@ class Autopilot:
 
     def _attitude(self):
         omega = math.radians(self.turn_rate)
-        roll = math.atan(self.p.d_onesec * omega / GRAVITY)     # coordinated turn
+        roll = math.radians(self.flight.roll_deg)
         yaw = math.radians(float(geo.wrap180(self.heading)))
         return mavlink.MAVLink_attitude_message(self.time_boot_ms(), roll, 0.0, yaw, 0.0, 0.0, omega)
 
@@ -662,12 +720,9 @@ class Autopilot:
 
     # -- parameters ---------------------------------------------------------------------------
     def _default_params(self) -> dict:
-        """The kinematic Easystar's performance under the autopilot's names: it cruises at
-        d_onesec, and turning at dtheta_max at that speed is the bank tan(phi) = v*omega/g; it
-        loiters at r_turn; its guidance converges within one turn (period 2*pi/omega)."""
-        v, omega = self.p.d_onesec, math.radians(self.p.dtheta_max)
-        values = (v, math.degrees(math.atan(v * omega / GRAVITY)), self.p.r_turn, 2.0 * math.pi / omega)
-        return dict(zip(self.personality.param_names, values))
+        """The airframe's parameters (ArduPlane's names) under this autopilot's names, in order."""
+        names = self.personality.param_names
+        return {names[n]: float(v) for n, v in self.flight.params.items() if n in names}
 
     def _param_value(self, name: str):
         index = list(self.params).index(name)
@@ -703,6 +758,10 @@ class Autopilot:
                 mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(), name.encode()[:16],
                                                     -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)]
         self.params[name] = float(msg.param_value)
+        # the airframe flies by it from the next sub-step on (the easystar's kinematics do not
+        # depend on its parameters)
+        own = {mine: theirs for theirs, mine in self.personality.param_names.items()}
+        self.flight.params[own[name]] = self.params[name]
         return [self._param_value(name)]
 
     # GCS_MAVLINK::handle_request_data_stream: the old stream groups, no acknowledgement;
@@ -734,6 +793,7 @@ class Autopilot:
             return False
         self.current_seq = nxt
         self.mission_complete = False
+        self._start_leg_here()
         return True
 
     def _reposition(self, msg, is_int: bool, now: float) -> int:
@@ -754,7 +814,8 @@ class Autopilot:
         if self.mode != mode:
             self.set_mode(mode, now)
         radius = msg.param3 if (not math.isnan(msg.param3) and msg.param3 > 0) else None
-        ccw = not (math.isnan(msg.param4) or msg.param4 == 0)   # yaw param: non-zero loiters CCW
+        # yaw param: non-zero loiters CCW (loiter_ccw), else the default direction (set_guided_WP)
+        ccw = None if (math.isnan(msg.param4) or msg.param4 == 0) else True
         self._guide_to(lat, lon, radius, ccw)
         return M.MAV_RESULT_ACCEPTED
 
@@ -792,17 +853,33 @@ class Autopilot:
         return [mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
 
     def _on_position_target(self, msg, now):
+        pers = self.personality
         mask = msg.type_mask
         position_only = not (mask & _POS_XY) and (mask & _VEL_ACC) == _VEL_ACC
         lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
-        if not position_only or msg.coordinate_frame not in _POSITION_TARGET_FRAMES or not (-90 <= lat <= 90 and -180 <= lon <= 180):
-            self.stats["rejected_setpoints"] += 1
-            return []
-        self._last_setpoint = (now, lat, lon)
-        if self.mode not in self.personality.position_target_modes:
+        if "latlon" in pers.position_target_fields:
+            # PX4: a setpoint counts (keeps OFFBOARD alive) whatever the mode, if it is one we fly
+            if (not position_only or msg.coordinate_frame not in pers.position_target_frames
+                    or not (-90 <= lat <= 90 and -180 <= lon <= 180)):
+                self.stats["rejected_setpoints"] += 1
+                return []
+            self._last_setpoint = (now, lat, lon)
+        if self.mode not in pers.position_target_modes:
             self.stats["rejected_setpoints"] += 1     # GCS_MAVLINK_Plane: "don't screw up failsafes"
             return []
-        self._guide_to(lat, lon)
+        if msg.coordinate_frame not in pers.position_target_frames:
+            self.stats["rejected_setpoints"] += 1
+            return [_statustext(mavlink.MAV_SEVERITY_WARNING, "Invalid coord frame in SET_POSITION_TARGET_GLOBAL_INT")]
+        if pers.position_target_position_only and not position_only:
+            self.stats["rejected_setpoints"] += 1
+            return []
+        if "latlon" in pers.position_target_fields:
+            self._guide_to(lat, lon)
+        if "alt" in pers.position_target_fields and not mask & _POS_Z:
+            # handle_change_alt_request: next_WP_loc's altitude, from the message's frame
+            amsl = msg.coordinate_frame in _AMSL_FRAMES
+            self.guided_alt_rel = float(msg.alt) - (self.home[2] if amsl else 0.0)
+            self.stats["altitude_targets"] += 1
         return []
 
     _HANDLERS = {

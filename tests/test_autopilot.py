@@ -30,6 +30,7 @@ def waypoints_east(n=3, spacing=200.0):
 
 def make(**kw):
     kw.setdefault("boot_ms", 50_000)
+    kw.setdefault("rate_hz", 4.0)                      # what a ground station asks (test_default_stream_rates)
     return Autopilot(1, START, kw.pop("waypoints", waypoints_east()), 100.0, **kw)
 
 
@@ -401,24 +402,50 @@ def test_reposition_enters_guided_only_with_the_change_mode_flag():
     assert distance_to(ap, lat, lon) < 1.3 * PAPER.r_turn
 
 
-def position_target(lat, lon, mask=None, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+def position_target(lat, lon, mask=None, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, alt=400):
     if mask is None:
         mask = 0b110111111000                            # position only
     return gcs(mavlink.MAVLink_set_position_target_global_int_message(0, 1, 1, frame, mask, int(lat * 1e7),
-                                                                      int(lon * 1e7), 400, 0, 0, 0, 0, 0, 0, 0, 0))
+                                                                      int(lon * 1e7), alt, 0, 0, 0, 0, 0, 0, 0, 0))
 
 
-def test_position_target_is_honoured_in_guided_only_and_position_only():
+def test_arduplane_position_target_sets_only_the_altitude_and_only_in_guided():
+    # GCS_MAVLINK_Plane::handle_set_position_target_global_int (4.7): lat/lon never used
     ap = make()
     ap.tick(100.0)
     lat, lon = 32.603, -85.487
-    ap.handle(position_target(lat, lon), 100.1)
-    assert ap.target is None and ap.stats["rejected_setpoints"] == 1     # AUTO: ignored
+    ap.handle(position_target(lat, lon, alt=150), 100.1)
+    assert ap.target is None and ap.guided_alt_rel is None and ap.stats["rejected_setpoints"] == 1   # AUTO
     ap.handle(set_mode_msg(15), 100.2)
-    ap.handle(position_target(lat, lon, mask=0b110111000111), 100.3)   # velocity: not supported
-    assert (ap.target.lat, ap.target.lon) != pytest.approx((lat, lon))
-    ap.handle(position_target(lat, lon), 100.4)
-    assert (ap.target.lat, ap.target.lon) == pytest.approx((lat, lon))
+    entered = (ap.target.lat, ap.target.lon)
+    ap.handle(position_target(lat, lon, alt=150), 100.4)
+    assert (ap.target.lat, ap.target.lon) == entered and ap.stats["guided_targets"] == 0
+    assert ap.guided_alt_rel == pytest.approx(150.0)
+    ap.handle(position_target(lat, lon, alt=700, frame=mavlink.MAV_FRAME_GLOBAL_INT), 100.5)
+    assert ap.guided_alt_rel == pytest.approx(700.0 - 200.0)                 # AMSL, home at 200 m
+    ap.handle(position_target(lat, lon, alt=90, mask=0b110111111100), 100.6)   # Z ignored: nothing
+    assert ap.guided_alt_rel == pytest.approx(500.0)
+    ap.handle(position_target(lat, lon, alt=90, mask=0b110111000000), 100.7)   # with velocities too: taken
+    assert ap.guided_alt_rel == pytest.approx(90.0)
+    out = ap.handle(position_target(lat, lon, alt=50, frame=mavlink.MAV_FRAME_LOCAL_NED), 100.8)
+    assert "Invalid coord frame" in only(out, "STATUSTEXT").text and ap.guided_alt_rel == pytest.approx(90.0)
+    run(ap, 100.8, 160.0)
+    assert distance_to(ap, *entered) < 2 * PAPER.r_turn                     # still circling where it was
+
+
+def test_px4_offboard_flies_to_the_position_target():
+    ap = make(personality=PX4)
+    ap.tick(100.0)
+    lat, lon = 32.603, -85.487
+    ap.handle(position_target(lat, lon, mask=0b110111000111), 100.1)         # velocity: not a setpoint
+    assert ap.stats["rejected_setpoints"] == 1
+    ap.handle(position_target(lat, lon), 100.2)
+    ap.handle(command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0), 100.3)
+    t = 100.3
+    while t < 160.0:
+        t += 0.5
+        ap.handle(position_target(lat, lon), t)
+    assert distance_to(ap, lat, lon) < 1.5 * PAPER.r_turn
 
 
 # --- px4 personality ----------------------------------------------------------------------------

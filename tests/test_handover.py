@@ -217,13 +217,18 @@ def test_reposition_enters_guided_by_itself():
 
 
 def test_position_target_is_acknowledged_only_by_the_track():
-    ap = plane(Mode.AUTO)
-    c = controller(form=CommandForm.POSITION_TARGET)
+    # PX4 OFFBOARD: ArduPlane 4.7 takes only the altitude of SET_POSITION_TARGET_GLOBAL_INT
+    # (GCS_MAVLINK_Plane::handle_set_position_target_global_int), so the form is PX4's
+    ap = Autopilot(1, (LAT0, LON0, 100.0), WAYPOINTS, 0.0, personality=PX4, mode=Mode.AUTO, heading=0.0)
+    c = Handover(1, 1, profile=PX4_PROFILE, form=CommandForm.POSITION_TARGET,
+                 own_system=GCS_ID[0], own_component=GCS_ID[1])
     h = started(c, ap)
-    h.steer(T1, then=0.5)
-    assert ap.mode is Mode.GUIDED and c.flying_target is None      # no ack exists
+    for _ in range(4):                        # a setpoint stream: OFFBOARD needs a live one to enter
+        h.steer(T1, then=0.25)
+    assert ap.mode is Mode.OFFBOARD and c.flying_target is None    # no ack exists
     assert not c.observe_track(ap.lat, ap.lon, ap.heading, h.now)  # still heading north
-    h.advance(10.0)
+    for _ in range(40):
+        h.steer(T1, then=0.25)
     assert c.observe_track(ap.lat, ap.lon, ap.heading, h.now) and c.flying_target == T1
     assert c.stats.results["TRACK"] == 1
 
