@@ -1,4 +1,4 @@
-"""A fake Easystar autopilot that speaks MAVLink as ArduPlane does, sans-IO.
+"""A fake autopilot that speaks MAVLink as ArduPlane (or PX4) does, sans-IO.
 
 ``Autopilot.handle(msg, now)`` takes one decoded pymavlink message and the time, and returns the
 messages to send; ``tick(now)`` advances the flight to ``now`` and returns the telemetry that fell
@@ -11,7 +11,8 @@ What it does, and where the behaviour comes from:
 * identity: sysid = plane ID + 1, compid 1; HEARTBEAT at 1 Hz with MAV_TYPE_FIXED_WING and
   MAV_AUTOPILOT_ARDUPILOTMEGA; the custom mode is ArduPlane's mode number, and ``base_mode`` is
   built as GCS_MAVLINK_Plane::base_mode builds it (see ``Personality.base_mode``);
-* telemetry: GLOBAL_POSITION_INT and ATTITUDE at ``rate_hz`` (4 Hz by default), SYS_STATUS and
+* telemetry: GLOBAL_POSITION_INT and ATTITUDE at ``rate_hz``, by default the personality's own
+  (ArduPlane: its SRn_POSITION/SRn_EXTRA1 defaults, 1 Hz; PX4 4 Hz), SYS_STATUS and
   MISSION_CURRENT at 1 Hz, MISSION_ITEM_REACHED when a waypoint is reached; SET_MESSAGE_INTERVAL
   changes a stream's rate, REQUEST_MESSAGE sends one on demand (HOME_POSITION, AUTOPILOT_VERSION);
   time_boot_ms is the aircraft's own clock (its boot offset plus time since it came up);
@@ -24,19 +25,26 @@ What it does, and where the behaviour comes from:
   than handling them) and is counted in ``stats["ignored"]``;
 * the mission protocol is ``mission_server.MissionServer``; ArduPlane keeps home as item 0, so
   the course's waypoints are items 1..n (the px4 personality has no home item);
-* flight: the shared Easystar model (``airframe.step``: 11.176 m/s, 22.5 deg/s) in sub-steps of
-  ``STEP_MS`` on a fixed grid of the aircraft's clock, so a 1 Hz planner sees continuous flight
-  and the path does not depend on when the caller happens to tick;
-* AUTO flies the mission; a waypoint is reached within ``params.d_thres`` (12 m); at the end
-  ArduPlane switches to RTL (Plane::exit_mission_callback: "Mission complete, changing mode to
-  RTL"); RTL, LOITER and GUIDED circle their point at ``params.r_turn``, clockwise unless told
-  otherwise, as ArduPlane loiters (positive WP_LOITER_RAD);
+* flight: an airframe of ``simlink.airframe`` in sub-steps of ``STEP_MS`` on a fixed grid of the
+  aircraft's clock, so a 1 Hz planner sees continuous flight and the path does not depend on
+  when the caller happens to tick. ``airframe="easystar"`` (the default) is the shared Easystar
+  model (``airframe.step``: 11.176 m/s, 22.5 deg/s); ``"arduplane"`` is ArduPlane's L1
+  navigation over an aircraft that rolls into its turns, with its parameters (ArduPlane's
+  names, ``preset`` stock/sitl/easystar plus ``airframe_params``) on the parameter protocol;
+* the mode decides what is flown, in ArduPlane's terms: AUTO a leg to the current waypoint
+  (from the previous one, or from where the leg began after a mode change or a jump, as
+  Plane::set_next_WP), RTL, LOITER and GUIDED a circle round their point; the airframe decides
+  when a waypoint is reached (easystar within ``params.d_thres``, 12 m; arduplane as
+  Plane::verify_nav_wp); at the end ArduPlane switches to RTL (Plane::exit_mission_callback:
+  "Mission complete, changing mode to RTL"); circles are clockwise unless told otherwise, as
+  ArduPlane loiters with a positive WP_LOITER_RAD;
 * GUIDED targets: MISSION_ITEM_INT with current=2 (accepted only in GUIDED, else MISSION_ACK
   MAV_MISSION_ERROR, as GCS_MAVLINK::handle_mission_item), COMMAND_INT MAV_CMD_DO_REPOSITION
   (with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE it enters GUIDED; without it, outside GUIDED, it is
-  MAV_RESULT_FAILED, as GCS_MAVLINK_Plane::handle_command_int_do_reposition), and
-  SET_POSITION_TARGET_GLOBAL_INT position targets in GUIDED (newer ArduPlane builds; PX4 in
-  OFFBOARD);
+  MAV_RESULT_FAILED, as GCS_MAVLINK_Plane::handle_command_int_do_reposition), and PX4's
+  SET_POSITION_TARGET_GLOBAL_INT position targets in OFFBOARD. ArduPlane 4.7
+  (GCS_MAVLINK_Plane::handle_set_position_target_global_int) never flies its lat/lon: in GUIDED
+  it takes the altitude only (``guided_alt_rel``; the fake flies level);
 * ground truth, for the fleet's scoring: ``truth_reached`` counts the course's waypoints reached
   within 12 m by the original evaluator's rule, whoever was steering.
 """

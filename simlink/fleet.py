@@ -41,6 +41,7 @@ from groundstation.course import Course
 from groundstation.links import TlogWriter
 from groundstation.params import PAPER, Params
 
+from . import airframe
 from .autopilot import PERSONALITIES, Autopilot, Mode, Packer
 from .impair import Impairment, Link
 
@@ -119,12 +120,15 @@ class FleetConfig:
     gcs: str = "udpout:127.0.0.1:14550"
     bind: str | None = None                 # default: 127.0.0.1 for a loopback GCS, else 0.0.0.0
     base_port: int = 0                      # 0: each aircraft on an ephemeral port; N: N + index
-    rate_hz: float = 4.0
+    rate_hz: float | None = None            # GLOBAL_POSITION_INT/ATTITUDE unasked; None: the personality's
     impairment: Impairment = field(default_factory=Impairment)
     seed: int = 0
     speed: float = 1.0
     clock_origin: float | None = None       # CLOCK_MONOTONIC origin shared with the service
     personality: str = "arduplane"
+    airframe: str = "easystar"              # simlink.airframe.AIRFRAMES
+    preset: str | None = None               # the arduplane airframe's preset (default sitl)
+    airframe_params: dict = field(default_factory=dict)   # ArduPlane names over the preset, every aircraft
     start_mode: str = "AUTO"
     delete_on_collision: bool = False
     duration: float | None = None           # simulated seconds, None: until stopped
@@ -154,6 +158,10 @@ class Fleet:
     def __init__(self, course: Course, config: FleetConfig, out=None):
         if config.personality not in PERSONALITIES:
             raise FleetError(f"unknown personality {config.personality!r}; choose {', '.join(PERSONALITIES)}")
+        try:
+            airframe.make(config.airframe, config.params, config.airframe_params, config.preset)
+        except KeyError as exc:
+            raise FleetError(exc.args[0]) from None
         bad = [pid for pid in course.plane_ids if pid + 1 > 255]
         if bad:
             raise FleetError(f"plane ID {bad[0]} has no MAVLink sysid (sysid = plane ID + 1 must be at most 255)")
@@ -212,7 +220,8 @@ class Fleet:
                 # Each aircraft comes up having booted at its own moment: its clock is its own.
                 ap = Autopilot(sysid, route.start, route.waypoints, now, personality=personality,
                                rate_hz=cfg.rate_hz, params=cfg.params, geod=geo.WGS84, mode=mode,
-                               boot_ms=rng.randint(20_000, 120_000))
+                               boot_ms=rng.randint(20_000, 120_000), airframe=cfg.airframe, preset=cfg.preset,
+                               airframe_params=cfg.airframe_params)
                 up = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:up")
                 down = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:down")
                 ep = Endpoint(pid, ap, sock, up, down)
@@ -224,7 +233,7 @@ class Fleet:
         for ep in self.endpoints:                   # every socket is bound: now they are up
             self.out(f"sysid {ep.ap.sysid} (plane {ep.plane_id}) up on {ep.local[0]}:{ep.local[1]} -> "
                      f"{self.gcs_addr[0]}:{self.gcs_addr[1]}, {ep.ap.mode.value}, "
-                     f"{len(ep.ap.course_waypoints)} waypoints, {personality.name}")
+                     f"{len(ep.ap.course_waypoints)} waypoints, {personality.name}, {ep.ap.flight.name}")
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
@@ -414,6 +423,7 @@ class Fleet:
         return dict(
             course=self.course.name, planes=len(eps), plane_ids=[ep.plane_id for ep in eps],
             sysids=[ep.ap.sysid for ep in eps], personality=self.cfg.personality, seed=self.cfg.seed,
+            airframe=self.cfg.airframe, airframe_params=eps[0].ap.flight.params if eps else {},
             speed=self.cfg.speed, delete_on_collision=self.cfg.delete_on_collision,
             duration_s=round(self.sim_time, 3),
             waypoints=int(sum(ep.ap.truth_reached for ep in eps)),

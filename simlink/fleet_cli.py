@@ -16,6 +16,7 @@ import sys
 from groundstation import course as course_mod
 from groundstation.course import CourseError
 
+from .airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
 from .autopilot import PERSONALITIES, Mode
 from .fleet import Fleet, FleetConfig, FleetError
 from .impair import Impairment
@@ -29,6 +30,9 @@ EPILOG = """examples:
       impaired links, the ground truth and a .tlog at exit
   simlink fleet my.course --speed 10 --clock-origin 12345.678 --duration 600 --json
       ten times real time on a clock shared with groundstation run --sim-clock 10@12345.678
+  simlink fleet my.course --airframe arduplane --preset sitl --set NAVL1_PERIOD=18 --set RLL2SRV_TCONST=0.4
+      aircraft that fly as ArduPlane does (L1 navigation, rolling into turns) with SITL's
+      parameters, two of them changed
 """
 
 
@@ -40,7 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="local address of the aircraft sockets (default 127.0.0.1 for a loopback GCS, else 0.0.0.0)")
     p.add_argument("--base-port", type=int, default=0, metavar="N",
                    help="aircraft k binds port N+k, as SITL instances do (default: ephemeral ports)")
-    p.add_argument("--rate", type=float, default=4.0, metavar="HZ", help="GLOBAL_POSITION_INT rate (default 4)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="GLOBAL_POSITION_INT and ATTITUDE rate until a GCS asks for another (default: the "
+                        "personality's: ArduPlane's SRn_POSITION 1 Hz, PX4 4 Hz)")
     p.add_argument("--latency-ms", type=float, default=0.0, metavar="N", help="one-way delay, each direction")
     p.add_argument("--jitter-ms", type=float, default=0.0, metavar="N", help="uniform +-N ms on the delay")
     p.add_argument("--loss", type=float, default=0.0, metavar="P", help="probability a packet is lost")
@@ -54,6 +60,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated seconds per real second (default 1: real time)")
     p.add_argument("--personality", choices=sorted(PERSONALITIES), default="arduplane",
                    help="mode numbers and accepted guided messages (default arduplane)")
+    p.add_argument("--airframe", choices=sorted(AIRFRAMES), default="easystar",
+                   help="how each aircraft flies: easystar, the paper's kinematic Easystar (11.176 m/s, "
+                        "22.5 deg/s turns at once), or arduplane, ArduPlane's L1 navigation over an aircraft "
+                        "that rolls into its turns (default easystar for now: the service is not yet "
+                        "sized to real aircraft)")
+    p.add_argument("--preset", choices=sorted(ARDUPLANE_PRESETS), default=None,
+                   help="the arduplane airframe's parameters: stock (ArduPlane's defaults), sitl "
+                        "(Tools/autotest/models/plane.parm, the default), easystar (12 m/s, tight turns)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set_params",
+                   help="an arduplane airframe parameter for every aircraft, over the preset (repeatable): "
+                        + ", ".join(ARDUPLANE_PARAM_NAMES) + "; also settable per aircraft with PARAM_SET")
     p.add_argument("--start-mode", choices=[m.value for m in Mode], default="AUTO",
                    help="flight mode at start (default AUTO: each plane flies its mission)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
@@ -78,7 +95,7 @@ def _config(args) -> FleetConfig:
     for name in ("latency_ms", "jitter_ms"):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')} must not be negative")
-    if args.rate <= 0 or args.rate > 50:
+    if args.rate is not None and (args.rate <= 0 or args.rate > 50):
         raise ValueError(f"--rate {args.rate}: between 0 and 50 Hz")
     if args.speed <= 0:
         raise ValueError(f"--speed {args.speed}: must be positive")
@@ -86,10 +103,23 @@ def _config(args) -> FleetConfig:
         raise ValueError(f"--duration {args.duration}: must be positive")
     if not 0 <= args.base_port <= 65535:
         raise ValueError(f"--base-port {args.base_port}: out of range")
+    if args.airframe != "arduplane" and (args.preset is not None or args.set_params):
+        raise ValueError("--preset and --set are for --airframe arduplane (the easystar flies the paper's kinematics)")
+    overrides = {}
+    for text in args.set_params:
+        name, sep, value = text.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in ARDUPLANE_PARAM_NAMES:
+            raise ValueError(f"--set {text!r}: expected NAME=VALUE with NAME one of {', '.join(ARDUPLANE_PARAM_NAMES)}")
+        try:
+            overrides[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--set {text!r}: {value!r} is not a number") from None
     imp = Impairment(latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, loss=args.loss,
                      duplicate=args.duplicate, reorder=args.reorder)
     return FleetConfig(gcs=args.gcs, bind=args.bind, base_port=args.base_port, rate_hz=args.rate, impairment=imp,
                        seed=args.seed, speed=args.speed, clock_origin=args.clock_origin, personality=args.personality, start_mode=args.start_mode,
+                       airframe=args.airframe, preset=args.preset, airframe_params=overrides,
                        delete_on_collision=args.delete_on_collision, duration=args.duration,
                        truth_path=args.truth, tlog_path=args.tlog)
 

@@ -111,6 +111,23 @@ def test_telemetry_rates():
     assert np.all(np.diff(ts) == 250)
 
 
+def test_default_stream_rates_follow_the_personality_until_asked():
+    # ArduPlane: GCS_MAVLink_Parameters.cpp, every SRn_ rate 1 Hz (SRn_POSITION: GLOBAL_POSITION_INT)
+    counts = {}
+    for name, kw in (("arduplane", dict(rate_hz=None)), ("px4", dict(rate_hz=None, personality=PX4)),
+                     ("explicit", dict(rate_hz=4.0))):
+        ap = make(**kw)
+        out = ap.tick(100.0) + run(ap, 100.0, 110.0)
+        counts[name] = (len(of_type(out, "GLOBAL_POSITION_INT")), len(of_type(out, "ATTITUDE")),
+                        len(of_type(out, "SYS_STATUS")))
+    assert counts == {"arduplane": (11, 11, 11), "px4": (41, 41, 11), "explicit": (41, 41, 11)}
+    ap = make(rate_hz=None)
+    ap.handle(command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 250_000), 100.0)
+    assert len(of_type(run(ap, 100.0, 110.0), "GLOBAL_POSITION_INT")) == 40
+    ap.handle(command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0), 110.0)
+    assert len(of_type(run(ap, 110.0, 120.0), "GLOBAL_POSITION_INT")) == 10   # 0: back to the default
+
+
 def test_telemetry_does_not_depend_on_how_often_the_caller_ticks():
     a, b, c = make(), make(), make()
     fa = of_type(a.tick(100.0) + run(a, 100.0, 130.0, dt=0.01), "GLOBAL_POSITION_INT")

@@ -27,7 +27,8 @@ def shared(tmp_path_factory):
     d = tmp_path_factory.mktemp("shared")
     course = write_course(d / "four.course", 4, 500.0, seed=2)
     gcs = Gcs()
-    fp = FleetProcess([str(course), "--gcs", gcs.url, "--bind", "127.0.0.1"], d)
+    # an explicit --rate 4 (unasked, ArduPlane's default is SRn_POSITION 1 Hz)
+    fp = FleetProcess([str(course), "--gcs", gcs.url, "--bind", "127.0.0.1", "--rate", "4"], d)
     try:
         gcs.wait_for_systems({1, 2, 3, 4}, timeout=15)
         yield gcs, course_mod.load(course)
@@ -162,7 +163,8 @@ def test_guided_waypoint_followed_then_loitered_and_a_clean_exit(tmp_path, gcs, 
 
 def test_impairment_acts_on_both_directions(tmp_path, gcs, start_fleet):
     course_path = write_course(tmp_path / "one.course", 1, 500.0, seed=3)
-    fp = start_fleet(course_path, gcs.url, "--latency-ms", "150", "--loss", "0.3", "--seed", "4", "--json")
+    fp = start_fleet(course_path, gcs.url, "--latency-ms", "150", "--loss", "0.3", "--seed", "4", "--json",
+                     "--rate", "4")
     gcs.wait_for_systems({1})
     # round trip of TIMESYNC: 150 ms each way (a lost one is retried)
     rtts = []
