@@ -174,13 +174,19 @@ class Easystar:
 # ``easystar``: our choice for a small 12 m/s trainer like the paper's Easystar: stock ArduPlane
 # with the paper's loiter radius (r_turn, 28.5 m: its 22.5 deg/s turn) and its waypoint
 # radius (d_thres, 12 m).
+# SIM_TURN_EFF is not ArduPlane's but the simulated airframe's (as SITL's SIM_* are): the turn
+# rate it achieves as a fraction of a coordinated level turn's g tan(roll) / v. 1 is an ideal
+# coordinated airframe; SITL's plane model turns at about 0.74 of it for the roll its ATTITUDE
+# shows (fitted to tests/data/sitl: course rate against g tan(roll) / v gives 0.72-0.86, the
+# steady circles 0.73-0.79; 0.74 holds every recording closest, tests/test_calibration.py).
 ARDUPLANE_PRESETS = {
     "stock": dict(AIRSPEED_CRUISE=12.0, ROLL_LIMIT_DEG=45.0, WP_LOITER_RAD=60.0, NAVL1_PERIOD=17.0,
-                  NAVL1_DAMPING=0.75, WP_RADIUS=90.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0),
+                  NAVL1_DAMPING=0.75, WP_RADIUS=90.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0, SIM_TURN_EFF=1.0),
     "sitl": dict(AIRSPEED_CRUISE=22.0, ROLL_LIMIT_DEG=65.0, WP_LOITER_RAD=80.0, NAVL1_PERIOD=15.0,
-                 NAVL1_DAMPING=0.75, WP_RADIUS=50.0, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90.0),
+                 NAVL1_DAMPING=0.75, WP_RADIUS=50.0, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90.0, SIM_TURN_EFF=0.74),
     "easystar": dict(AIRSPEED_CRUISE=12.0, ROLL_LIMIT_DEG=45.0, WP_LOITER_RAD=28.5, NAVL1_PERIOD=17.0,
-                     NAVL1_DAMPING=0.75, WP_RADIUS=12.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0),
+                     NAVL1_DAMPING=0.75, WP_RADIUS=12.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0,
+                     SIM_TURN_EFF=1.0),
 }
 ARDUPLANE_PARAM_NAMES = tuple(ARDUPLANE_PRESETS["stock"])
 
@@ -193,7 +199,7 @@ class ArduPlane:
     (AP_L1_Control::nav_roll_cd, clipped at ROLL_LIMIT_DEG by Plane::calc_nav_roll), the roll
     following it as AP_RollController::_get_rate_out asks (rate = error / RLL2SRV_TCONST, limited to
     RLL2SRV_RMAX when non-zero, an ideal rate loop below it), and the heading rate of a level
-    coordinated turn at that bank, psi_dot = g tan(roll) / v, at AIRSPEED_CRUISE.
+    turn at that bank, psi_dot = SIM_TURN_EFF * g tan(roll) / v (1: coordinated), at AIRSPEED_CRUISE.
     Left out: NAVL1_XTRACK_I (the integrator that trims a steady crosstrack offset: there is no
     trim error here to trim), NAVL1_LIM_BANK and EAS2TAS (loiter radius scaling: sea level),
     wind, pitch and airspeed changes in turns; guidance runs every sub-step (ArduPlane's
@@ -349,8 +355,8 @@ class ArduPlane:
         roll_mid = self.roll + 0.5 * change
         self.roll = min(max(self.roll + change, -limit), limit)
         v = self.speed
-        # a level coordinated turn: psi_dot = g tan(roll) / v
-        psi_dot = math.degrees(GRAVITY_MSS * math.tan(math.radians(roll_mid)) / max(v, 0.1))
+        # a level turn: psi_dot = g tan(roll) / v when coordinated, SIM_TURN_EFF times that here
+        psi_dot = self.params["SIM_TURN_EFF"] * math.degrees(GRAVITY_MSS * math.tan(math.radians(roll_mid)) / max(v, 0.1))
         dpsi = psi_dot * dt
         dist = v * dt
         lat2, lon2 = geo.destination(lat, lon, heading + 0.5 * dpsi, dist, geod)   # along the arc's chord

@@ -49,10 +49,11 @@ def test_presets_are_arduplane_defaults_and_sitl_plane_parm():
     stock, sitl = ARDUPLANE_PRESETS["stock"], ARDUPLANE_PRESETS["sitl"]
     # ArduPlane/config.h, Parameters.cpp; AP_L1_Control PERIOD 17, DAMPING 0.75; AP_RollController
     assert stock == dict(AIRSPEED_CRUISE=12, ROLL_LIMIT_DEG=45, WP_LOITER_RAD=60, NAVL1_PERIOD=17, NAVL1_DAMPING=0.75,
-                         WP_RADIUS=90, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0)
+                         WP_RADIUS=90, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0, SIM_TURN_EFF=1)
     # Tools/autotest/models/plane.parm
     assert sitl == dict(stock, AIRSPEED_CRUISE=22, ROLL_LIMIT_DEG=65, WP_LOITER_RAD=80, NAVL1_PERIOD=15,
-                        WP_RADIUS=50, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90)
+                        WP_RADIUS=50, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90,
+                        SIM_TURN_EFF=0.74)              # SITL's airframe, tests/test_calibration.py
     assert ARDUPLANE_PRESETS["easystar"]["AIRSPEED_CRUISE"] == 12
     assert ArduPlane(PAPER).params == sitl                       # the default preset
     with pytest.raises(KeyError):
@@ -129,10 +130,21 @@ def test_heading_rate_is_g_tan_roll_over_v_and_the_loiter_is_wp_loiter_rad():
     t, lat, lon, hdg, roll = fly(m, LAT0, LON0, 0.0, Circle(*centre), 90.0)
     rate = geo.wrap180(np.diff(hdg)) / DT
     mid_roll = 0.5 * (roll[1:] + roll[:-1])
-    assert rate == pytest.approx(np.degrees(G * np.tan(np.radians(mid_roll)) / 22.0), abs=1e-6)
+    k = m.params["SIM_TURN_EFF"]
+    assert rate == pytest.approx(k * np.degrees(G * np.tan(np.radians(mid_roll)) / 22.0), abs=1e-6)
+    # the circle's PD term makes up for the airframe turning at k of the bank's rate: it settles
+    # e metres outside WP_LOITER_RAD, where e Kx = (1/k - 1) v^2 / (80 + e) (update_loiter)
+    kx = (2 * math.pi / 15.0) ** 2
+    e = 0.0
+    for _ in range(50):
+        e = (1 / k - 1) * 22.0 ** 2 / (80.0 + e) / kx
     r = geo.distance(lat[-200:], lon[-200:], *centre)
-    assert np.all(np.abs(r - 80.0) < 1.0)
-    assert rate[-1] > 0 and roll[-1] == pytest.approx(math.degrees(math.atan(22.0 ** 2 / 80.0 / G)), abs=0.5)
+    assert e > 5.0 and np.all(np.abs(r - 80.0 - e) < 0.5)
+    assert rate[-1] > 0 and roll[-1] == pytest.approx(math.degrees(math.atan(22.0 ** 2 / (80.0 + e) / G / k)), abs=0.5)
+    m = ArduPlane(PAPER, {"SIM_TURN_EFF": 1.0}, preset="sitl")        # coordinated: on the circle
+    _, lat, lon, _, roll = fly(m, LAT0, LON0, 0.0, Circle(*centre), 90.0)
+    assert np.all(np.abs(geo.distance(lat[-200:], lon[-200:], *centre) - 80.0) < 0.5)
+    assert roll[-1] == pytest.approx(math.degrees(math.atan(22.0 ** 2 / 80.0 / G)), abs=0.5)
     m = ArduPlane(PAPER, {"WP_LOITER_RAD": -80.0}, preset="sitl")   # negative: counter-clockwise
     _, _, _, hdg, _ = fly(m, LAT0, LON0, 0.0, Circle(*centre), 90.0)
     assert geo.wrap180(hdg[-1] - hdg[-2]) < 0

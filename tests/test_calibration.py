@@ -1,0 +1,151 @@
+"""The fake ArduPlane against real ArduPlane SITL: each recording of tests/data/sitl/ replayed
+through ``simlink.autopilot.Autopilot(airframe="arduplane")``, its track held to SITL's.
+
+Each recording (tests/data/sitl/README.md) is one command sent to ArduPlane 4.7 SITL in level
+cruise: GUIDED and a guided MISSION_ITEM_INT to a point 15 s of flight away at 90 or 180 deg
+right of the ground track, or, in AUTO, MISSION_SET_CURRENT to a waypoint 15 s away at 90 deg
+right of the leg (with one 3 km beyond it). The replay puts the fake where SITL was at t = 0
+(position and ground course interpolated from its 10 Hz GLOBAL_POSITION_INT, wings level as
+SITL's ATTITUDE shows), with SITL's turn parameters as read back into the sidecar, sends it the
+same MAVLink command at t = 0, and flies it at 10 Hz. Its track must stay within
+``TOLERANCE_M`` of SITL's, sample by sample on SITL's clock, over the first ``WINDOW_S``.
+
+The speed: the model flies a constant airspeed with no wind, so AIRSPEED_CRUISE is set to
+SITL's ground speed at t = 0 (5-6 % above its AIRSPEED_CRUISE: that is an equivalent airspeed at
+684 m AMSL, and SITL's plane speeds up a little in the turn). RLL2SRV_RMAX is not in the
+sidecars: it is plane.parm's (90), the ``sitl`` preset's. So is SIM_TURN_EFF, the one thing
+tuned here: SITL's airframe turns at about 0.74 of g tan(roll) / v for the roll it reports
+(simlink.airframe.ARDUPLANE_PRESETS); with 1 (a coordinated turn) the worst deviations are
+9.8-64 m (18.7 m on guided_90_22, 64 m on guided_180_22). ArduPlane's own parameters are SITL's as read back.
+
+With the target straight behind, which way the aircraft turns is L1's memory of its last
+decision (AP_L1_Control::_last_Nu), which the recording does not hold: the replay takes the
+direction from SITL's first roll, and holds the rest of the turn to SITL's.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from groundstation import geo
+from simlink.autopilot import Autopilot, Mode
+
+DATA = Path(__file__).resolve().parent / "data" / "sitl"
+NAMES = ["guided_90_22", "guided_180_22", "leg_90_22", "guided_90_12", "guided_180_12", "leg_90_12"]
+TOLERANCE_M = 15.0
+WINDOW_S = 20.0
+# the model's parameters a sidecar carries (read back from SITL), the rest the sitl preset's
+READ_BACK = ("ROLL_LIMIT_DEG", "WP_LOITER_RAD", "NAVL1_PERIOD", "NAVL1_DAMPING", "WP_RADIUS", "RLL2SRV_TCONST")
+
+
+def load(name):
+    csv_path, json_path = DATA / f"{name}.csv", DATA / f"{name}.json"
+    if not csv_path.exists() or not json_path.exists():
+        pytest.skip(f"no SITL recording {name} in {DATA} (recorded by tests/data/sitl/record.py on the wt-sitl branch)")
+    with open(csv_path) as fh:
+        rows = list(csv.DictReader(fh))
+    rec = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    return rec, json.loads(json_path.read_text())
+
+
+def gcs(msg):
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    return mavlink.MAVLink(None).parse_buffer(msg.pack(mav))[0]
+
+
+def state_at_zero(rec):
+    """SITL's position, ground course and roll at t = 0, interpolated between its fixes."""
+    t = rec["t_s"]
+    k = int(np.searchsorted(t, 0.0))
+    a, b = k - 1, k
+    w = (0.0 - t[a]) / (t[b] - t[a])
+    lat = rec["lat"][a] + w * (rec["lat"][b] - rec["lat"][a])
+    lon = rec["lon"][a] + w * (rec["lon"][b] - rec["lon"][a])
+    course = (rec["course_deg"][a] + w * float(geo.wrap180(rec["course_deg"][b] - rec["course_deg"][a]))) % 360.0
+    roll = rec["roll_deg"][a] + w * (rec["roll_deg"][b] - rec["roll_deg"][a])
+    speed = rec["ground_speed_mps"][a] + w * (rec["ground_speed_mps"][b] - rec["ground_speed_mps"][a])
+    return float(lat), float(lon), float(course), float(roll), float(speed)
+
+
+def replay(name, overrides=None):
+    """The fake's positions at SITL's sample times in [0, WINDOW_S], and SITL's."""
+    rec, side = load(name)
+    lat0, lon0, course0, roll0, speed0 = state_at_zero(rec)
+    read = side["params_read_back"]
+    params = {n: float(read[n]["value"]) for n in READ_BACK if read.get(n)}
+    params["AIRSPEED_CRUISE"] = speed0
+    params.update(overrides or {})
+    alt = float(side["target"]["rel_alt_m"])
+    target = (float(side["target"]["lat"]), float(side["target"]["lon"]))
+    if side["kind"] == "guided":
+        # AUTO on a leg straight ahead (the racetrack), then at t = 0 GUIDED and the guided item
+        ahead = tuple(float(v) for v in geo.destination(lat0, lon0, course0, 2000.0))
+        waypoints = [(*ahead, alt)]
+    else:
+        # AUTO on the leg; items 2 and 3 the target and the waypoint 3 km beyond it (SITL's 5, 6)
+        leg = float(side["leg_bearing_deg"])
+        ahead = tuple(float(v) for v in geo.destination(lat0, lon0, leg, 2000.0))
+        beyond = tuple(float(v) for v in geo.destination(*target, leg + float(side["angle_deg_right_of_track"]), 3000.0))
+        waypoints = [(*ahead, alt), (*target, alt), (*beyond, alt)]
+    ap = Autopilot(1, (lat0, lon0, alt), waypoints, 0.0, heading=course0, mode=Mode.AUTO, rate_hz=10.0,
+                   airframe="arduplane", preset="sitl", airframe_params=params)
+    ap.flight.roll = roll0
+    if abs(float(side["angle_deg_right_of_track"])) == 180.0:
+        # straight behind: the turn's direction is L1's memory, AP_L1_Control::_last_Nu (kept by
+        # _prevent_indecision while Nu is within 0.9 pi of +-pi), set by noise in SITL before
+        # t = 0 and not in the recording; taken from the way SITL's roll first went
+        first = rec["roll_deg"][(rec["t_s"] > 0.0) & (np.abs(rec["roll_deg"]) > 5.0)][0]
+        ap.flight._last_nu = math.copysign(0.95 * math.pi, first)
+    ap.tick(0.0)
+    if side["kind"] == "guided":
+        ap.handle(gcs(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 15,
+                                                           0, 0, 0, 0, 0)), 0.0)
+        ap.handle(gcs(mavlink.MAVLink_mission_item_int_message(
+            1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 2, 1, 0, 0, 0, 0,
+            int(round(target[0] * 1e7)), int(round(target[1] * 1e7)), alt)), 0.0)
+        assert ap.mode is Mode.GUIDED and ap.target is not None
+    else:
+        ap.handle(gcs(mavlink.MAVLink_mission_set_current_message(1, 1, 2)), 0.0)
+        assert ap.current_seq == 2
+    times = rec["t_s"][(rec["t_s"] >= 0.0) & (rec["t_s"] <= WINDOW_S)]
+    fake = []
+    for t in times:
+        ap.advance(float(t))
+        fake.append((ap.lat, ap.lon))
+    fake = np.array(fake)
+    keep = (rec["t_s"] >= 0.0) & (rec["t_s"] <= WINDOW_S)
+    sitl = np.column_stack([rec["lat"][keep], rec["lon"][keep]])
+    return times, fake, sitl
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_fake_flies_within_15_m_of_sitl(name):
+    times, fake, sitl = replay(name)
+    dev = geo.distance(fake[:, 0], fake[:, 1], sitl[:, 0], sitl[:, 1])
+    k = int(np.argmax(dev))
+    print(f"{name}: worst deviation {dev[k]:.1f} m at t = {times[k]:.1f} s (mean {dev.mean():.1f} m)")
+    assert times[-1] >= WINDOW_S - 0.2 and len(times) >= 10 * WINDOW_S - 2
+    assert dev[k] <= TOLERANCE_M, f"{name}: {dev[k]:.1f} m from SITL at t = {times[k]:.1f} s"
+
+
+def test_the_kinematic_easystar_would_not_pass():
+    """The test can fail: the paper's Easystar, on the same replays, strays beyond the tolerance."""
+    rec, side = load("guided_90_22")
+    lat0, lon0, course0, _, _ = state_at_zero(rec)
+    target = (float(side["target"]["lat"]), float(side["target"]["lon"]))
+    ap = Autopilot(1, (lat0, lon0, 100.0), [], 0.0, heading=course0, mode=Mode.GUIDED)
+    ap._guide_to(*target)
+    keep = (rec["t_s"] >= 0.0) & (rec["t_s"] <= WINDOW_S)
+    dev = []
+    for t, la, lo in zip(rec["t_s"][keep], rec["lat"][keep], rec["lon"][keep]):
+        ap.advance(float(t))
+        dev.append(float(geo.distance(ap.lat, ap.lon, la, lo)))
+    assert max(dev) > TOLERANCE_M
+
