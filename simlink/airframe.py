@@ -100,7 +100,9 @@ class Easystar:
 
     name = "easystar"
 
-    def __init__(self, p: Params, params: dict | None = None):
+    def __init__(self, p: Params, params: dict | None = None, preset: str | None = None):
+        if preset is not None:
+            raise KeyError("the easystar airframe has no presets (its performance is the paper's)")
         self.p = p
         v, omega = p.d_onesec, math.radians(p.dtheta_max)
         # it cruises at d_onesec; turning at dtheta_max at that speed is the bank
@@ -208,7 +210,8 @@ class ArduPlane:
 
     name = "arduplane"
 
-    def __init__(self, p: Params, params: dict | None = None, preset: str = "sitl"):
+    def __init__(self, p: Params, params: dict | None = None, preset: str | None = None):
+        preset = "sitl" if preset is None else preset
         if preset not in ARDUPLANE_PRESETS:
             raise KeyError(f"preset {preset!r}: choose {', '.join(ARDUPLANE_PRESETS)}")
         self.p = p
@@ -393,8 +396,4 @@ def make(name: str, p: Params, params: dict | None = None, preset: str | None = 
     """The airframe ``name`` with ``params`` (ArduPlane names) over its ``preset``."""
     if name not in AIRFRAMES:
         raise KeyError(f"airframe {name!r}: choose {', '.join(AIRFRAMES)}")
-    if name == "easystar":
-        if preset is not None:
-            raise KeyError("the easystar airframe has no presets (its performance is the paper's)")
-        return Easystar(p, params)
-    return ArduPlane(p, params, preset or "sitl")
+    return AIRFRAMES[name](p, params, preset)
