@@ -75,7 +75,8 @@ def state_at_zero(rec):
 
 
 def replay(name, overrides=None):
-    """The fake's positions at SITL's sample times in [0, WINDOW_S], and SITL's."""
+    """SITL's sample times in [0, WINDOW_S], the fake's positions then and SITL's, the fake's
+    flight events (MISSION_ITEM_REACHED ...) and the sidecar."""
     rec, side = load(name)
     lat0, lon0, course0, roll0, speed0 = state_at_zero(rec)
     read = side["params_read_back"]
@@ -115,24 +116,29 @@ def replay(name, overrides=None):
         ap.handle(gcs(mavlink.MAVLink_mission_set_current_message(1, 1, 2)), 0.0)
         assert ap.current_seq == 2
     times = rec["t_s"][(rec["t_s"] >= 0.0) & (rec["t_s"] <= WINDOW_S)]
-    fake = []
+    fake, events = [], []
     for t in times:
-        ap.advance(float(t))
+        events += ap.advance(float(t))
         fake.append((ap.lat, ap.lon))
     fake = np.array(fake)
     keep = (rec["t_s"] >= 0.0) & (rec["t_s"] <= WINDOW_S)
     sitl = np.column_stack([rec["lat"][keep], rec["lon"][keep]])
-    return times, fake, sitl
+    return times, fake, sitl, events, side
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_the_fake_flies_within_15_m_of_sitl(name):
-    times, fake, sitl = replay(name)
+    times, fake, sitl, events, side = replay(name)
     dev = geo.distance(fake[:, 0], fake[:, 1], sitl[:, 0], sitl[:, 1])
     k = int(np.argmax(dev))
     print(f"{name}: worst deviation {dev[k]:.1f} m at t = {times[k]:.1f} s (mean {dev.mean():.1f} m)")
     assert times[-1] >= WINDOW_S - 0.2 and len(times) >= 10 * WINDOW_S - 2
     assert dev[k] <= TOLERANCE_M, f"{name}: {dev[k]:.1f} m from SITL at t = {times[k]:.1f} s"
+    if side["kind"] == "leg":
+        # SITL: "Passed waypoint #5", then MISSION_CURRENT 6 (the waypoint beyond); the fake's 2, 3
+        assert any("Passed waypoint #5" in r.get("text", "") for r in side["replies"])
+        reached = [m.seq for m in events if m.get_type() == "MISSION_ITEM_REACHED"]
+        assert reached == [2]
 
 
 def test_the_kinematic_easystar_would_not_pass():
