@@ -306,9 +306,15 @@ def test_a_link_that_dies_is_reported_and_retried_and_the_others_carry_on(tmp_pa
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("form, personality", [("reposition", "arduplane"), ("position-target", "arduplane"),
-                                               ("guided-item", "arduplane")])
-def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_service, form, personality):
+# ArduPlane 4.7 takes only the altitude of SET_POSITION_TARGET_GLOBAL_INT
+# (GCS_MAVLINK_Plane::handle_set_position_target_global_int): position-target is PX4's, in OFFBOARD.
+# PX4 refuses OFFBOARD before a setpoint stream is live; the service sends its first setpoint
+# ahead of the mode request, so no DO_SET_MODE is refused.
+@pytest.mark.parametrize("form, personality, mode, refused", [("reposition", "arduplane", "GUIDED", 0),
+                                                              ("position-target", "px4", "OFFBOARD", 0),
+                                                              ("guided-item", "arduplane", "GUIDED", 0)])
+def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_service, form, personality, mode,
+                                                refused):
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10, "--policy", "steer",
@@ -322,15 +328,15 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
     s = svc.summary()
     fleet = last_json(fp.stdout)
     for a in s["aircraft"]:
-        assert a["commands_sent"] >= 5 and a["commands_acknowledged"] >= 3 and a["commands_failed"] == 0, a
+        assert a["commands_sent"] >= 5 and a["commands_acknowledged"] >= 3 and a["commands_failed"] == refused, a
     for p in fleet["per_plane"]:
         assert p["guided_targets"] >= 5, p
     # judged on the fleet's own per-second truth, not on a window of wall-clock seconds: each
-    # aircraft went into GUIDED once, stayed there while steered (most of the service's 10 s),
-    # and was handed back to AUTO at the service's exit
+    # aircraft went into the hold mode once, stayed there while steered (most of the service's
+    # 10 s), and was handed back to its mission at the service's exit
     snaps = json.loads(truth.read_text())["positions"]
     for k in range(len(snaps[0]["mode"])):
-        seq = "".join("G" if snap["mode"][k] == "GUIDED" else ("A" if snap["mode"][k] == "AUTO" else "?") for snap in snaps)
+        seq = "".join("G" if snap["mode"][k] == mode else ("A" if snap["mode"][k] == "AUTO" else "?") for snap in snaps)
         runs = [r for r in seq.split("A") if r]
         assert len(runs) == 1 and set(runs[0]) == {"G"} and len(runs[0]) >= 6 and seq.endswith("A"), (k, seq)
 
