@@ -45,9 +45,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil                                   # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as M           # noqa: E402
+import groundstation                                  # noqa: F401  (sets MAVLINK20 for mavutil, once)
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 ENV_BINARY = "ARDUPLANE_SITL"
 ENV_DEFAULTS = "ARDUPLANE_DEFAULTS"
