@@ -14,8 +14,10 @@ with its reason when either is missing.
 What the binary does, and so what this module does (measured on ArduPlane V4.7.0-dev):
 
 - ``-I N`` moves every port by 10 N: SERIAL0 on TCP 5760+10N, SERIAL1 TCP 5762+10N, SERIAL2 TCP
-  5763+10N, and a UDP socket on 5501+10N (SITL's RC input, ``SITL_State::_setup_sockets``). All
-  four are bound on 0.0.0.0 (``ss -ltnup`` while one runs), so :func:`pick_instances` probes all
+  5763+10N, and a UDP socket on 5501+10N (SITL's RC input: AP_RCProtocol_UDP binds
+  ``sitl->rcin_port``, 5501 + 10 N from SITL_cmdline.cpp). Nothing else is bound: the
+  FlightGear-view (5503) and IRLock (9005) ports only send, and ``--model plane`` is SITL's
+  internal physics, so the simulator ports 9002/9003 are unused. All four are bound on 0.0.0.0 (``ss -ltnup`` while one runs), so :func:`pick_instances` probes all
   four on 0.0.0.0 before it starts anything, starts far from 0 (instances 40..) and holds a lock
   file per instance in the temp dir so that two launchers on one machine never take the same one.
 - It does not boot until something connects to SERIAL0, and only then loads ``--defaults``. We
@@ -70,7 +72,10 @@ def defaults_file() -> Path | None:
     if b is None:
         return None
     # <checkout>/build/sitl/bin/arduplane -> <checkout>/Tools/autotest/models/plane.parm
-    cand = b.resolve().parents[3] / "Tools" / "autotest" / "models" / "plane.parm"
+    parents = b.resolve().parents
+    if len(parents) < 4:
+        return None
+    cand = parents[3] / "Tools" / "autotest" / "models" / "plane.parm"
     return cand if cand.is_file() else None
 
 
@@ -100,7 +105,8 @@ def instance_ports(n: int) -> dict[str, list[int]]:
 def _port_free(port: int, kind: int) -> bool:
     with socket.socket(socket.AF_INET, kind) as s:
         if kind == socket.SOCK_STREAM:
-            # SITL sets SO_REUSEADDR too (SocketAPM::reuseaddress), so TIME_WAIT doesn't block it
+            # SITL sets SO_REUSEADDR too (SocketAPM::reuseaddress, libraries/AP_HAL/utility/
+            # Socket.cpp), so a TIME_WAIT connection doesn't block it and shouldn't block us
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("0.0.0.0", port))
@@ -315,8 +321,9 @@ class Aircraft:
         return self.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def arm(self, timeout: float = 60.0) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM until accepted (the AHRS must have its GPS origin even with
-        ARMING_CHECK 0: AP_Arming_Plane::arm_checks -> ahrs.healthy)."""
+        """MAV_CMD_COMPONENT_ARM_DISARM until accepted. With ARMING_CHECK 0 AP_Arming_Plane::arm_checks
+        returns true at once, so nothing stops an arm before the EKF has a position: callers wait
+        for that first (:meth:`Sitl.airborne` does)."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             ack = self.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -382,8 +389,9 @@ def mission_items(home: Home, waypoints: list[tuple[float, float]], alt: float,
 
 # Parameters set before arming, and why (names checked by PARAM_REQUEST_READ on V4.7.0-dev).
 BASE_PARAMS = {
-    # AP_Arming "CHECK" (checks_to_perform): 0 skips the pre-arm checks, so arming needs only a
-    # healthy AHRS with a GPS origin (~10 s after boot) instead of the full calibration set.
+    # AP_Arming "CHECK" (checks_to_perform): 0 skips every arming check (AP_Arming_Plane::
+    # arm_checks returns true at once), so no calibration or RC check holds the aircraft on the
+    # ground; Sitl.airborne waits for the EKF's GPS position itself before arming.
     "ARMING_CHECK": 0,
 }
 
@@ -507,8 +515,11 @@ class Sitl:
         the target airspeed of AUTO with an airspeed sensor, which plane.parm has: ARSPD_USE 1);
         upload home + NAV_TAKEOFF + waypoints (+ DO_JUMP); AUTO; arm. SITL's plane then takes off
         by itself: NAV_TAKEOFF in AUTO gives full throttle at once because TKOFF_THR_MINACC and
-        TKOFF_THR_MINSPD are 0 (ArduPlane/takeoff.cpp auto_takeoff_check), and SITL's simulated RC
-        never fails (SIM_RC_FAIL 0) so no throttle failsafe interferes. Done when every aircraft
+        TKOFF_THR_MINSPD are 0 (ArduPlane/takeoff.cpp auto_takeoff_check). With nothing sending to
+        its RC port SITL still feeds RC at 50 Hz (AP_RCProtocol_UDP::set_default_pwm_input_values:
+        throttle 1000, channel 8 1800) unless SIM_RC_FAIL is set, so no RC failsafe interferes;
+        channel 8 at 1800 puts it in FLTMODE6 (MANUAL in plane.parm) at boot, and ArduPilot acts
+        only on changes of that switch, so the modes we set stay. Done when every aircraft
         is past the takeoff item and within 10 % of ``alt``. Wall-clock timeouts are divided by
         the speedup."""
         k = max(self.speedup, 1.0)
