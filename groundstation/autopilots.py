@@ -90,7 +90,8 @@ ARDUPLANE = AutopilotProfile(
     # ArduPlane/Parameters.cpp (AIRSPEED_CRUISE m/s, ROLL_LIMIT_DEG, WP_LOITER_RAD m since 4.5;
     # TRIM_ARSPD_CM and LIM_ROLL_CD before); AP_L1_Control.cpp NAVL1_PERIOD s
     performance_params={"AIRSPEED_CRUISE": "cruise_mps", "ROLL_LIMIT_DEG": "bank_limit_deg",
-                        "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s"})
+                        "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
+                        "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s"})
 
 PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_OFFBOARD = px4_mode(4, 3), px4_mode(4, 4), px4_mode(4, 5), px4_mode(6)
 PX4 = AutopilotProfile(
@@ -104,7 +105,8 @@ PX4 = AutopilotProfile(
     home_at_seq0=False, split_mode_params=True, setpoint_hz=4.0,
     # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s
     performance_params={"FW_AIRSPD_TRIM": "cruise_mps", "FW_R_LIM": "bank_limit_deg",
-                        "NAV_LOITER_RAD": "loiter_radius_m", "NPFG_PERIOD": "nav_period_s"})
+                        "NAV_LOITER_RAD": "loiter_radius_m", "NPFG_PERIOD": "nav_period_s",
+                        "NPFG_DAMPING": "nav_damping", "FW_R_TC": "roll_tc_s"})
 
 PROFILES = {p.autopilot: p for p in (ARDUPLANE, PX4)}
 

@@ -78,6 +78,9 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--telemetry-hz", type=float, default=4.0, metavar="HZ",
                    help="GLOBAL_POSITION_INT rate asked of every aircraft by SET_MESSAGE_INTERVAL, with "
                         "REQUEST_DATA_STREAM as fallback (default 4; ArduPlane sends 1 unasked; 0 asks nothing)")
+    r.add_argument("--no-sizing", action="store_true",
+                   help="fly every aircraft with the paper's Easystar constants instead of sizing the "
+                        "warning horizon and the turn to each aircraft's parameters and speed")
     r.add_argument("--state", metavar="FILE", default=None,
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
@@ -159,7 +162,7 @@ def cmd_run(args) -> int:
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
-                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, sysid=args.sysid, compid=args.compid, course=course,
+                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)

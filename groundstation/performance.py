@@ -32,6 +32,8 @@ class Performance:
     bank_limit_deg: float | None = None    # ROLL_LIMIT_DEG / FW_R_LIM
     loiter_radius_m: float | None = None   # WP_LOITER_RAD / NAV_LOITER_RAD
     nav_period_s: float | None = None      # NAVL1_PERIOD / NPFG_PERIOD
+    nav_damping: float | None = None       # NAVL1_DAMPING / NPFG_DAMPING
+    roll_tc_s: float | None = None         # RLL2SRV_TCONST / FW_R_TC
     observed_mps: float | None = None      # ground speed, smoothed over its fixes
     read: dict = field(default_factory=dict)   # parameter name -> value, as the aircraft sent it
 
@@ -47,6 +49,19 @@ class Performance:
             return None
         return math.degrees(GRAVITY * math.tan(math.radians(min(abs(phi), 80.0))) / v)
 
+    @property
+    def response_s(self) -> float | None:
+        """How long after a new target the aircraft is really turning, beyond what an aircraft
+        that turns at once would take: the L1 controller's time constant, its L1 distance over
+        its speed (AP_L1_Control: L1 = damping * period * v / pi, so damping * period / pi),
+        plus the roll loop's (RLL2SRV_TCONST, AP_RollController). None for an aircraft that
+        reports no guidance period (the kinematic Easystar turns at once)."""
+        if self.nav_period_s is None or self.nav_period_s <= 0:
+            return None
+        damping = self.nav_damping if self.nav_damping is not None else 0.75    # AP_L1_Control default
+        tc = self.roll_tc_s if self.roll_tc_s is not None else 0.5              # RLL2SRV_TCONST default
+        return damping * self.nav_period_s / math.pi + max(tc, 0.0)
+
     def observe_speed(self, mps: float) -> None:
         if mps >= 0.0 and math.isfinite(mps):
             self.observed_mps = mps if self.observed_mps is None else 0.9 * self.observed_mps + 0.1 * mps
@@ -56,6 +71,7 @@ class Performance:
         return {"cruise_mps": r(self.cruise_mps), "bank_limit_deg": r(self.bank_limit_deg),
                 "loiter_radius_m": r(self.loiter_radius_m), "nav_period_s": r(self.nav_period_s),
                 "observed_mps": r(self.observed_mps), "turn_rate_dps": r(self.turn_rate_dps),
+                "response_s": r(self.response_s),
                 "params": dict(self.read)}
 
 
@@ -122,3 +138,26 @@ class ParamReader:
                 continue
             out += self._ask(name, attempt + 1, now)
         return out
+
+
+def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
+    """The APF's parameters sized to the aircraft it is flying, fleet-wide (pure).
+
+    * ``cpa_horizon`` (s of warning before a loss of separation) grows by the slowest
+      aircraft's response time: the paper's instant-turning Easystar needed 3 s; an ArduPlane
+      that needs seconds to roll in and converge on a new track must be warned that much sooner.
+    * ``dtheta_max`` (the heading change one decision commands and the prediction assumes) is
+      the least bank-limited turn rate g tan(bank)/v among them, never below the paper's and at
+      most ``turn_cap_dps``: a target turned further than the aircraft can turn in a second
+      makes its L1 controller bank to its limit at once, which is the response wanted.
+
+    Aircraft whose performance is not (yet) known change nothing; nor does a fleet of
+    kinematic Easystars (no response time, 22.5 deg/s), so the paper's world is unchanged."""
+    responses = [r for r in (f.response_s for f in perfs) if r is not None]
+    turns = [t for t in (f.turn_rate_dps for f in perfs) if t is not None]
+    changes = {}
+    if responses:
+        changes["cpa_horizon"] = p.cpa_horizon + max(responses)
+    if turns:
+        changes["dtheta_max"] = float(min(max(min(turns), p.dtheta_max), max(turn_cap_dps, p.dtheta_max)))
+    return p.replace(**changes) if changes else p

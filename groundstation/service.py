@@ -248,6 +248,8 @@ class Service:
             "duration_s": round(now - self.started, 2), "ticks": core.ticks, "missed_ticks": self.missed_ticks,
             "avoidance": self.cfg.avoidance, "policy": self.cfg.policy, "command": self.cfg.command,
             "compensation": self.cfg.compensate,
+            "sized": {"cpa_horizon": round(core.sized_params.cpa_horizon, 2),
+                      "dtheta_max": round(core.sized_params.dtheta_max, 2)},
             "aircraft": core.aircraft_summary(), "traffic": len(core.traffic),
             "interventions": core.interventions,
             "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,

@@ -47,7 +47,7 @@ from .handover import Handover
 from .mission import MissionClient
 from .params import PAPER, Params
 from .percentiles import Percentiles
-from .performance import ParamReader
+from .performance import ParamReader, sized
 from .rtt import RttEstimator
 from .telemetry import TelemetryPolicy, TelemetryRequest
 from .tracks import ClockOffset, Track
@@ -84,6 +84,7 @@ class Config:
     telemetry_hz: float = 4.0       # GLOBAL_POSITION_INT rate asked of every aircraft (0: ask nothing)
     state: str | None = None        # the journal of what we hold; None: journal.default_path(connect)
     journal: bool = True            # False: keep no journal (tests that do not want one)
+    size_to_aircraft: bool = True   # size the APF's horizon and turn to each aircraft's performance
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -312,6 +313,7 @@ class GroundStation:
         self.decision_ms = Percentiles()
         self.decision_latency_ms = Percentiles()
         self.interventions_log: deque[dict] = deque(maxlen=256)
+        self.sized_params = self.p
 
     # -- messages -------------------------------------------------------------------------------
     def on_message(self, link: int, msg, now: float) -> list[Send]:
@@ -490,7 +492,11 @@ class GroundStation:
                                for t, v in zip(tracks, vehicles)], bool)
         rtts = [v.rtt.srtt for v in self.vehicles.values() if v.rtt.srtt is not None]
         losses = [v.track.loss.fraction for v in self.vehicles.values()]
-        pic = picture(tracks, waypoints, goals, controlled, self.frame, now, self.p, cfg.compensate,
+        # sized to the aircraft flown (their parameters, their speed), fleet-wide
+        p = sized(self.p, [v.params.perf for k, v in enumerate(vehicles) if v is not None and controlled[k]]) \
+            if cfg.size_to_aircraft else self.p
+        self.sized_params = p
+        pic = picture(tracks, waypoints, goals, controlled, self.frame, now, p, cfg.compensate,
                       cfg.avoidance, float(np.median(rtts)) if rtts else 0.0,
                       float(np.median(losses)) if losses else 0.0)
         state = APFState(looping=np.array([self.apf_state.get(t.key, False) for t in tracks], bool))
@@ -589,6 +595,8 @@ class GroundStation:
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
                 "ticks": self.ticks, "interventions": self.interventions,
+                "sized": {"cpa_horizon": round(self.sized_params.cpa_horizon, 2),
+                          "dtheta_max": round(self.sized_params.dtheta_max, 2)},
                 "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
                 + [t.status(now, self.cfg.lost_timeout) for t in self.traffic.values()]}
 

@@ -106,9 +106,11 @@ class Easystar:
         self.p = p
         v, omega = p.d_onesec, math.radians(p.dtheta_max)
         # it cruises at d_onesec; turning at dtheta_max at that speed is the bank
-        # tan(phi) = v*omega/g; it loiters at r_turn; its guidance converges within one turn
+        # tan(phi) = v*omega/g; it loiters at r_turn. It has no L1 controller and no roll lag (it
+        # turns at once), so it claims no NAVL1_PERIOD or RLL2SRV_TCONST: asked for them, it
+        # answers PARAM_ERROR, and a service sizing its avoidance by them adds no response time
         self.params = dict(AIRSPEED_CRUISE=v, ROLL_LIMIT_DEG=math.degrees(math.atan(v * omega / GRAVITY_MSS)),
-                           WP_LOITER_RAD=p.r_turn, NAVL1_PERIOD=2.0 * math.pi / omega)
+                           WP_LOITER_RAD=p.r_turn)
         for name, value in (params or {}).items():
             if name not in self.params:
                 raise KeyError(f"{name}: not a parameter of the easystar airframe ({', '.join(self.params)})")

@@ -88,9 +88,11 @@ def test_px4_names_the_same_parameters_its_own_way():
     assert ap.flight.speed == 17.0
 
 
-def test_easystar_keeps_its_four_names_and_its_kinematics():
+def test_easystar_keeps_its_three_names_and_its_kinematics():
+    # no NAVL1_PERIOD: it has no L1 controller and turns at once (a service sizing by the
+    # period must add no response time for it)
     ap = Autopilot(1, (LAT0, LON0, 100.0), [], 0.0)
-    assert list(ap.params) == ["AIRSPEED_CRUISE", "ROLL_LIMIT_DEG", "WP_LOITER_RAD", "NAVL1_PERIOD"]
+    assert list(ap.params) == ["AIRSPEED_CRUISE", "ROLL_LIMIT_DEG", "WP_LOITER_RAD"]
     assert ap.params["AIRSPEED_CRUISE"] == PAPER.d_onesec
     e = Easystar(PAPER)
     lat, lon, hdg, dist = e.step(LAT0, LON0, 0.0, Leg((LAT0, LON0), point(90.0, 1000.0)), 1.0, geo.WGS84)

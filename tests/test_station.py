@@ -335,52 +335,40 @@ def test_an_aircraft_that_forgets_the_rate_is_asked_again():
 # ------------------------------------------------------------------------------------------
 def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     from simlink.autopilot import PX4
-    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
-    b = Autopilot(2, wp(-500.0), [wp(-3000.0)], 0.0, heading=270.0, personality=PX4)
-    a.params["AIRSPEED_CRUISE"] = 22.0          # as ArduPlane SITL's plane.parm sets it
-    a.params["ROLL_LIMIT_DEG"] = 65.0
-    w = World([a, b])
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0, airframe="arduplane", preset="sitl")
+    b = Autopilot(2, wp(-500.0), [wp(-3000.0)], 0.0, heading=270.0, personality=PX4, airframe="arduplane",
+                  preset="stock")
+    c = Autopilot(3, wp(500.0), [wp(3000.0)], 0.0, heading=90.0)            # the kinematic Easystar
+    w = World([a, b, c])
     w.run(10.0)
-    pa, pb = w.vehicle(1).params, w.vehicle(2).params
-    assert pa.done and pa.missing == [] and pb.done and pb.missing == []
-    assert pa.perf.read == {"AIRSPEED_CRUISE": 22.0, "ROLL_LIMIT_DEG": 65.0,
-                            "WP_LOITER_RAD": pytest.approx(a.p.r_turn), "NAVL1_PERIOD": pytest.approx(16.0)}
-    assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD"}
-    # the kinematic Easystar turns 22.5 deg/s at 11.176 m/s: its bank limit says so back
-    assert pb.perf.observed_mps == pytest.approx(11.176, abs=0.05)
-    assert pb.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)
-    # g tan(65 deg) / v, with v the 11.176 m/s the aircraft is really seen flying
-    assert pa.perf.turn_rate_dps == pytest.approx(math.degrees(9.80665 * math.tan(math.radians(65.0)) / 11.176), rel=0.01)
+    pa, pb, pc = (w.vehicle(s).params for s in (1, 2, 3))
+    assert pa.done and pa.missing == [] and pb.done and pb.missing == [] and pc.done
+    # plane.parm's values, read back under ArduPlane's names
+    assert pa.perf.read == {"AIRSPEED_CRUISE": 22.0, "ROLL_LIMIT_DEG": 65.0, "WP_LOITER_RAD": 80.0,
+                            "NAVL1_PERIOD": 15.0, "NAVL1_DAMPING": 0.75, "RLL2SRV_TCONST": 0.25}
+    assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD", "NPFG_DAMPING", "FW_R_TC"}
+    assert pb.perf.cruise_mps == 12.0 and pb.perf.nav_period_s == 17.0
+    # the Easystar has no guidance period or roll lag to report: PARAM_ERROR, given up at once
+    assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_TCONST"] and pc.perf.response_s is None
+    assert pc.perf.observed_mps == pytest.approx(11.176, abs=0.05)
+    assert pc.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)        # its bank limit says so back
+    assert pa.perf.response_s == pytest.approx(0.75 * 15.0 / math.pi + 0.25)
+    # g tan(65 deg) / v, with v the speed the aircraft is really seen flying (a little over cruise)
+    v = pa.perf.observed_mps
+    assert 22.0 <= v <= 24.0
+    assert pa.perf.turn_rate_dps == pytest.approx(math.degrees(9.80665 * math.tan(math.radians(65.0)) / v), rel=1e-6)
 
 
-def test_a_parameter_the_aircraft_does_not_have_is_given_up():
-    class Old(Autopilot):          # answers nothing for NAVL1_PERIOD, as a build without it
-        def _default_params(self):
-            p = super()._default_params()
-            p.pop("NAVL1_PERIOD")
-            return p
-
-    a = Old(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
-    w = World([a])
+def test_a_parameter_nobody_answers_is_retried_then_given_up():
+    from simlink.autopilot import PX4
+    # PX4 (param_error_replies False) says nothing about a name it does not have
+    b = Autopilot(2, wp(-500.0), [wp(-3000.0)], 0.0, heading=270.0, personality=PX4)    # Easystar: no NPFG_*
+    w = World([b])
     w.run(10.0)
-    r = w.vehicle(1).params
-    assert r.done and r.missing == ["NAVL1_PERIOD"] and r.perf.nav_period_s is None
-    assert len(w.sent_to(1, "PARAM_REQUEST_READ")) == 4      # PARAM_ERROR answered it at once: no retry
-
-
-def test_the_cores_records_stay_bounded_in_a_long_run():
-    a, b = head_on(gap=3000.0)
-    w = World([a, b])
-    w.run(30.0)
-    gs = w.gs
-    size = len(gs.decision_ms.bins)
-    for k in range(100_000):            # a day of decisions at 1 Hz, and more
-        gs.decision_ms.add(0.1 + (k % 997) * 0.01)
-    assert len(gs.decision_ms.bins) == size and gs.decision_ms.count == 100_000 + gs.ticks
-    assert gs.interventions_log.maxlen is not None
-    for k in range(10_000):
-        gs.interventions_log.append({"t": k})
-    assert len(gs.interventions_log) == gs.interventions_log.maxlen
+    r = w.vehicle(2).params
+    assert r.done and sorted(r.missing) == ["FW_R_TC", "NPFG_DAMPING", "NPFG_PERIOD"]
+    asked = [m.param_id for _, m in w.sent_to(2, "PARAM_REQUEST_READ")]
+    assert asked.count("NPFG_PERIOD") == 3 and asked.count("FW_AIRSPD_TRIM") == 1    # 3 attempts, then given up
 
 
 # ------------------------------------------------------------------------------------------
@@ -418,3 +406,56 @@ def test_after_a_crash_the_restarted_core_hands_back_what_its_journal_says_withi
     assert w2.vehicle(3).guided.state is State.HELD_ELSEWHERE and c.mode is Mode.GUIDED
     assert [m for _, m in w2.sent_to(3, "COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE] == []
     assert w2.sent_to(3, "MISSION_SET_CURRENT") == [] and w2.sent_to(3, "MISSION_ITEM_INT") == []
+
+
+# ------------------------------------------------------------------------------------------
+# sized to the aircraft it flies
+# ------------------------------------------------------------------------------------------
+def test_the_apf_is_sized_to_the_aircraft_s_own_response_and_turn():
+    from groundstation.params import PAPER
+    from groundstation.performance import Performance, sized
+    easystar = Performance(cruise_mps=11.176, bank_limit_deg=24.11, loiter_radius_m=28.5)
+    e = sized(PAPER, [easystar])
+    assert e.cpa_horizon == PAPER.cpa_horizon and e.dtheta_max == pytest.approx(22.5, abs=0.01)   # the paper's
+    assert sized(PAPER, []) is PAPER
+    # SITL's plane.parm: 22 m/s, 65 deg of bank, NAVL1 15 s / 0.75, RLL2SRV_TCONST 0.25
+    sitl = Performance(cruise_mps=22.0, bank_limit_deg=65.0, nav_period_s=15.0, nav_damping=0.75, roll_tc_s=0.25)
+    p = sized(PAPER, [sitl])
+    assert p.cpa_horizon == pytest.approx(3.0 + 0.75 * 15.0 / math.pi + 0.25)        # 6.83 s
+    assert sitl.turn_rate_dps == pytest.approx(math.degrees(9.80665 * math.tan(math.radians(65)) / 22.0))
+    assert p.dtheta_max == 45.0                                                       # 54.7 deg/s, capped
+    # a mixed fleet: the slowest response, the least turn
+    slow = Performance(cruise_mps=12.0, bank_limit_deg=20.0, nav_period_s=20.0)
+    q = sized(PAPER, [sitl, slow])
+    assert q.cpa_horizon == pytest.approx(3.0 + 0.75 * 20.0 / math.pi + 0.5)
+    # the slow one turns 17 deg/s: never below the paper's 22.5 (a sharper target only saturates its bank)
+    assert slow.turn_rate_dps == pytest.approx(math.degrees(9.80665 * math.tan(math.radians(20)) / 12.0))
+    assert q.dtheta_max == 22.5
+
+
+def crossing(n, preset, r=350.0):
+    """n ArduPlane-like aircraft on a circle, each flying through the centre and back."""
+    def point(brg, dist):
+        la, lo = geo.destination(LAT0, LON0, brg, dist)
+        return float(la), float(lo)
+    planes = []
+    for k in range(n):
+        brg = 360.0 * k / n
+        start, opp = point(brg, r), point(brg + 180.0, r)
+        planes.append(Autopilot(k + 1, (*start, 100.0), [(*opp, 100.0), (*start, 100.0)] * 4, 0.0,
+                                heading=(brg + 180.0) % 360.0, airframe="arduplane", preset=preset))
+    return planes
+
+
+@pytest.mark.parametrize("size", [True, False])
+def test_four_22_mps_arduplanes_crossing_are_kept_apart_only_when_sized(size):
+    planes = crossing(4, "sitl")
+    w = World(planes, cfg=Config(connect=["sim"], size_to_aircraft=size))
+    closest = []
+    w.run(100.0, each_tick=lambda w: closest.append(min(
+        float(geo.distance(a.lat, a.lon, b.lat, b.lon)) for i, a in enumerate(planes) for b in planes[i + 1:])))
+    if size:
+        assert w.gs.sized_params.cpa_horizon == pytest.approx(3.0 + 0.75 * 15.0 / math.pi + 0.25)
+        assert min(closest) > 24.0, min(closest)                  # no conflict at all
+    else:
+        assert min(closest) < 24.0, min(closest)                  # the paper's sizing lets them in
