@@ -197,6 +197,8 @@ class Service:
             self._pump(max(0.0, min(next_tick - now, 0.05)))
             now = self.clock()
             self.poll_machines(now)
+            if self.core.tick_now and now < next_tick:
+                self.tick(now)              # an extra decision, off the schedule (the core asked)
             if now >= next_tick:
                 late = now - next_tick
                 if late > period:

@@ -177,6 +177,7 @@ class Vehicle:
         self.min_sep = math.inf
         self.last_repelled = -math.inf
         self.seen = False
+        self.adopted = False          # held by a previous run of ours (journal), taken back
 
 
 def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
@@ -314,6 +315,9 @@ class GroundStation:
         self.decision_latency_ms = Percentiles()
         self.interventions_log: deque[dict] = deque(maxlen=256)
         self.sized_params = self.p
+        # an adopted aircraft's first fix asks for a decision now rather than at the next tick:
+        # it has been circling unattended since the crash
+        self.tick_now = False
 
     # -- messages -------------------------------------------------------------------------------
     def on_message(self, link: int, msg, now: float) -> list[Send]:
@@ -342,6 +346,8 @@ class GroundStation:
             if not v.track.on_global_position_int(msg, now):
                 self.invalid_positions += 1
             else:
+                if v.adopted and v.track.fixes == 1:
+                    self.tick_now = True
                 v.telemetry.on_position(msg.time_boot_ms / 1000.0)
                 v.params.perf.observe_speed(math.hypot(v.track.fix.vn, v.track.fix.ve))
                 if v.guided.holding:
@@ -392,6 +398,7 @@ class GroundStation:
             if in_hold:
                 target = Target(*h.target) if h.target else None
                 v.guided.adopt(target, now)
+                v.adopted = True
                 v.last_repelled = -math.inf          # handed back at the next tick unless repelled
                 if v.place.expected is None:
                     v.place.expected = h.resume_seq
@@ -471,6 +478,7 @@ class GroundStation:
 
     def tick(self, now: float) -> list[Send]:
         t0 = time.perf_counter()
+        self.tick_now = False
         if self.started is None:
             self.started = now
         self.ticks += 1

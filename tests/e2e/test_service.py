@@ -374,3 +374,72 @@ def test_forward_tlog_and_status_keep_a_gcs_in_the_picture(tmp_path, gcs, start_
     assert rec.stopped is None
     sources = {m.get_srcSystem() for _, m in rec.records}
     assert {1, 2, 255} <= sources                      # the aircraft, and what the service sent
+
+
+@pytest.mark.e2e
+def test_a_second_service_on_the_same_port_refuses_to_start(tmp_path, start_service):
+    port = free_udp_port()
+    first = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 20)
+    first.wait_listening()
+    second = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 20)
+    assert second.proc.wait(20) == 3
+    err = second.log.strip().splitlines()[-1]
+    assert f"UDP port {port} is already in use" in err and "one active service per airspace" in err, err
+    assert first.proc.poll() is None                 # the first one is untouched
+
+
+@pytest.mark.e2e
+def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp_path, start_fleet, start_service):
+    """Steer policy holds all three; kill -9; 5 s of outage; a restart on the same journal hands
+    each back to AUTO within 2 s of hearing it, judged on the fleet's own clock and truth."""
+    course = write_course(tmp_path / "three.course", 3, 500, seed=5)
+    port = free_udp_port()
+    state, status = tmp_path / "held.json", tmp_path / "status.json"
+    speed, origin = 1.0, time.monotonic()
+    clock = ("--sim-clock", f"{speed}@{origin}")
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer", "--state", state,
+                        "--status", status, "--tlog", tmp_path / "a.tlog", *clock)
+    svc.wait_listening()
+    truth = tmp_path / "truth.json"
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 30, "--truth", truth,
+                     "--clock-origin", origin, "--speed", speed)
+    end = time.monotonic() + 15
+    held = []
+    while time.monotonic() < end and len(held) < 3:
+        if state.exists():
+            held = json.loads(state.read_text())["held"]
+        time.sleep(0.1)
+    assert len(held) == 3, held
+    svc.proc.kill()                                   # kill -9: no hand-back, the journal stays
+    killed_at = time.monotonic() - origin             # the shared clock's reading, at speed 1
+    killed_unix = time.time()
+    svc.proc.wait(5)
+    assert len(json.loads(state.read_text())["held"]) == 3
+    time.sleep(5.0)                                   # the outage: they circle in GUIDED
+    restart = start_service("--connect", f"udpin:127.0.0.1:{port}", "--state", state, "--duration", 12, *clock)
+    restarted_at = time.monotonic() - origin
+    assert restart.wait(40) == 0, restart.log[-3000:]
+    assert fp.wait(30) == 0
+    s = restart.summary()
+    snaps = json.loads(truth.read_text())["positions"]
+    for k in range(3):
+        guided = [p["t"] for p in snaps if p["mode"][k] == "GUIDED" and p["t"] > killed_at]
+        back = [p["t"] for p in snaps if p["mode"][k] == "AUTO" and p["t"] > restarted_at]
+        assert guided and back, (k, guided, back)
+        # orphaned from the kill until the restart, back in AUTO within 2 s (+1 s of truth sampling)
+        print(f"aircraft {k + 1}: orphaned in GUIDED {back[0] - killed_at:.1f} s, back in AUTO "
+              f"{back[0] - restarted_at:.1f} s after the restart")
+        assert back[0] - restarted_at <= 3.0, (k, back[0] - restarted_at)
+    assert all(not a["held_at_exit"] for a in s["aircraft"]) and json.loads(state.read_text())["held"] == []
+    assert "adopted" in restart.log
+    # the tlog of the killed run reads to its last complete frame
+    from groundstation import replay
+    rec = replay.read_tlog(str(tmp_path / "a.tlog"))
+    assert len(rec.records) > 100
+    # frames lost to the kill: at most one tick's worth (the tlog is flushed every tick). Its
+    # stamps are Unix time on the service's clock (Clock.unix: at speed 1, wall time), so the
+    # gap from the last record to the kill is what was lost
+    last = max(t for t, _ in rec.records)
+    lost_s = killed_unix - last
+    print(f"tlog: {len(rec.records)} frames, stopped={rec.stopped!r}, last frame {lost_s:.2f} s before the kill")
+    assert lost_s <= 1.0 + 0.25
