@@ -81,6 +81,10 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--no-sizing", action="store_true",
                    help="fly every aircraft with the paper's Easystar constants instead of sizing the "
                         "warning horizon and the turn to each aircraft's parameters and speed")
+    r.add_argument("--standby", action="store_true",
+                   help="start as the standby: track, predict and log, command nothing, and take over when "
+                        "the active service's heartbeat has been gone 3 s (without it, a service that hears "
+                        "an active one within its first 2 s stands by on its own)")
     r.add_argument("--state", metavar="FILE", default=None,
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
@@ -162,7 +166,7 @@ def cmd_run(args) -> int:
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
-                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, sysid=args.sysid, compid=args.compid, course=course,
+                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)

@@ -104,6 +104,8 @@ TRANSITIONS: dict[tuple[State, Event], tuple[State, str]] = {
     (State.RETURNING, Event.FOREIGN_MODE): (State.OVERRIDDEN, "_overridden"),
     (State.OVERRIDDEN, Event.OURS_MODE): (State.FREE, "_allowed_again"),
     (State.FREE, Event.ADOPT): (State.HOLDING, "_adopted"),
+    # a standby taking over from the service it saw holding the aircraft
+    (State.HELD_ELSEWHERE, Event.ADOPT): (State.HOLDING, "_adopted"),
     (State.FREE, Event.FOUND_HELD): (State.HELD_ELSEWHERE, "_note_held_elsewhere"),
     (State.HELD_ELSEWHERE, Event.IN_AUTO): (State.FREE, "_allowed_again"),
 }

@@ -127,6 +127,15 @@ class Service:
 
     def tick(self, now: float) -> None:
         self.deliver(self.core.tick(now))
+        if self.core.took_over:
+            self.core.took_over = False
+            held = []
+            if self.journal_path is not None:
+                try:
+                    held = journal.read(self.journal_path)      # the service we replace kept it
+                except journal.JournalError as exc:
+                    log.error("%s; taking over from the aircraft's modes alone", exc)
+            self.core.take_over(held, now)
         self.write_journal(now)
         if self.tlog:
             self.tlog.flush()               # a kill -9 loses at most one tick of the log
@@ -136,8 +145,9 @@ class Service:
         self.write_journal(now)
 
     def write_journal(self, now: float) -> None:
-        """Whenever what we hold changes (a hold, a new target, a release), atomically."""
-        if self.journal_path is None:
+        """Whenever what we hold changes (a hold, a new target, a release), atomically. Only the
+        active service writes: a standby sharing the file must not wipe the active one's record."""
+        if self.journal_path is None or not self.core.commanding:
             return
         held = self.core.held_records(now)
         key = [(h.link, h.sysid, h.state, h.target, h.resume_seq) for h in held]

@@ -28,8 +28,10 @@ leave an aircraft circling a point 11 m ahead of it.
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
+import random
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -43,13 +45,13 @@ from .channel import CommandChannel
 from .commands import CommandForm, RetryPolicy, Target, copies_for_loss
 from .course import Course
 from .fleet import APFState, Fleet
-from .handover import Handover
+from .handover import Handover, State
 from .mission import MissionClient
 from .params import PAPER, Params
 from .percentiles import Percentiles
 from .performance import ParamReader, sized
 from .rtt import RttEstimator
-from .telemetry import TelemetryPolicy, TelemetryRequest
+from .telemetry import Ask, TelemetryPolicy, TelemetryRequest
 from .tracks import ClockOffset, Track
 
 log = logging.getLogger("groundstation")
@@ -85,6 +87,10 @@ class Config:
     state: str | None = None        # the journal of what we hold; None: journal.default_path(connect)
     journal: bool = True            # False: keep no journal (tests that do not want one)
     size_to_aircraft: bool = True   # size the APF's horizon and turn to each aircraft's performance
+    standby: bool = False           # start as the standby: track and log, command nothing
+    peer_listen_s: float = 2.0      # at start, listen this long for an active peer before commanding
+    peer_timeout_s: float = 3.0     # an active peer silent this long is gone: the standby takes over
+    nonce: int | None = None        # tie-break between two services started together (random if None)
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -95,6 +101,21 @@ class Config:
             raise ValueError(f"--command {self.command!r}: choose one of {', '.join(COMMAND_FORMS)}")
         if not self.connect:
             raise ValueError("give at least one --connect URL")
+
+
+class Role(enum.Enum):
+    """One active service per airspace (issue 18). Every service's HEARTBEAT says which it is
+    (system_status ACTIVE or STANDBY) and carries APF_MARK and a nonce in custom_mode, which a
+    GCS heartbeat leaves unused, so that services sharing the aircraft through a router that
+    forwards between its endpoints (mavlink-router does; MAVProxy forwards a GCS's messages
+    only to the aircraft, mavproxy.py process_mavlink) see each other."""
+
+    LISTENING = "listening"     # just started: commands nothing until it knows there is no active peer
+    ACTIVE = "active"
+    STANDBY = "standby"
+
+
+APF_MARK = 0x4150 << 16        # "AP" in the high half of a GCS HEARTBEAT's custom_mode
 
 
 @dataclass(frozen=True)
@@ -318,11 +339,22 @@ class GroundStation:
         # an adopted aircraft's first fix asks for a decision now rather than at the next tick:
         # it has been circling unattended since the crash
         self.tick_now = False
+        # a service restarting on a journal of its own was the active one when it died: it takes
+        # its aircraft back at once rather than listening first (if a standby took over meanwhile,
+        # both are active for a moment and the nonce decides)
+        self.role = Role.STANDBY if cfg.standby else (Role.ACTIVE if self.inherited else Role.LISTENING)
+        self.nonce = cfg.nonce if cfg.nonce is not None else random.SystemRandom().randrange(1, 0xFFFF)
+        self.peer_active_at = -math.inf          # last ACTIVE heartbeat of another service
+        self.took_over = False                   # set when a standby becomes active (the shell re-reads the journal)
+        self.role_changes: list[tuple[float, str]] = []
 
     # -- messages -------------------------------------------------------------------------------
     def on_message(self, link: int, msg, now: float) -> list[Send]:
         sysid, compid, kind = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
         self.last_rx = now
+        if kind == "HEARTBEAT" and is_peer_heartbeat(msg):
+            self._on_peer(msg, now)
+            return []
         key = (link, sysid)
         v = self.vehicles.get(key)
         if v is None:
@@ -340,7 +372,7 @@ class GroundStation:
         if kind == "HEARTBEAT" and compid == v.compid:
             v.track.on_heartbeat(msg, now)
             if not v.seen:
-                out += [Send(link, sysid, m) for m in v.telemetry.start(now) + v.params.start(now)]
+                out += [Send(link, sysid, m) for m in v.params.start(now)]     # reading is not commanding
             v.seen = True
         elif kind == "GLOBAL_POSITION_INT":
             if not v.track.on_global_position_int(msg, now):
@@ -389,6 +421,63 @@ class GroundStation:
             # a course file's waypoints are the vehicle's mission items 1..n (seq 0 is HOME)
             v.place.items = [(k + 1, lat, lon, alt) for k, (lat, lon, alt) in enumerate(c.routes[sysid - 1].waypoints)]
         return v
+
+    # -- one active service per airspace ---------------------------------------------------
+    def _on_peer(self, msg, now: float) -> None:
+        nonce = msg.custom_mode & 0xFFFF
+        if nonce == self.nonce or msg.system_status != mavlink.MAV_STATE_ACTIVE:
+            return                       # our own heartbeat looped back, or a standby
+        self.peer_active_at = now
+        if self.role is Role.LISTENING:
+            self._become(Role.STANDBY, now, f"another service (nonce {nonce}) is active: standing by")
+        elif self.role is Role.ACTIVE and nonce < self.nonce:
+            # two started together and both went active: the higher nonce yields
+            self._become(Role.STANDBY, now, f"another active service (nonce {nonce} < ours {self.nonce}): "
+                                            "standing by")
+
+    def _update_role(self, now: float) -> None:
+        if self.started is None:
+            return
+        if self.role is Role.LISTENING and now - self.started >= self.cfg.peer_listen_s:
+            self._become(Role.ACTIVE, now, "no other active service heard: active")
+        elif self.role is Role.STANDBY and not self.cfg.standby and now - self.peer_active_at >= self.cfg.peer_timeout_s:
+            gone = "never heard" if math.isinf(self.peer_active_at) else f"silent {now - self.peer_active_at:.1f} s"
+            self._become(Role.ACTIVE, now, f"the active service is {gone}: taking over")
+            self.take_over([], now)           # by the aircraft's modes; the shell adds the journal's targets
+            self.took_over = True
+
+    def _become(self, role: Role, now: float, why: str) -> None:
+        self.role = role
+        self.role_changes.append((round(now, 3), role.value))
+        (log.warning if role is Role.STANDBY else log.info)("%s", why)
+
+    def take_over(self, inherited: list, now: float) -> None:
+        """A standby became active: every aircraft held by the service it replaces (the shared
+        journal's, or, without one, any found in its hold mode) is adopted, so the next tick hands
+        it back or keeps it held."""
+        journaled = {(h.link, h.sysid): h for h in inherited}
+        for key, v in self.vehicles.items():
+            h = journaled.pop(key, None)
+            target = Target(*h.target) if h is not None and h.target else v.guided.flying_target
+            if v.adopted and v.guided.state is State.HOLDING:
+                if target is not None and v.guided.flying_target is None:
+                    v.guided.flying_target = target       # the journal knows what it was flying
+                continue
+            # while we stood by, nothing of ours put anything in GUIDED: an aircraft in its hold
+            # mode now is the replaced service's (held elsewhere, or seen entering it from AUTO)
+            if v.guided.state not in (State.FREE, State.HELD_ELSEWHERE) or not v.guided.modes.shows(v.guided.guided_mode):
+                continue
+            v.guided.adopt(target, now)
+            v.adopted, v.last_repelled = True, -math.inf
+            if h is not None and v.place.expected is None:
+                v.place.expected = h.resume_seq
+            log.warning("%s: held by the service we replace; adopted", v.track.name)
+        self.inherited.update(journaled)
+        self.tick_now = True
+
+    @property
+    def commanding(self) -> bool:
+        return self.role is Role.ACTIVE
 
     def _take_over_or_not(self, v: Vehicle, now: float) -> None:
         """The vehicle's first heartbeat: was it left in GUIDED, and by whom?"""
@@ -464,7 +553,10 @@ class GroundStation:
                 msgs += v.mission.poll(now)
             msgs += v.guided.poll(now)
             if v.seen:
-                msgs += v.telemetry.poll(now) + v.params.poll(now)
+                msgs += v.params.poll(now)
+                # asking for a stream rate is a command: the active service's, to an aircraft it hears
+                if self.commanding and not (v.track.fix is not None and v.track.is_lost(now, self.cfg.lost_timeout)):
+                    msgs += v.telemetry.start(now) if v.telemetry.state is Ask.IDLE else v.telemetry.poll(now)
             out += [Send(v.link, v.sysid, m) for m in msgs]
             self._log_events(v)
         return out
@@ -485,8 +577,9 @@ class GroundStation:
         cfg = self.cfg
         for v in self.vehicles.values():
             v.guided.copies = cfg.redundancy or copies_for_loss(v.track.loss.fraction)
+        self._update_role(now)
         out = [Send(i, None, m) for i in range(self.links)
-               for m in (heartbeat_message(), mavlink.MAVLink_timesync_message(0, int(now * 1e9)))]
+               for m in (heartbeat_message(self.role, self.nonce), mavlink.MAVLink_timesync_message(0, int(now * 1e9)))]
         tracks = self.live(now)
         if not tracks:
             return out
@@ -512,7 +605,7 @@ class GroundStation:
         for k, t in enumerate(tracks):
             self.apf_state[t.key] = bool(d.looping[k])
         self._monitor(tracks, vehicles, pic.fleet)
-        if cfg.avoidance != "none":
+        if cfg.avoidance != "none" and self.commanding:
             out += self._act(d, pic, tracks, vehicles, controlled, now)
         ms = (time.perf_counter() - t0) * 1000
         self.decision_ms.add(ms)
@@ -580,8 +673,11 @@ class GroundStation:
 
     # -- the end --------------------------------------------------------------------------------
     def release_all(self, now: float) -> list[Send]:
-        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO."""
+        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO (a standby holds
+        none: what the active service holds is its own to hand back)."""
         out: list[Send] = []
+        if not self.commanding:
+            return out
         for v in self.vehicles.values():
             if v.guided.holding:
                 out += [Send(v.link, v.sysid, m) for m in v.guided.release(v.place.resume_seq, now)]
@@ -590,7 +686,7 @@ class GroundStation:
 
     def holding(self) -> list[Vehicle]:
         """The aircraft still ours: held, or on their way back to AUTO."""
-        return [v for v in self.vehicles.values() if v.guided.holding]
+        return [v for v in self.vehicles.values() if v.guided.holding] if self.commanding else []
 
     # -- reports --------------------------------------------------------------------------------
     def vehicle_status(self, v: Vehicle, now: float) -> dict:
@@ -602,7 +698,7 @@ class GroundStation:
 
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
-                "ticks": self.ticks, "interventions": self.interventions,
+                "ticks": self.ticks, "interventions": self.interventions, "role": self.role.value,
                 "sized": {"cpa_horizon": round(self.sized_params.cpa_horizon, 2),
                           "dtheta_max": round(self.sized_params.dtheta_max, 2)},
                 "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
@@ -641,10 +737,18 @@ def _known_goal(v: Vehicle | None, waypoint):
     return waypoint
 
 
-def heartbeat_message():
-    """Ours: a GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID), as heartbeat.md asks of a GCS."""
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                             mavlink.MAV_STATE_ACTIVE, 3)
+def heartbeat_message(role: Role = Role.ACTIVE, nonce: int = 0):
+    """Ours: a GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID), as heartbeat.md asks of a GCS; its
+    system_status says whether it commands (ACTIVE) or stands by (STANDBY), and custom_mode
+    carries APF_MARK and our nonce."""
+    status = mavlink.MAV_STATE_ACTIVE if role is Role.ACTIVE else mavlink.MAV_STATE_STANDBY
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0,
+                                             APF_MARK | (int(nonce) & 0xFFFF), status, 3)
+
+
+def is_peer_heartbeat(msg) -> bool:
+    return (msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS
+            and msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID and (msg.custom_mode & 0xFFFF0000) == APF_MARK)
 
 
 def statustext(text: str):

@@ -126,7 +126,7 @@ def test_the_transition_table_is_the_one_these_tests_cover():
         (State.RETURNING, Event.AUTO_SEEN), (State.HOLDING, Event.FOREIGN_MODE),
         (State.SETTING_CURRENT, Event.FOREIGN_MODE), (State.RETURNING, Event.FOREIGN_MODE),
         (State.OVERRIDDEN, Event.OURS_MODE), (State.FREE, Event.ADOPT), (State.FREE, Event.FOUND_HELD),
-        (State.HELD_ELSEWHERE, Event.IN_AUTO)}
+        (State.HELD_ELSEWHERE, Event.IN_AUTO), (State.HELD_ELSEWHERE, Event.ADOPT)}
     assert set(TRANSITIONS) == covered       # a new row needs a new test below
     for (state, event), (nxt, action) in TRANSITIONS.items():
         assert hasattr(Handover, action), action
@@ -586,3 +586,14 @@ def test_an_aircraft_someone_else_holds_is_never_taken_until_it_is_back_in_auto(
     assert c.state is State.FREE and took(c, State.HELD_ELSEWHERE, Event.IN_AUTO, State.FREE)
     h.steer(T2, then=1.0)
     assert flies_toward(ap, T2)
+
+
+def test_a_standby_taking_over_adopts_what_it_saw_held_elsewhere():
+    ap = plane(Mode.GUIDED)
+    c = controller()
+    h = started(c, ap)
+    c.found_held(h.now)
+    c.adopt(None, h.now)                     # the service that held it is gone; we take over
+    assert c.state is State.HOLDING and took(c, State.HELD_ELSEWHERE, Event.ADOPT, State.HOLDING)
+    h.release(2, then=3.0)
+    assert c.released and ap.mode is Mode.AUTO and ap.current_seq == 2

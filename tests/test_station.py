@@ -459,3 +459,102 @@ def test_four_22_mps_arduplanes_crossing_are_kept_apart_only_when_sized(size):
         assert min(closest) > 24.0, min(closest)                  # no conflict at all
     else:
         assert min(closest) < 24.0, min(closest)                  # the paper's sizing lets them in
+
+
+# ------------------------------------------------------------------------------------------
+# one active service per airspace
+# ------------------------------------------------------------------------------------------
+class Router:
+    """Aircraft and several cores behind a router that forwards everything to everyone but the
+    sender, as mavlink-router does between its endpoints."""
+
+    COMMANDS = ("COMMAND_LONG", "COMMAND_INT", "MISSION_ITEM_INT", "MISSION_SET_CURRENT", "SET_MODE",
+                "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM")
+
+    def __init__(self, planes, cfgs, starts):
+        self.planes = {p.sysid: p for p in planes}
+        self.cores = [GroundStation(c, links=1) for c in cfgs]
+        self.starts = list(starts)                 # when each core comes up
+        self.dead = [math.inf] * len(self.cores)   # when each is killed
+        self.mav = [mavlink.MAVLink(None, srcSystem=255, srcComponent=190) for _ in self.cores]
+        self.pack = {s: Packer(s) for s in self.planes}
+        self.parse = mavlink.MAVLink(None)
+        self.now, self.next_tick = 0.0, [s + 1.0 for s in self.starts]
+        self.commands = []                         # (time, core, sysid, type)
+
+    def up(self, k):
+        return self.starts[k] <= self.now < self.dead[k]
+
+    def _from_core(self, k, sends):
+        for s in sends:
+            frame = pack_frame(self.mav[k], s.msg)
+            m = self.parse.parse_buffer(frame)[0]
+            if m.get_type() in self.COMMANDS:
+                self.commands.append((self.now, k, s.sysid, m.get_type()))
+            for sysid, ap in self.planes.items():
+                if s.sysid in (None, sysid):
+                    for r in ap.handle(m, self.now):
+                        self._from_plane(sysid, r)
+            for j in range(len(self.cores)):
+                if j != k and self.up(j):
+                    self._from_core(j, self.cores[j].on_message(0, m, self.now))
+
+    def _from_plane(self, sysid, msg):
+        m = self.parse.parse_buffer(self.pack[sysid].pack(msg))[0]
+        for k, gs in enumerate(self.cores):
+            if self.up(k):
+                self._from_core(k, gs.on_message(0, m, self.now))
+
+    def run(self, seconds):
+        end = self.now + seconds
+        while self.now < end - 1e-9:
+            self.now = round(self.now + 0.05, 6)
+            for sysid, ap in self.planes.items():
+                for r in ap.tick(self.now):
+                    self._from_plane(sysid, r)
+            for k, gs in enumerate(self.cores):
+                if not self.up(k):
+                    continue
+                self._from_core(k, gs.poll(self.now))
+                if self.now >= self.next_tick[k] - 1e-9:
+                    self.next_tick[k] += 1.0
+                    self._from_core(k, gs.tick(self.now))
+
+
+def test_a_later_service_stands_by_and_only_the_active_one_commands():
+    a, b = head_on(gap=700.0)
+    r = Router([a, b], [Config(connect=["sim"], nonce=500), Config(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
+    r.run(60.0)
+    first, second = r.cores
+    assert first.role.value == "active" and second.role.value == "standby"
+    assert {k for _, k, _, _ in r.commands} == {0} and first.interventions >= 2
+    assert second.interventions == 0 and second.vehicles          # it tracks them, commands nothing
+    both = {(round(t), s) for t, k, s, _ in r.commands if k == 0} & {(round(t), s) for t, k, s, _ in r.commands if k == 1}
+    assert both == set()
+
+
+def test_the_standby_takes_over_3_s_after_the_active_one_falls_silent():
+    a, b = head_on(gap=700.0)
+    r = Router([a, b], [Config(connect=["sim"], nonce=500, policy="steer"), Config(connect=["sim"], nonce=100)],
+               starts=[0.0, 3.0])
+    r.run(20.0)
+    assert a.mode is Mode.GUIDED and b.mode is Mode.GUIDED          # the active one holds both
+    assert r.cores[1].role.value == "standby"
+    r.dead[0] = r.now                                                # kill -9
+    last_heartbeat = r.now
+    r.run(15.0)
+    standby = r.cores[1]
+    assert standby.role.value == "active"
+    first = min(t for t, k, _, _ in r.commands if k == 1)
+    assert first - last_heartbeat <= 3.5, first - last_heartbeat
+    # what the dead one held is adopted and handed back (intervene policy, nothing repels them now)
+    assert all(v.adopted for v in standby.vehicles.values())
+
+
+def test_two_services_started_together_settle_on_one_active():
+    a, b = head_on(gap=3000.0)
+    r = Router([a, b], [Config(connect=["sim"], nonce=7), Config(connect=["sim"], nonce=9)], starts=[0.0, 0.0])
+    r.run(10.0)
+    assert sorted(gs.role.value for gs in r.cores) == ["active", "standby"]
+    assert r.cores[0].role.value == "active"                         # the lower nonce stays
+    assert {k for t, k, _, _ in r.commands if t > 3.0} <= {0}
