@@ -15,6 +15,7 @@ from pathlib import Path
 from . import apf
 from .course import CourseError
 from .links import PortInUse
+from .signing import read_key
 from .params import PAPER
 
 EPILOG = """examples:
@@ -81,6 +82,12 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--no-sizing", action="store_true",
                    help="fly every aircraft with the paper's Easystar constants instead of sizing the "
                         "warning horizon and the turn to each aircraft's parameters and speed")
+    r.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: FILE holds a passphrase, the key is its SHA-256 as MAVProxy's "
+                        "signing setup derives it; everything sent is signed, badly signed frames are "
+                        "dropped, and an aircraft that signs is never moved by an unsigned frame")
+    r.add_argument("--require-signing", action="store_true",
+                   help="with --signing-key: ignore (and count) every unsigned frame from the aircraft")
     r.add_argument("--standby", action="store_true",
                    help="start as the standby: track, predict and log, command nothing, and take over when "
                         "the active service's heartbeat has been gone 3 s (without it, a service that hears "
@@ -166,7 +173,8 @@ def cmd_run(args) -> int:
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
-                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, sysid=args.sysid, compid=args.compid, course=course,
+                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
+                 signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)

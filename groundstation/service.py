@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from . import journal
+from .signing import sign_outgoing
 from .clock import Clock
 from .links import Link, LinkError, PortInUse, TlogWriter, mavlink, pack_frame, parse_url
 from .station import COMMAND_FORMS, POLICIES, Config, GroundStation, Send, Vehicle  # noqa: F401 (re-exported)
@@ -49,7 +50,12 @@ class Service:
                      + ", ".join(f"sysid {h.sysid} on link {h.link}" for h in inherited) + ")" if inherited else "")
         self._journaled: list | None = None
         self.core = GroundStation(cfg, len(self.links), inherited=inherited)
+        self.core.unix_offset = self.clock.unix() - self.clock()
         self.senders = {l.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for l in self.links}
+        if cfg.signing_key:
+            # everything we send is signed, one signing stream per link (link id = link index)
+            for index, mav in self.senders.items():
+                sign_outgoing(mav, cfg.signing_key, index, self.clock.unix())
         self.tlog = TlogWriter(cfg.tlog, clock=self.clock.unix) if cfg.tlog else None
         self.forward: Link | None = parse_url(len(self.links), cfg.forward, cfg.sysid, cfg.compid) if cfg.forward else None
         self.sel = selectors.DefaultSelector()
@@ -265,6 +271,7 @@ class Service:
             "aircraft": core.aircraft_summary(), "traffic": len(core.traffic),
             "interventions": core.interventions,
             "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,
+            "signing_rejected": dict(core.rejected),
             "links": [self._link_status(l) for l in self.links], "link_events": self.link_events,
             "decision_ms_p50": pct(core.decision_ms, 50), "decision_ms_p99": pct(core.decision_ms, 99),
             "decision_latency_ms_p50": pct(core.decision_latency_ms, 50),

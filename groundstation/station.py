@@ -51,6 +51,7 @@ from .params import PAPER, Params
 from .percentiles import Percentiles
 from .performance import ParamReader, sized
 from .rtt import RttEstimator
+from .signing import Verdict, Verifier
 from .telemetry import Ask, TelemetryPolicy, TelemetryRequest
 from .tracks import ClockOffset, Track
 
@@ -91,6 +92,8 @@ class Config:
     peer_listen_s: float = 2.0      # at start, listen this long for an active peer before commanding
     peer_timeout_s: float = 3.0     # an active peer silent this long is gone: the standby takes over
     nonce: int | None = None        # tie-break between two services started together (random if None)
+    signing_key: bytes | None = None  # MAVLink 2 signing (groundstation.signing): we sign, and check
+    require_signing: bool = False   # with a key: ignore every frame from an aircraft not signed with it
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -101,6 +104,8 @@ class Config:
             raise ValueError(f"--command {self.command!r}: choose one of {', '.join(COMMAND_FORMS)}")
         if not self.connect:
             raise ValueError("give at least one --connect URL")
+        if self.require_signing and not self.signing_key:
+            raise ValueError("--require-signing needs --signing-key")
 
 
 class Role(enum.Enum):
@@ -199,6 +204,7 @@ class Vehicle:
         self.last_repelled = -math.inf
         self.seen = False
         self.adopted = False          # held by a previous run of ours (journal), taken back
+        self.signed = False           # it has sent a frame signed with our key
 
 
 def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
@@ -347,11 +353,31 @@ class GroundStation:
         self.peer_active_at = -math.inf          # last ACTIVE heartbeat of another service
         self.took_over = False                   # set when a standby becomes active (the shell re-reads the journal)
         self.role_changes: list[tuple[float, str]] = []
+        self.verifier = Verifier(cfg.signing_key) if cfg.signing_key else None
+        self.unix_offset = 0.0          # now + this = Unix time, for signing timestamps (the shell sets it)
+        self.rejected = {"unsigned": 0, "bad": 0, "unsigned_from_signed": 0}
 
     # -- messages -------------------------------------------------------------------------------
     def on_message(self, link: int, msg, now: float) -> list[Send]:
         sysid, compid, kind = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
         self.last_rx = now
+        signed = False
+        if self.verifier is not None:
+            verdict = self.verifier.check(msg.get_msgbuf(), now + self.unix_offset)
+            if verdict is Verdict.BAD:
+                self.rejected["bad"] += 1             # wrong key, replayed, or stale: never taken
+                return []
+            signed = verdict is Verdict.GOOD
+            if not signed:
+                known = self.vehicles.get((link, sysid))
+                if self.cfg.require_signing:
+                    self.rejected["unsigned"] += 1
+                    return []
+                if known is not None and known.signed:
+                    # an aircraft that signs signs everything (ArduPilot's GCS_Signing): an
+                    # unsigned frame in its name is someone else's, and moves nothing of it
+                    self.rejected["unsigned_from_signed"] += 1
+                    return []
         if kind == "HEARTBEAT" and is_peer_heartbeat(msg):
             self._on_peer(msg, now)
             return []
@@ -367,6 +393,8 @@ class GroundStation:
                 return []
             v = self.vehicles[key] = self._discover(link, sysid, compid, msg)
         out: list = []
+        if signed:
+            v.signed = True
         if compid == v.compid:
             v.track.loss.on_seq(compid, msg.get_seq())
         if kind == "HEARTBEAT" and compid == v.compid:
@@ -699,6 +727,7 @@ class GroundStation:
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
                 "ticks": self.ticks, "interventions": self.interventions, "role": self.role.value,
+                "signing_rejected": dict(self.rejected),
                 "sized": {"cpa_horizon": round(self.sized_params.cpa_horizon, 2),
                           "dtheta_max": round(self.sized_params.dtheta_max, 2)},
                 "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
@@ -719,7 +748,7 @@ class GroundStation:
                 "packet_loss": round(v.track.loss.fraction, 4),
                 "clock_offset_s": None if v.track.clock.offset is None else round(v.track.clock.offset, 4),
                 "rtt_s": None if v.rtt.srtt is None else round(v.rtt.srtt, 4),
-                "invalid_positions": v.track.invalid,
+                "invalid_positions": v.track.invalid, "signed": v.signed,
                 "telemetry_hz": v.telemetry.summary()["measured_hz"], "telemetry_asked": v.telemetry.state.value,
                 "performance": v.params.perf.as_dict(), "params_missing": list(v.params.missing),
             })

@@ -60,6 +60,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation import geo
 from groundstation.links import pack_frame
+from groundstation.signing import Verdict, Verifier, sign_outgoing
 from groundstation.params import PAPER, Params
 
 from . import airframe
@@ -212,12 +213,18 @@ REQUESTABLE = frozenset(STREAMS) | {mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlin
 
 
 class Packer:
-    """MAVLink 2 bytes for one aircraft's messages, with its own sequence numbers."""
+    """MAVLink 2 bytes for one aircraft's messages, with its own sequence numbers; signed while
+    the aircraft has a key (``key`` of its Autopilot), as ArduPilot signs everything it sends
+    once GCS_Signing holds one."""
 
     def __init__(self, sysid: int, compid: int = 1):
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
 
-    def pack(self, msg) -> bytes:
+    def pack(self, msg, key: bytes | None = None, now_unix: float = 0.0) -> bytes:
+        if key is not None and self.mav.signing.secret_key != key:
+            sign_outgoing(self.mav, key, 0, now_unix)
+        elif key is None and self.mav.signing.sign_outgoing:
+            self.mav.signing.sign_outgoing, self.mav.signing.secret_key = False, None
         return pack_frame(self.mav, msg)
 
 
@@ -243,7 +250,8 @@ class Autopilot:
     def __init__(self, sysid: int, start, waypoints, now: float = 0.0, *, personality: Personality = ARDUPLANE,
                  rate_hz: float | None = None, params: Params = PAPER, geod=geo.WGS84, heading: float = 0.0,
                  mode: Mode = Mode.AUTO, boot_ms: int = 0, home_amsl: float = DEFAULT_HOME_AMSL, compid: int = 1,
-                 airframe: str = "easystar", preset: str | None = None, airframe_params: dict | None = None):
+                 airframe: str = "easystar", preset: str | None = None, airframe_params: dict | None = None,
+                 signing_key: bytes | None = None, unix_offset: float = 0.0):
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
         if rate_hz is not None and rate_hz <= 0:
@@ -295,6 +303,12 @@ class Autopilot:
                 periods[msgid] = int(round(1000.0 / rate_hz))
         self.streams: dict[int, Stream] = {msgid: Stream(periods[msgid], periods[msgid]) for msgid in STREAMS}
         self.params = self._default_params()
+        # GCS_Signing: with a key, only signed frames are acted on (RADIO_STATUS excepted)
+        self.key: bytes | None = None
+        self.verifier: Verifier | None = None
+        self.unix_offset = float(unix_offset)        # caller's now + this = Unix time (signing stamps)
+        if signing_key is not None:
+            self.set_key(signing_key)
         self._enter(mode if mode in personality.custom_modes else Mode.AUTO)
 
     # ======================================================================================
@@ -341,12 +355,24 @@ class Autopilot:
         out += self.mission.tick(now)
         return out
 
+    def set_key(self, key: bytes | None) -> None:
+        self.key = bytes(key) if key else None
+        self.verifier = Verifier(self.key) if self.key else None
+
     def handle(self, msg, now: float) -> list:
         """Act on one message received at ``now``; return the replies (after any due telemetry)."""
         out = self.tick(now)
         if not self.alive or msg.get_type() == "BAD_DATA":
             return out
         self.stats["received"] += 1
+        if self.verifier is not None:
+            verdict = self.verifier.check(msg.get_msgbuf(), now + self.unix_offset)
+            # GCS_MAVLINK::accept_unsigned_callback: with a key, an unsigned frame is taken only
+            # for RADIO_STATUS (a radio cannot sign); a badly signed one never
+            if verdict is not Verdict.GOOD and not (verdict is Verdict.UNSIGNED and msg.get_type() == "RADIO_STATUS"):
+                self.stats["unsigned_rejected" if verdict is Verdict.UNSIGNED else "badsig_rejected"] = \
+                    self.stats.get("unsigned_rejected" if verdict is Verdict.UNSIGNED else "badsig_rejected", 0) + 1
+                return out
         if not self._addressed_to_me(msg):
             self.stats["ignored"] += 1
             return out
@@ -788,6 +814,14 @@ class Autopilot:
         self.flight.params[own[name]] = self.params[name]
         return [self._param_value(name)]
 
+    def _on_setup_signing(self, msg, now):
+        # GCS_MAVLINK::handle_setup_signing: installs the key (and timestamp); an all-zero key
+        # with timestamp 0 clears it. With a key held, this frame was already checked above: only
+        # a signed, authorised sender can change or clear it.
+        key = bytes(msg.secret_key)
+        self.set_key(None if (not any(key) and msg.initial_timestamp == 0) else key)
+        return []
+
     # GCS_MAVLINK::handle_request_data_stream: the old stream groups, no acknowledgement;
     # STREAM_POSITION carries MSG_LOCATION (GLOBAL_POSITION_INT), STREAM_EXTRA1 ATTITUDE.
     _DATA_STREAMS = {mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
@@ -930,6 +964,7 @@ class Autopilot:
         "MISSION_SET_CURRENT": _on_mission,
         "SET_POSITION_TARGET_GLOBAL_INT": _on_position_target,
         "REQUEST_DATA_STREAM": _on_request_data_stream,
+        "SETUP_SIGNING": _on_setup_signing,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_SET": _on_param_set,

@@ -134,6 +134,7 @@ class FleetConfig:
     duration: float | None = None           # simulated seconds, None: until stopped
     truth_path: str | None = None
     tlog_path: str | None = None
+    signing_key: bytes | None = None        # every aircraft signs, and acts only on signed frames
     params: Params = PAPER
 
 
@@ -221,7 +222,8 @@ class Fleet:
                 ap = Autopilot(sysid, route.start, route.waypoints, now, personality=personality,
                                rate_hz=cfg.rate_hz, params=cfg.params, geod=geo.WGS84, mode=mode,
                                boot_ms=rng.randint(20_000, 120_000), airframe=cfg.airframe, preset=cfg.preset,
-                               airframe_params=cfg.airframe_params)
+                               airframe_params=cfg.airframe_params, signing_key=cfg.signing_key,
+                               unix_offset=self.clock.unix() - self.clock.now())
                 up = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:up")
                 down = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:down")
                 ep = Endpoint(pid, ap, sock, up, down)
@@ -363,7 +365,7 @@ class Fleet:
 
     def _emit(self, ep: Endpoint, msgs: list, now: float) -> None:
         for msg in msgs:
-            data = ep.packer.pack(msg)
+            data = ep.packer.pack(msg, ep.ap.key, self.clock.unix())
             ep.msgs_out += 1
             self._log(data)
             ep.down.send(data, now)

@@ -15,6 +15,7 @@ import sys
 
 from groundstation import course as course_mod
 from groundstation.course import CourseError
+from groundstation.signing import read_key
 
 from .airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
 from .autopilot import PERSONALITIES, Mode
@@ -76,6 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     p.add_argument("--truth", default=None, metavar="FILE", help="write the ground truth as JSON at exit")
     p.add_argument("--tlog", default=None, metavar="FILE", help="record every frame in and out as a .tlog")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds a passphrase, the key is its SHA-256 (as MAVProxy's "
+                        "signing setup); every aircraft signs, and acts only on signed frames (RADIO_STATUS excepted)")
     p.add_argument("--delete-on-collision", action="store_true",
                    help="delete both aircraft of a collision, as the original evaluator did")
     p.add_argument("--json", action="store_true", help="print the summary at exit as one JSON object")
@@ -121,7 +125,8 @@ def _config(args) -> FleetConfig:
                        seed=args.seed, speed=args.speed, clock_origin=args.clock_origin, personality=args.personality, start_mode=args.start_mode,
                        airframe=args.airframe, preset=args.preset, airframe_params=overrides,
                        delete_on_collision=args.delete_on_collision, duration=args.duration,
-                       truth_path=args.truth, tlog_path=args.tlog)
+                       truth_path=args.truth, tlog_path=args.tlog,
+                       signing_key=read_key(args.signing_key) if args.signing_key else None)
 
 
 def run(args) -> int:

@@ -558,3 +558,93 @@ def test_two_services_started_together_settle_on_one_active():
     assert sorted(gs.role.value for gs in r.cores) == ["active", "standby"]
     assert r.cores[0].role.value == "active"                         # the lower nonce stays
     assert {k for t, k, _, _ in r.commands if t > 3.0} <= {0}
+
+
+# ------------------------------------------------------------------------------------------
+# signed MAVLink
+# ------------------------------------------------------------------------------------------
+class SignedWorld(World):
+    """The World with a signing key on both sides: the core's frames signed like the shell's."""
+
+    def __init__(self, planes, cfg, key):
+        super().__init__(planes, cfg=cfg)
+        self.gs.unix_offset = 1_800_000_000.0
+        from groundstation.signing import sign_outgoing
+        sign_outgoing(self.gcs, key, 0, 1_800_000_000.0)
+        for s, ap in self.planes.items():
+            ap.unix_offset = 1_800_000_000.0
+        self.key = key
+
+    def run(self, seconds, each_tick=None):
+        # the aircraft sign what they send (the fleet's Packer does it with the aircraft's key)
+        for s, p in self.pack.items():
+            self.pack[s] = _SigningPacker(p, self.planes[s])
+        super().run(seconds, each_tick)
+
+
+class _SigningPacker:
+    def __init__(self, packer, ap):
+        self.packer = getattr(packer, "packer", packer)
+        self.ap = ap
+
+    def pack(self, msg):
+        return self.packer.pack(msg, self.ap.key, 1_800_000_000.0 + self.ap.now_of(self.ap.t_ms))
+
+
+KEY = __import__("groundstation.signing", fromlist=["x"]).key_from_passphrase("fleet passphrase")
+
+
+def test_a_signed_fleet_under_a_signed_service_is_kept_apart():
+    a, b = head_on(gap=700.0, signing_key=KEY)
+    w = SignedWorld([a, b], Config(connect=["sim"], signing_key=KEY, require_signing=True), KEY)
+    closest = []
+    w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+    assert w.vehicle(1).signed and w.vehicle(2).signed and w.gs.rejected == {"unsigned": 0, "bad": 0, "unsigned_from_signed": 0}
+    assert w.vehicle(1).guided.interventions >= 1 and min(closest) > 24.0
+    assert a.stats.get("unsigned_rejected", 0) == 0 and a.stats.get("badsig_rejected", 0) == 0
+
+
+def test_unsigned_commands_to_a_keyed_aircraft_are_all_rejected():
+    from groundstation.commands import Target, encode_do_set_mode, encode_guided_item, encode_reposition
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0), wp(4000.0)], 0.0, heading=90.0, signing_key=KEY,
+                  unix_offset=1_800_000_000.0)
+    rogue = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    parse = mavlink.MAVLink(None)
+    t = Target(LAT0 - 0.003, LON0, 100.0)
+    cmds = [encode_do_set_mode(15, 1), encode_guided_item(t, 1), encode_reposition(t, 1),
+            mavlink.MAVLink_mission_clear_all_message(1, 1, 0), mavlink.MAVLink_mission_set_current_message(1, 1, 2)]
+    items = len(a.mission.items)
+    for k, m in enumerate(cmds * 20):
+        a.handle(parse.parse_buffer(pack_frame(rogue, m))[0], 0.1 * k)
+    assert a.stats["unsigned_rejected"] == 100 and a.mode is Mode.AUTO and len(a.mission.items) == items
+    assert a.current_seq == 1
+    # signed with our key, the same commands are obeyed; replayed, they are not
+    from groundstation.signing import sign_outgoing
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    sign_outgoing(gcs, KEY, 0, 1_800_000_011.0)
+    frame = pack_frame(gcs, encode_do_set_mode(15, 1))
+    a.handle(parse.parse_buffer(frame)[0], 11.0)
+    assert a.mode is Mode.GUIDED
+    a.set_mode(Mode.AUTO, 11.5)
+    a.handle(parse.parse_buffer(frame)[0], 12.0)            # the captured frame, again
+    assert a.mode is Mode.AUTO and a.stats["badsig_rejected"] == 1
+
+
+def test_an_unsigned_frame_in_a_signed_aircrafts_name_moves_nothing():
+    a, b = head_on(gap=3000.0, signing_key=KEY)
+    w = SignedWorld([a, b], Config(connect=["sim"], signing_key=KEY), KEY)
+    w.run(5.0)
+    v = w.vehicle(1)
+    assert v.signed and v.guided.modes.shows(10)
+    rogue = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink.MAVLink_heartbeat_message(1, 3, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 11, 4, 3)   # "RTL"
+    for k in range(10):
+        w._to_planes(w.gs.on_message(0, mavlink.MAVLink(None).parse_buffer(pack_frame(rogue, hb))[0], w.now))
+    assert v.guided.modes.shows(10) and v.guided.state is State.FREE and w.gs.rejected["unsigned_from_signed"] == 10
+
+
+def test_require_signing_ignores_an_unsigned_aircraft_and_counts_it():
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)       # no key
+    w = World([a], cfg=Config(connect=["sim"], signing_key=KEY, require_signing=True))
+    w.run(5.0)
+    assert w.gs.vehicles == {} and w.gs.rejected["unsigned"] > 20
