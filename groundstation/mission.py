@@ -120,6 +120,10 @@ class MissionItem:
         """From MISSION_ITEM_INT, or the deprecated MISSION_ITEM (float degrees -> 1e7 ints)."""
         frame = int(msg.frame)
         if msg.get_type() == "MISSION_ITEM":
+            # MISSION_ITEM's x/y are floats ("PARAM5 / local: x position, global: latitude"):
+            # NaN or inf is no position and no integer (fuzzing found int(round(nan)) raising)
+            if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
+                raise ValueError(f"item {msg.seq}: x/y {msg.x}/{msg.y} are not finite")
             if frame in _FLOAT_TO_INT_FRAME:
                 x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
                 frame = _FLOAT_TO_INT_FRAME[frame]
@@ -415,8 +419,14 @@ class MissionClient:
                 # are dropped silently, or every duplicate would breed another request.
                 return self._resend(self._request_item(self._next), now, self.item_timeout)
             return []
+        try:
+            item = MissionItem.from_message(msg, self.home_at_seq0)
+        except ValueError as exc:
+            # an item that cannot be read is the end of this download, said and cancelled,
+            # never a silently wrong mission (the core asks again later)
+            return self._fail_with_cancel(f"unreadable mission item: {exc}")
         self._rtt_sample(now)
-        self._items.append(MissionItem.from_message(msg, self.home_at_seq0))
+        self._items.append(item)
         self._next += 1
         self.progress = self._next / self._count
         if self._next == self._count:
@@ -428,7 +438,9 @@ class MissionClient:
     # -- upload -----------------------------------------------------------------------------
     def _on_request(self, msg, now):
         seq = int(msg.seq)
-        if seq >= len(self._upload):
+        # seq is a uint16 on the wire; a negative one (a message built in code) would index
+        # the upload from its end (fuzzing found it), so it is refused like one past the end
+        if not 0 <= seq < len(self._upload):
             return self._fail_with_cancel(
                 f"vehicle requested item {seq} of a {len(self._upload)}-item upload")
         if seq > self._highest_requested:

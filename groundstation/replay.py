@@ -39,10 +39,14 @@ class LogRead:
     bytes_read: int = 0
     size: int = 0
     stopped: str | None = None          # why reading stopped early, with the byte offset
+    unreadable: int = 0                 # whole frames pymavlink refused for other than a checksum
 
 
 def _frame_length(buf: bytes, pos: int) -> int | None:
-    """Length of the MAVLink frame starting at pos, or None if the magic byte is not one."""
+    """Length of the MAVLink frame starting at pos, or None if the magic byte is not one; -1
+    when the log ends before the frame's length is known."""
+    if pos >= len(buf):                 # a timestamp the log ends right after (fuzzing found it)
+        return -1
     magic = buf[pos]
     if magic == 0xFD:                   # v2: 10-byte header, payload, crc, optional signature
         if pos + 3 > len(buf):
@@ -91,9 +95,11 @@ def read_tlog(path: str) -> LogRead:
                 out.stopped = f"corrupt at {where}: bad checksum ({text})"
                 break
             msgs = []
+        msgs = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        if not msgs:
+            out.unreadable += 1         # skipped, but counted: no frame vanishes unreported
         for m in msgs:
-            if m.get_type() != "BAD_DATA":
-                out.records.append((t, m))
+            out.records.append((t, m))
         out.frames += 1
         prev_t = t
         pos += 8 + flen
@@ -196,6 +202,7 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
     lr = read_tlog(path)
     craft = tracks(lr.records)
     info = {"file": str(path), "size": lr.size, "frames": lr.frames, "messages": len(lr.records),
+            "unreadable_frames": lr.unreadable,
             "bytes_read": lr.bytes_read, "complete": lr.stopped is None, "stopped": lr.stopped}
     ids = sorted(craft)
     if not ids:
