@@ -427,7 +427,18 @@ def _station() -> GroundStation:
                                          [1000, 473977420 + 3000 * k, 85455940, 600000, 100000, 1100, 0, 0, 9000],
                                          sysid, 1, 1), 0.0)
     gs.poll(0.5)
+    # the local frame the first tick would make around these fixes, made once (pyproj's
+    # transformer costs more than the rest of an input)
+    global _FRAME
+    if _FRAME is None:
+        from groundstation import geo
+        _FRAME = geo.LocalFrame.around(np.array([v.track.fix.lat for v in gs.vehicles.values()]),
+                                       np.array([v.track.fix.lon for v in gs.vehicles.values()]))
+    gs.frame = _FRAME
     return gs
+
+
+_FRAME = None
 
 
 STATION_SPOKEN = tuple(sorted({n for v in SPOKEN.values() for n in v} | {"TIMESYNC", "ADSB_VEHICLE"}))
@@ -446,16 +457,18 @@ def check_station(seq) -> None:
     gs = _station()
     now = 1.0
     mav = mavlink.MAVLink(None, srcSystem=OWN_SYS, srcComponent=OWN_COMP)
+    states = {k: _vehicle_state(v) for k, v in gs.vehicles.items()}
     for link, msg, dt in seq:
         now += dt
         key = (link, msg.get_srcSystem())
-        others = {k: _vehicle_state(v) for k, v in gs.vehicles.items() if k != key}
         inv = gs.invalid_positions
         v = gs.vehicles.get(key)
         tinv = v.track.invalid if v is not None else 0
         out = gs.on_message(link, msg, now)
-        for k, s in others.items():
-            assert _vehicle_state(gs.vehicles[k]) == s, f"a message from {key} changed aircraft {k}"
+        after = {k: _vehicle_state(v) for k, v in gs.vehicles.items()}
+        for k, s in states.items():
+            assert k == key or after[k] == s, f"a message from {key} changed aircraft {k}"
+        states = after
         if msg.get_type() == "GLOBAL_POSITION_INT" and v is not None and not decode_global_position_int(msg):
             assert gs.invalid_positions == inv + 1 and v.track.invalid == tinv + 1
         if not getattr(msg, "fuzz_raw", False):
