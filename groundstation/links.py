@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import socket
 import struct
+from collections import deque
 from typing import Callable
 
 from pymavlink import mavutil
@@ -102,8 +103,41 @@ class Link:
         return f"link {self.index} ({self.url})"
 
 
+class _SourceQueue:
+    """One source's received bytes, not parsed yet: datagrams in order, the first partly taken."""
+
+    def __init__(self):
+        self.chunks: deque[bytes] = deque()
+        self.size = 0
+
+    def append(self, data: bytes) -> None:
+        self.chunks.append(data)
+        self.size += len(data)
+
+    def take(self, n: int) -> bytes:
+        """Up to n bytes from the front (whole datagrams, then a cut of the next)."""
+        parts, got = [], 0
+        while self.chunks and got < n:
+            head = self.chunks.popleft()
+            if got + len(head) > n:
+                head, rest = head[:n - got], head[n - got:]
+                self.chunks.appendleft(rest)
+            parts.append(head)
+            got += len(head)
+        self.size -= got
+        return b"".join(parts)
+
+
 class UdpInLink(Link):
     """``udpin:HOST:PORT``: listen; route each reply to where its system was last heard from."""
+
+    # read()'s bounds (see there). A MAVLink 2 frame is at most 280 bytes and an aircraft at
+    # 4 Hz sends a few hundred bytes a second: 64 KiB queued is many seconds of any honest
+    # source, and 16 KiB parsed a call is ~5 ms of pymavlink (0.33 us a byte, measured).
+    DRAIN_DATAGRAMS = 4096
+    QUEUE_BYTES = 64 * 1024
+    QUANTUM = 1024
+    PARSE_BYTES = 16 * 1024
 
     def __init__(self, index: int, url: str, host: str, port: int):
         super().__init__(index, url)
@@ -111,6 +145,11 @@ class UdpInLink(Link):
         self.sock: socket.socket | None = None
         self.parsers: dict = {}
         self.route: dict[int, tuple] = {}      # sysid -> last source address
+        self.queues: dict[tuple, _SourceQueue] = {}   # source address -> bytes not parsed yet
+        self.datagrams = 0
+        self.dropped = 0                       # datagrams of a source over its queue, unparsed
+        self.dropped_bytes = 0
+        self.dropped_from: dict[tuple, int] = {}
 
     def open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -132,22 +171,56 @@ class UdpInLink(Link):
         return self.sock.fileno()
 
     def read(self) -> list:
-        out = []
-        for _ in range(4096):                  # bounded: the loop must get back to its tick
+        """Fair and bounded (issue 14, part 4): one source flooding the port, with garbage or
+        valid frames, must not starve the other aircraft on it, nor keep the loop from its
+        tick. So a call first drains the socket (at most ``DRAIN_DATAGRAMS``) into a queue per
+        source address, each holding at most ``QUEUE_BYTES``: a datagram beyond that is
+        dropped unparsed and counted (``dropped``, ``dropped_bytes``, ``dropped_from``).
+        Then it parses round-robin, ``QUANTUM`` bytes of one source per turn (a source's
+        parser is a byte stream, so a datagram may be cut anywhere), at most ``PARSE_BYTES``
+        a call; what is left waits for the next call (``pending``; the service reads again at
+        once while anything is pending)."""
+        for _ in range(self.DRAIN_DATAGRAMS):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
                 continue
+            self.datagrams += 1
+            q = self.queues.get(addr)
+            if q is None:
+                q = self.queues[addr] = _SourceQueue()
+            if q.size + len(data) > self.QUEUE_BYTES:
+                self.dropped += 1
+                self.dropped_bytes += len(data)
+                self.dropped_from[addr] = self.dropped_from.get(addr, 0) + 1
+                continue
+            q.append(data)
+        out = []
+        budget = self.PARSE_BYTES
+        while budget > 0 and self.queues:
+            # the source at the head of the (insertion-ordered) dict gets one turn, and goes to
+            # the back if it has more: round-robin across calls as well as within one
+            addr = next(iter(self.queues))
+            q = self.queues.pop(addr)
+            chunk = q.take(min(self.QUANTUM, budget))
+            budget -= len(chunk)
+            if q.size:
+                self.queues[addr] = q
             parser = self.parsers.get(addr)
             if parser is None:
                 parser = self.parsers[addr] = new_parser()
-            for m in self._decode(parser, data):
+            for m in self._decode(parser, chunk):
                 if m.get_srcSystem():
                     self.route[m.get_srcSystem()] = addr
                 out.append((m, addr))
         return out
+
+    @property
+    def pending(self) -> int:
+        """Bytes received and queued but not parsed yet."""
+        return sum(q.size for q in self.queues.values())
 
     def send(self, frame: bytes, sysid: int | None = None) -> None:
         if not self.up:
@@ -169,6 +242,7 @@ class UdpInLink(Link):
         if self.sock:
             self.sock.close()
         self.sock = None
+        self.queues.clear()                  # bytes of a closed socket: nobody will read them
         super().close()
 
 

@@ -136,8 +136,12 @@ class Service:
         for link in self.links + ([self.forward] if self.forward else []):
             if not link.up and now >= self.next_open.get(link.index, 0.0):
                 self._open(link, now)
-        for key, _ in self.sel.select(self.clock.real(timeout)):
-            link = key.data
+        # a udpin link reads fairly within a budget and may keep bytes queued (links.py,
+        # UdpInLink.read): read those again now, without waiting for the socket to be readable
+        queued = [l for l in self.links + ([self.forward] if self.forward else [])
+                  if l.up and getattr(l, "pending", 0)]
+        ready = [key.data for key, _ in self.sel.select(0.0 if queued else self.clock.real(timeout))]
+        for link in ready + [l for l in queued if l not in ready]:
             try:
                 msgs = link.read()
             except LinkError as exc:
