@@ -191,7 +191,8 @@ def check_udp(script) -> None:
     sent = [d for d, a in script if a == GOOD]
     assert [m.get_msgbuf() for m in good] == sent, "a source's frames were lost to another's garbage"
     assert link.messages == len(got)
-    assert getattr(link, "pending", 0) == 0
+    # every datagram taken off the socket is parsed, or dropped and counted; none is left
+    assert link.datagrams == len(script) and link.dropped == 0 and link.pending == 0
 
 
 class FakeTcpSock:
@@ -471,11 +472,25 @@ def check_station(seq) -> None:
         states = after
         if msg.get_type() == "GLOBAL_POSITION_INT" and v is not None and not decode_global_position_int(msg):
             assert gs.invalid_positions == inv + 1 and v.track.invalid == tinv + 1
+        if msg.get_type() == "ADSB_VEHICLE" and not _adsb_valid(msg):
+            assert gs.invalid_positions == inv + 1, "an ADS-B report without a position not counted"
         if not getattr(msg, "fuzz_raw", False):
             for s in out:
                 s.msg.pack(mav)
     for s in gs.poll(now) + gs.tick(now):
         s.msg.pack(mav)
+
+
+def _adsb_valid(msg) -> bool:
+    """ADSB_VEHICLE carries a position: ADSB_FLAGS_VALID_COORDS set, lat/lon in range, not 0/0."""
+    return bool(msg.flags & 1) and abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000 \
+        and (msg.lat, msg.lon) != (0, 0)
+
+
+def every_type(seed: int = 0, raw_share: float = 0.0) -> list:
+    """One message of every type of the dialect with random extreme fields, from sysid 1."""
+    rng = random.Random(seed)
+    return [fuzzgen.rnd_message(rng, names=[c.msgname], src=(1,), raw_share=raw_share) for c in fuzzgen.CLASSES]
 
 
 def _vehicle_state(v):

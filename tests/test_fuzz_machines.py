@@ -49,3 +49,12 @@ def test_a_negative_request_seq_is_refused_not_read_from_the_end():
     req = fuzzgen.built(mavlink.MAVLink_mission_request_int_message, [255, 190, -1, 0], 1, 1, 0)
     m.on_message(req, 100.1)
     assert m.failed and "requested item -1" in m.error
+
+
+@pytest.mark.parametrize("name", sorted(ft.SPOKEN))
+@pytest.mark.parametrize("raw", [0.0, 1.0])
+def test_every_message_type_into_every_machine(name, raw):
+    """Every message type of the dialect, once each, into the machine in each of its states."""
+    msgs = ft.every_type(3, raw)
+    for setup in range(4):
+        ft.check_machine(name, (setup, [(m, 0.05) for m in msgs]))

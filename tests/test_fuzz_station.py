@@ -5,6 +5,7 @@ with extreme fields from them and from strangers; properties in tests/fuzz_targe
 track, hand-over, mission place or machines, an impossible position is counted, and the tick
 after still decides."""
 
+import pytest
 from hypothesis import given, strategies as st
 
 import fuzzgen
@@ -18,3 +19,11 @@ seqs = st.lists(st.tuples(st.integers(0, 1), msg, st.floats(0, 0.5)), min_size=1
 @given(seqs)
 def test_core_never_raises_and_keeps_aircraft_apart(seq):
     ft.check_station(seq)
+
+
+@pytest.mark.parametrize("seed,raw", [(0, 0.0), (1, 0.0), (2, 1.0)])
+def test_every_message_type_of_the_dialect(seed, raw):
+    """Every one of the dialect's message types, once, with random extreme fields (off the
+    wire, or built in code with out-of-range ints), from aircraft (0, 1): the properties hold."""
+    for m in ft.every_type(seed, raw):
+        ft.check_station([(0, m, 0.1)])
