@@ -94,6 +94,12 @@ class Link:
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 self.bad += 1
+            elif isinstance(m, mavlink.MAVLink_unknown):
+                # a msgid the dialect lacks: without its CRC_EXTRA the checksum cannot be
+                # checked (MAVLink serialization, "CRC_EXTRA"), so any garbage that starts
+                # with a magic byte passes as one, with a made-up sysid and sequence number
+                # that would count as another aircraft's losses (fuzzing found it): bad
+                self.bad += 1
             else:
                 out.append(m)
         self.messages += len(out)

@@ -37,3 +37,15 @@ def test_garbage_alone_is_counted_bad():
     link = ft.Link(0, "t")
     assert link._decode(ft.new_parser(), bytes(random.Random(3).getrandbits(8) | 1 for _ in range(300))) == []
     assert link.bad > 0 and link.messages == 0
+
+
+def test_garbage_with_a_magic_byte_and_an_unknown_msgid_is_bad_not_a_message():
+    """Found by the campaign: 0xFE, a length, and msgid 145 (in no dialect here) decoded as an
+    UNKNOWN_145 'message' from sysid 29, its checksum unchecked (pymavlink has no CRC_EXTRA
+    for it), counted as a message and handed to the core. It is counted bad now."""
+    junk = bytes([0xFE, 0x87, 0x10, 0x1D, 0xC9, 0x91]) + bytes(range(95))
+    link = ft.Link(0, "t")
+    parser = ft.new_parser()
+    got = link._decode(parser, junk) + link._decode(parser, ft.FLUSH)
+    assert not any(m.get_type().startswith("UNKNOWN") for m in got)
+    assert link.bad >= 1 and link.messages == len(got)
