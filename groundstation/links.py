@@ -144,6 +144,7 @@ class UdpInLink(Link):
     QUEUE_BYTES = 64 * 1024
     QUANTUM = 1024
     PARSE_BYTES = 16 * 1024
+    MAX_SOURCES = 1024
 
     def __init__(self, index: int, url: str, host: str, port: int):
         super().__init__(index, url)
@@ -194,6 +195,14 @@ class UdpInLink(Link):
             except ConnectionRefusedError:
                 continue
             self.datagrams += 1
+            if addr not in self.parsers and len(self.parsers) >= self.MAX_SOURCES:
+                # a parser, a route and a queue per address: a flood from ever new (spoofed)
+                # addresses must not grow them without end. Counted, as any other drop
+                self.dropped += 1
+                self.dropped_bytes += len(data)
+                continue
+            if addr not in self.parsers:
+                self.parsers[addr] = new_parser()
             q = self.queues.get(addr)
             if q is None:
                 q = self.queues[addr] = _SourceQueue()
@@ -214,10 +223,7 @@ class UdpInLink(Link):
             budget -= len(chunk)
             if q.size:
                 self.queues[addr] = q
-            parser = self.parsers.get(addr)
-            if parser is None:
-                parser = self.parsers[addr] = new_parser()
-            for m in self._decode(parser, chunk):
+            for m in self._decode(self.parsers[addr], chunk):
                 if m.get_srcSystem():
                     self.route[m.get_srcSystem()] = addr
                 out.append((m, addr))
@@ -278,11 +284,15 @@ class TcpLink(Link):
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    # bytes parsed per read(): ~20 ms of pymavlink, so a peer streaming as fast as it can
+    # cannot keep the loop from its tick; the rest waits in the kernel (TCP loses nothing)
+    READ_BYTES = 64 * 1024
+
     def read(self) -> list:
         out = []
-        for _ in range(256):
+        for _ in range(self.READ_BYTES // 16384):
             try:
-                data = self.sock.recv(65536)
+                data = self.sock.recv(16384)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:

@@ -80,6 +80,50 @@ def test_a_flooding_source_is_read_within_budget_and_its_excess_counted():
     assert sum(1 for _, a in out if a == FLOOD) >= kept * (per_datagram - 1)
 
 
+def test_sources_beyond_the_cap_are_dropped_and_counted():
+    """A flood from ever new source addresses (spoofable on a real network) gets no parser,
+    route or queue past MAX_SOURCES; its datagrams are counted as dropped. The sources
+    already known still get through."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    link = UdpInLink(0, "udpin:test", "127.0.0.1", 0)
+    link.MAX_SOURCES = 8
+    junk = [(b"\x00" * 100, ("10.0.0.1", 1000 + k)) for k in range(20)]
+    link.sock, link.up = ScriptSock([(heartbeat(mav), GOOD)] + junk + [(position(mav, 5), GOOD)]), True
+    out = link.read()
+    assert [m.get_type() for m, a in out if a == GOOD] == ["HEARTBEAT", "GLOBAL_POSITION_INT"]
+    assert len(link.parsers) == 8 and link.dropped == 20 - 7 and link.dropped_bytes == 13 * 100
+
+
+def test_a_tcp_peer_streaming_is_read_a_bounded_amount_per_call():
+    """TcpLink.read parses at most READ_BYTES a call; the rest waits in the kernel, none lost."""
+    a, b = socket.socketpair()
+    try:
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        stream = b"".join(heartbeat(mav) for _ in range(20000))        # 420 kB
+        from groundstation.links import TcpLink
+        link = TcpLink(0, "tcp:test", "127.0.0.1", 0)
+        b.setblocking(False)
+        link.sock, link.up = b, True
+        a.setblocking(False)
+        sent = 0
+        got = []
+        for _ in range(100000):                     # bounded: a broken read must fail, not spin
+            if len(got) >= 20000:
+                break
+            if sent < len(stream):
+                try:
+                    sent += a.send(stream[sent:sent + 65536])
+                except BlockingIOError:
+                    pass
+            before = link.messages
+            got += link.read()
+            assert (link.messages - before) * 21 <= TcpLink.READ_BYTES + 21
+        assert len(got) == 20000 and link.bad == 0
+    finally:
+        a.close()
+        b.close()
+
+
 FLOODER = r"""
 import socket, sys, time
 port, n, limit, kind = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
