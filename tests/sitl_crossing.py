@@ -1,0 +1,398 @@
+"""Issue 12's must-show on real ArduPlane SITL: N aircraft crossing one centre, with and without
+the service at its defaults, scored by the original rules on a ground truth of our own.
+
+    python -m tests.sitl_crossing --planes 4 --cruise 22 --seconds 180 [--no-service] [--json]
+
+The course: N aircraft at one altitude (100 m), homes on a circle of ``radius`` (350 m) round a
+common centre at bearings 360 i / N, each taking off outward (its runway heading points away
+from the centre) and then flying a waypoint over its own home (A, on its side), one on the far
+side (B, the same distance beyond the centre) and DO_JUMP back to A: it crosses the centre on
+every leg. Every aircraft flies the same distance at the same speed and all are armed within a
+fraction of a second of each other, so they meet at the centre (for even N, opposite aircraft
+meet head-on).
+
+Ground truth: each aircraft's SERIAL0 connection (the launcher's, tests/sitl.py) is asked for
+GLOBAL_POSITION_INT at 10 Hz by SET_MESSAGE_INTERVAL, which changes that port only; the
+service's port (SERIAL1) keeps the aircraft's stock 1 Hz unless the service asks itself. Every
+fix is logged as (wall time, time_boot_ms, lat, lon, relative alt, mode). Scoring: once per
+second of wall time over the scored window (``seconds`` from the moment every aircraft is
+airborne in AUTO), each aircraft's position interpolated to that second; a pair closer than 24 m
+horizontally (WGS84 geodesic) is a conflict, closer than 12 m a potential collision (the
+original evaluator's rules, groundstation/separation.py). Closest approach is also taken on a
+10 Hz grid. Waypoints: MISSION_ITEM_REACHED messages per aircraft in the window (and
+MISSION_CURRENT changes). Modes: the last HEARTBEAT of each aircraft, 10 s after the service
+has handed back (or after the window without the service).
+
+With the service: ``groundstation run --connect tcp:127.0.0.1:<5762+10N>`` per aircraft (SERIAL1)
+at its defaults, plus ``--json --duration S --state F --status F``, started once all are
+airborne; it hands back at --duration; its --json summary (the last JSON line of its stdout)
+is parsed for interventions, commands, failures, telemetry_hz and performance.
+
+Every process (SITL instances, the service) runs in its own process group and is stopped by
+group whatever happens (context managers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))            # tests/, for sitl
+import sitl                                                          # noqa: E402
+from groundstation import geo                                        # noqa: E402
+from groundstation.processes import last_json                       # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SERVICE = REPO / ".venv" / "bin" / "groundstation"
+CENTRE = (-35.363262, 149.165237)
+ALT = 100.0
+RADIUS = 350.0
+D_CONFLICT, D_COLLISION = 24.0, 12.0            # the original evaluator's (separation.py)
+TRUTH_HZ = 10.0
+TAIL_S = 10.0                                   # logged after the service hands back
+M = sitl.M
+
+
+# ------------------------------------------------------------------------------------ course
+
+def course(planes: int, radius: float = RADIUS, centre=CENTRE):
+    """(homes, missions): homes on a circle round ``centre`` at bearings 360 i / planes, each
+    facing outward; mission [A over its home, B opposite], looped by sitl.mission_items."""
+    homes, missions = [], []
+    for i in range(planes):
+        b = 360.0 * i / planes
+        a = sitl.offset(*centre, b, radius)
+        far = sitl.offset(*centre, (b + 180.0) % 360, radius)
+        homes.append(sitl.Home(a[0], a[1], 584.0, b))
+        missions.append([a, far])
+    return homes, missions
+
+
+# ------------------------------------------------------------------------------- ground truth
+
+@dataclass
+class Truth:
+    """What one aircraft's SERIAL0 connection told us."""
+    sysid: int
+    fixes: list = field(default_factory=list)        # (wall, time_boot_ms, lat, lon, rel_alt_m, mode)
+    reached: list = field(default_factory=list)      # (wall, seq) MISSION_ITEM_REACHED
+    current: list = field(default_factory=list)      # (wall, seq) at each MISSION_CURRENT change
+    modes: list = field(default_factory=list)        # (wall, custom_mode) at each change
+    mode: int | None = None
+    armed: bool | None = None
+
+    def take(self, now: float, msg) -> None:
+        t = msg.get_type()
+        if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != 1:
+            return
+        if t == "HEARTBEAT":
+            if msg.custom_mode != self.mode:
+                self.modes.append((now, msg.custom_mode))
+            self.mode = msg.custom_mode
+            self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "GLOBAL_POSITION_INT":
+            self.fixes.append((now, msg.time_boot_ms, msg.lat / 1e7, msg.lon / 1e7,
+                               msg.relative_alt / 1000.0, self.mode))
+        elif t == "MISSION_ITEM_REACHED":
+            self.reached.append((now, msg.seq))
+        elif t == "MISSION_CURRENT":
+            if not self.current or self.current[-1][1] != msg.seq:
+                self.current.append((now, msg.seq))
+
+
+def record(fleet: sitl.Sitl, truths: list[Truth], seconds: float, until=None) -> None:
+    """Pump every SERIAL0 connection for ``seconds`` (or until ``until()`` is true), logging."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for ac, tr in zip(fleet, truths):
+            for msg in ac.pump():
+                tr.take(time.monotonic(), msg)
+        if until is not None and until():
+            return
+        time.sleep(0.005)
+
+
+def _track(tr: Truth, t: np.ndarray):
+    f = np.array([(w, la, lo) for w, _, la, lo, _, _ in tr.fixes])
+    return np.interp(t, f[:, 0], f[:, 1]), np.interp(t, f[:, 0], f[:, 2])
+
+
+def separations(truths: list[Truth], t: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Horizontal WGS84 distance of every pair at every time in ``t``: (len(t), pairs)."""
+    tracks = [_track(tr, t) for tr in truths]
+    pairs = [(i, j) for i in range(len(truths)) for j in range(i + 1, len(truths))]
+    d = np.column_stack([geo.distance(tracks[i][0], tracks[i][1], tracks[j][0], tracks[j][1])
+                         for i, j in pairs]) if pairs else np.zeros((len(t), 0))
+    return d, pairs
+
+
+def score(truths: list[Truth], t0: float, t1: float) -> dict:
+    """The original rules once per second over [t0, t1], closest approach also at 10 Hz."""
+    ticks = np.arange(t0, t1 + 1e-9, 1.0)
+    d, pairs = separations(truths, ticks)
+    fine = np.arange(t0, t1 + 1e-9, 1.0 / TRUTH_HZ)
+    df, _ = separations(truths, fine)
+    k = np.unravel_index(np.argmin(df), df.shape)
+    k1 = np.unravel_index(np.argmin(d), d.shape)
+    return {
+        "conflicts": int(np.count_nonzero(d < D_CONFLICT)),
+        "collisions": int(np.count_nonzero(d < D_COLLISION)),
+        "closest_1hz_m": round(float(d[k1]), 1),
+        "closest_m": round(float(df[k]), 1),
+        "closest_pair": [truths[pairs[k[1]][0]].sysid, truths[pairs[k[1]][1]].sysid],
+        "closest_at_s": round(float(fine[k[0]] - t0), 1),
+        "collision_pairs": sorted({(truths[pairs[j][0]].sysid, truths[pairs[j][1]].sysid)
+                                   for j in np.nonzero((d < D_COLLISION).any(axis=0))[0]}),
+    }
+
+
+def realtime_ratio(tr: Truth, t0: float, t1: float) -> float | None:
+    """SITL's time_boot_ms progress over wall time across [t0, t1]."""
+    f = [(w, b) for w, b, *_ in tr.fixes if t0 <= w <= t1]
+    if len(f) < 2 or f[-1][0] <= f[0][0]:
+        return None
+    return (f[-1][1] - f[0][1]) / 1000.0 / (f[-1][0] - f[0][0])
+
+
+# ------------------------------------------------------------------------------------ launch
+
+def airborne_together(fleet: sitl.Sitl, missions, alt: float, cruise: float, truths: list[Truth],
+                      timeout: float = 240.0) -> None:
+    """sitl.Sitl.airborne, except that every aircraft is set up and put in AUTO first and all
+    are then armed back to back, so that they take off together; 10 Hz ground truth on SERIAL0
+    from the moment the EKF is ready."""
+    k = max(fleet.speedup, 1.0)
+    fleet.wait_all(sitl._ekf_ready, 90.0 / min(k, 2.0) + 30, "EKF using GPS")
+    params = {**fleet.params, "AIRSPEED_CRUISE": cruise}
+    for ac, wps in zip(fleet, missions):
+        ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, TRUTH_HZ)
+        if ack.result != M.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
+        for name, value in params.items():
+            ac.param_set(name, value)
+        ac.upload_mission(sitl.mission_items(ac.home, wps, alt, loop=True))
+        ac.set_mode(sitl.AUTO)
+    for ac in fleet:
+        ac.arm()
+    end = time.monotonic() + timeout / k + 30
+    while not all(sitl._at_altitude(ac, alt) for ac in fleet):
+        if time.monotonic() > end:
+            bad = [ac.sysid for ac in fleet if not sitl._at_altitude(ac, alt)]
+            raise TimeoutError(f"sysids {bad}: not at {alt} m in AUTO")
+        record(fleet, truths, 0.05)
+
+
+@contextlib.contextmanager
+def service_process(ports: list[int], duration: float, workdir: Path, extra: list[str] = ()):
+    """``groundstation run`` on the given SERIAL1 ports at its defaults (+ ``extra``), in its own
+    process group; stopped (SIGTERM, which hands back, then SIGKILL) whatever happens."""
+    if not SERVICE.exists():
+        raise RuntimeError(f"{SERVICE} missing: bootstrap the venv with ./run test first")
+    args = [str(SERVICE), "run"]
+    for p in ports:
+        args += ["--connect", f"tcp:127.0.0.1:{p}"]
+    args += ["--json", "--duration", f"{duration:g}", "--state", str(workdir / "state.json"),
+             "--status", str(workdir / "status.json"), *extra]
+    out = open(workdir / "service.out", "w")
+    err = open(workdir / "service.err", "w")
+    proc = subprocess.Popen(args, cwd=REPO, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
+                            start_new_session=True)
+    out.close()
+    err.close()
+    proc.args_list = args
+    try:
+        yield proc
+    finally:
+        sitl._stop_group(proc, grace=10.0)
+
+
+# --------------------------------------------------------------------------------------- run
+
+def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: bool = True,
+        speedup: float = 1.0, service_args: list[str] = (), radius: float = RADIUS,
+        keep: bool = False, progress=print) -> dict:
+    homes, missions = course(planes, radius)
+    truths = [Truth(i + 1) for i in range(planes)]
+    work = Path(tempfile.mkdtemp(prefix="sitl-crossing-"))
+    summary, svc_rc, svc_cmd, svc_err = None, None, None, ""
+    wall0 = time.monotonic()
+    with sitl.Sitl(homes, speedup=speedup) as fleet:
+        progress(f"[crossing] {planes} SITL instances {[ac.instance for ac in fleet]}, waiting for EKF")
+        airborne_together(fleet, missions, ALT, cruise, truths)
+        t0 = time.monotonic()
+        progress(f"[crossing] all airborne after {t0 - wall0:.0f} s; scoring {seconds:g} s"
+                 + (" under the service" if service else " with no service"))
+        if service:
+            ports = [ac.ports["tcp"][1] for ac in fleet]
+            with service_process(ports, seconds, work, list(service_args)) as proc:
+                svc_cmd = " ".join(proc.args_list)
+                record(fleet, truths, seconds + 60.0 / speedup, until=lambda: proc.poll() is not None)
+                if proc.poll() is None:
+                    progress("[crossing] the service did not stop at --duration; SIGTERM")
+            svc_rc = proc.returncode
+            t_handback = time.monotonic()
+            summary = last_json((work / "service.out").read_text(errors="replace"))
+            svc_err = (work / "service.err").read_text(errors="replace")
+            record(fleet, truths, max(t0 + seconds - time.monotonic(), 0) + TAIL_S)
+        else:
+            record(fleet, truths, seconds + TAIL_S)
+            t_handback = t0 + seconds
+        t_end = time.monotonic()
+        wp_seqs = {2, 3}
+    result = {
+        "planes": planes, "cruise": cruise, "seconds": seconds, "speedup": speedup,
+        "service": service, "radius_m": radius, "alt_m": ALT,
+        "window": score(truths, t0, t0 + seconds),
+        "after_window": score(truths, t0 + seconds, t_end) if t_end - (t0 + seconds) >= 1 else None,
+        "waypoints": [sum(1 for w, s in tr.reached if t0 <= w <= t0 + seconds and s in wp_seqs)
+                      for tr in truths],
+        "mission_current_changes": [sum(1 for w, _ in tr.current if t0 < w <= t0 + seconds) for tr in truths],
+        "modes_at_exit": [tr.mode for tr in truths],
+        "armed_at_exit": [tr.armed for tr in truths],
+        "all_auto_at_exit": all(tr.mode == sitl.AUTO for tr in truths),
+        "guided_s": [round(_mode_seconds(tr, sitl.GUIDED, t0, t_end), 1) for tr in truths],
+        "alt_range_m": _alt_range(truths, t0, t0 + seconds),
+        "truth_hz": [round(_rate(tr, t0, t0 + seconds), 2) for tr in truths],
+        "sitl_realtime_ratio": [None if r is None else round(r, 3)
+                                for r in (realtime_ratio(tr, t0, t_end) for tr in truths)],
+        "airborne_after_s": round(t0 - wall0, 1),
+        "tail_s": round(t_end - t_handback, 1),
+        "service_cmd": svc_cmd, "service_rc": svc_rc,
+        "service_summary": summary,
+        "service_stderr_tail": svc_err.splitlines()[-5:] if svc_err else [],
+    }
+    if service:
+        result["service_numbers"] = service_numbers(summary)
+    if keep:
+        (work / "truth.json").write_text(json.dumps([tr.__dict__ for tr in truths]))
+        result["workdir"] = str(work)
+    else:
+        import shutil
+        shutil.rmtree(work, ignore_errors=True)
+    return result
+
+
+def _mode_seconds(tr: Truth, mode: int, t0: float, t1: float) -> float:
+    total, cur, since = 0.0, None, t0
+    for w, m in tr.modes:
+        if w > t1:
+            break
+        if w > t0 and cur == mode:
+            total += w - max(since, t0)
+        cur, since = m, max(w, t0)
+    if cur == mode:
+        total += t1 - since
+    return total
+
+
+def _alt_range(truths, t0, t1):
+    alts = [a for tr in truths for w, _, _, _, a, _ in tr.fixes if t0 <= w <= t1]
+    return [round(min(alts), 1), round(max(alts), 1)] if alts else None
+
+
+def _rate(tr, t0, t1):
+    return sum(1 for w, *_ in tr.fixes if t0 <= w <= t1) / (t1 - t0)
+
+
+def service_numbers(summary: dict | None) -> dict | None:
+    if not summary:
+        return None
+    ac = sorted(summary.get("aircraft", []), key=lambda a: a.get("sysid") or 0)
+    return {
+        "interventions": summary.get("interventions"),
+        "commands_sent": sum(a.get("commands_sent") or 0 for a in ac),
+        "commands_acknowledged": sum(a.get("commands_acknowledged") or 0 for a in ac),
+        "commands_failed": sum(a.get("commands_failed") or 0 for a in ac),
+        "handbacks": sum(a.get("handbacks") or 0 for a in ac),
+        "held_at_exit": [a.get("sysid") for a in ac if a.get("held_at_exit")],
+        "telemetry_hz": [a.get("telemetry_hz") for a in ac],
+        "telemetry_asked": [a.get("telemetry_asked") for a in ac],
+        "performance": [a.get("performance") for a in ac],
+        "params_missing": [a.get("params_missing") for a in ac],
+        "min_separation_m": [a.get("min_separation_m") for a in ac],
+        "ticks": summary.get("ticks"), "missed_ticks": summary.get("missed_ticks"),
+        "decision_ms_p99": summary.get("decision_ms_p99"),
+    }
+
+
+def table(r: dict) -> str:
+    w = r["window"]
+    rows = [
+        ("run", f"{r['planes']} aircraft, {r['cruise']:g} m/s, {r['seconds']:g} s, speedup {r['speedup']:g}, "
+                + ("service" if r["service"] else "no service")),
+        ("conflicts (<24 m, per s)", w["conflicts"]),
+        ("collisions (<12 m, per s)", w["collisions"]),
+        ("closest approach 1 Hz / 10 Hz", f"{w['closest_1hz_m']} m / {w['closest_m']} m "
+                                          f"(sysids {w['closest_pair']}, at {w['closest_at_s']} s)"),
+        ("collision pairs", w["collision_pairs"]),
+        ("waypoints reached", f"{sum(r['waypoints'])} {r['waypoints']}"),
+        ("modes at exit", f"{r['modes_at_exit']} all AUTO: {r['all_auto_at_exit']}"),
+        ("seconds in GUIDED", r["guided_s"]),
+        ("altitude range", r["alt_range_m"]),
+        ("ground-truth rate (Hz)", r["truth_hz"]),
+        ("SITL time / wall time", r["sitl_realtime_ratio"]),
+    ]
+    if r.get("after_window"):
+        a = r["after_window"]
+        rows.append(("after the window", f"{a['conflicts']} conflicts, {a['collisions']} collisions, "
+                                         f"closest {a['closest_m']} m"))
+    s = r.get("service_numbers")
+    if r["service"]:
+        rows.append(("service exit code", r["service_rc"]))
+        if s is None:
+            rows.append(("service summary", "none (see stderr) " + " | ".join(r["service_stderr_tail"])))
+        else:
+            rows += [
+                ("interventions", s["interventions"]),
+                ("commands sent / acked / failed", f"{s['commands_sent']} / {s['commands_acknowledged']} / "
+                                                   f"{s['commands_failed']}"),
+                ("handbacks; held at exit", f"{s['handbacks']}; {s['held_at_exit']}"),
+                ("service telemetry_hz", f"{s['telemetry_hz']} ({s['telemetry_asked']})"),
+                ("service performance", json.dumps(s["performance"][0]) if s["performance"] else None),
+                ("service ticks / missed, decision p99 ms", f"{s['ticks']} / {s['missed_ticks']}, "
+                                                            f"{s['decision_ms_p99']}"),
+            ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.sitl_crossing", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--planes", type=int, default=4)
+    ap.add_argument("--cruise", type=float, default=22.0, help="AIRSPEED_CRUISE, m/s (stock 22)")
+    ap.add_argument("--seconds", type=float, default=180.0, help="scored window after all are airborne")
+    ap.add_argument("--no-service", action="store_true")
+    ap.add_argument("--speedup", type=float, default=1.0)
+    ap.add_argument("--radius", type=float, default=RADIUS)
+    ap.add_argument("--json", action="store_true", help="print the result as one JSON object, last")
+    ap.add_argument("--keep", action="store_true", help="keep the work dir (service output, truth)")
+    ap.add_argument("--service-arg", action="append", default=[], metavar="ARG",
+                    help="one more argument for groundstation run (repeatable)")
+    a = ap.parse_args(argv)
+    why = sitl.missing()
+    if why:
+        print(f"cannot run: {why}", file=sys.stderr)
+        return 2
+    r = run(a.planes, a.cruise, a.seconds, not a.no_service, a.speedup, a.service_arg, a.radius, a.keep,
+            progress=lambda s: print(s, file=sys.stderr, flush=True))
+    print(table(r), flush=True)
+    if a.json:
+        print(json.dumps(r, default=str), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
