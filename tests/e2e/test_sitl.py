@@ -16,6 +16,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/, for sitl
 import sitl                                                            # noqa: E402
+import sitl_crossing                                                   # noqa: E402
 from groundstation.position import decode_global_position_int          # noqa: E402
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300),
@@ -66,3 +67,29 @@ def test_two_sitl_aircraft_on_a_crossing_course_are_airborne_and_stream_position
         ca, cb = (decode_global_position_int(ac.gpi()).course() for ac in fleet)
         assert abs((ca - 90 + 180) % 360 - 180) < 30 and abs((cb + 180) % 360 - 180) < 30
     assert all(p.poll() is not None for p in procs)       # the context manager stopped them
+
+
+# What the 4-aircraft 22 m/s crossing measured under the service at its defaults (tests/
+# sitl_crossing.py, 180 s scored at speedup 1, main b02851e): 0 collisions, 0 conflicts, closest
+# 47.1 m (41 conflicts, 15 collisions, closest 0.1 m with no service), so zero is asserted.
+ZERO_COLLISIONS_MEASURED = True
+
+
+@pytest.mark.timeout(600)
+def test_four_sitl_aircraft_crossing_under_the_service_at_its_defaults_end_in_auto():
+    """Issue 12: four real SITL ArduPlanes meeting at one centre at 22 m/s, 120 s scored under
+    ``groundstation run`` at its defaults (speedup 1: the service runs on wall time). Every
+    aircraft must be back in AUTO 10 s after the service hands back; collisions are recorded,
+    and asserted zero only if the measured 180 s run had none."""
+    r = sitl_crossing.run(planes=4, cruise=22.0, seconds=120.0, service=True, speedup=1.0)
+    print()
+    print(sitl_crossing.table(r))
+    w = r["window"]
+    print(f"collisions {w['collisions']}, conflicts {w['conflicts']}, closest {w['closest_m']} m")
+    assert r["service_rc"] == 0, r["service_stderr_tail"]
+    assert r["service_summary"] is not None, r["service_stderr_tail"]
+    assert r["modes_at_exit"] == [sitl.AUTO] * 4, r["modes_at_exit"]
+    assert all(r["armed_at_exit"])
+    assert all(n > 0 for n in r["waypoints"]), r["waypoints"]
+    if ZERO_COLLISIONS_MEASURED:
+        assert w["collisions"] == 0, w
