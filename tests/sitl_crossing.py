@@ -39,6 +39,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -275,6 +276,9 @@ def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: 
     }
     if service:
         result["service_numbers"] = service_numbers(summary)
+        # how many it still held when --duration ran out (the service's own log line)
+        held = re.findall(r"handing (\d+) aircraft back to AUTO", svc_err)
+        result["held_at_duration"] = int(held[-1]) if held else 0
     if keep:
         (work / "truth.json").write_text(json.dumps([tr.__dict__ for tr in truths]))
         result["workdir"] = str(work)
@@ -358,7 +362,8 @@ def table(r: dict) -> str:
                 ("interventions", s["interventions"]),
                 ("commands sent / acked / failed", f"{s['commands_sent']} / {s['commands_acknowledged']} / "
                                                    f"{s['commands_failed']}"),
-                ("handbacks; held at exit", f"{s['handbacks']}; {s['held_at_exit']}"),
+                ("handbacks; held at --duration; at exit", f"{s['handbacks']}; {r.get('held_at_duration')}; "
+                                                           f"{s['held_at_exit']}"),
                 ("service telemetry_hz", f"{s['telemetry_hz']} ({s['telemetry_asked']})"),
                 ("service performance", json.dumps(s["performance"][0]) if s["performance"] else None),
                 ("service ticks / missed, decision p99 ms", f"{s['ticks']} / {s['missed_ticks']}, "
