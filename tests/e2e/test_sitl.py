@@ -70,8 +70,9 @@ def test_two_sitl_aircraft_on_a_crossing_course_are_airborne_and_stream_position
 
 
 # What the 4-aircraft 22 m/s crossing measured under the service at its defaults (tests/
-# sitl_crossing.py, 180 s scored at speedup 1, main b02851e): 0 collisions, 0 conflicts, closest
-# 47.1 m (41 conflicts, 15 collisions, closest 0.1 m with no service), so zero is asserted.
+# sitl_crossing.py, 180 s scored at speedup 1): 0 collisions, 0 conflicts, closest 47.1 m on main
+# b02851e and 44.5 m on a904c9b (41 conflicts, 15 collisions, closest 0.1 m with no service), so
+# zero is asserted. This test itself passed on d2682e5: 0 collisions, closest 49.0 m in 120 s.
 ZERO_COLLISIONS_MEASURED = True
 
 
