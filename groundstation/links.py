@@ -159,7 +159,7 @@ class UdpInLink(Link):
         self.host, self.port = host, port
         self.sock: socket.socket | None = None
         self.parsers: dict = {}
-        self.route: dict[int, tuple] = {}      # sysid -> last source address
+        self.route: dict[int, tuple] = {}      # sysid -> the address replies go to (set by the service)
         self.queues: dict[tuple, _SourceQueue] = {}   # source address -> bytes not parsed yet
         self.datagrams = 0
         self.dropped = 0                       # datagrams of a source over its queue, unparsed
@@ -237,8 +237,8 @@ class UdpInLink(Link):
             if q.size:
                 self.queues[addr] = q
             for m in self._decode(self.parsers[addr], chunk):
-                if m.get_srcSystem():
-                    self.route[m.get_srcSystem()] = addr
+                # the reply route of a sysid is set by the service (Service.on_message, from
+                # the core's GroundStation.source_of), never by whoever last sent in its name
                 out.append((m, addr))
         return out
 

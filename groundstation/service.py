@@ -113,7 +113,7 @@ class Service:
             if link.up:
                 self.send(link, [s.msg], s.sysid)
 
-    def on_message(self, link: Link, msg, now: float) -> None:
+    def on_message(self, link: Link, msg, now: float, addr=None) -> None:
         if self.tlog:
             self.tlog.write(msg.get_msgbuf())
         if self.forward is not None and self.forward.up and link is not self.forward:
@@ -121,7 +121,12 @@ class Service:
         if link is self.forward:
             self._from_gcs(msg)
             return
-        self.deliver(self.core.on_message(link.index, msg, now))
+        routed = hasattr(link, "route")
+        self.deliver(self.core.on_message(link.index, msg, now, source=addr if routed else None))
+        if routed:
+            src = self.core.source_of(link.index, msg.get_srcSystem())
+            if src is not None:
+                link.route[msg.get_srcSystem()] = src
 
     def _from_gcs(self, msg) -> None:
         """A GCS behind --forward talks to the aircraft: route by target_system."""
@@ -198,8 +203,8 @@ class Service:
                 self._drop(link, str(exc), self.clock())
                 continue
             now = self.clock()
-            for m, _addr in msgs:
-                self.on_message(link, m, now)
+            for m, addr in msgs:
+                self.on_message(link, m, now, addr)
 
     def run(self) -> dict:
         cfg = self.cfg
@@ -259,7 +264,8 @@ class Service:
 
     def _link_status(self, l: Link) -> dict:
         return {"index": l.index, "url": l.url, "up": l.up, "messages": l.messages, "bad": l.bad,
-                "sent": l.sent, "error": l.error}
+                "sent": l.sent, "error": l.error, "dropped": getattr(l, "dropped", 0),
+                "dropped_bytes": getattr(l, "dropped_bytes", 0)}
 
     def summary(self, now: float) -> dict:
         core = self.core

@@ -92,6 +92,8 @@ class Config:
     peer_listen_s: float = 2.0      # at start, listen this long for an active peer before commanding
     peer_timeout_s: float = 3.0     # an active peer silent this long is gone: the standby takes over
     nonce: int | None = None        # tie-break between two services started together (random if None)
+    route_quiet_s: float = 2.0      # a sysid's route moves to a continuing stream only after this silence
+    route_doubt_s: float = 5.0      # an aircraft two sources claim is not commanded until this long after
     signing_key: bytes | None = None  # MAVLink 2 signing (groundstation.signing): we sign, and check
     require_signing: bool = False   # with a key: ignore every frame from an aircraft not signed with it
 
@@ -205,6 +207,11 @@ class Vehicle:
         self.seen = False
         self.adopted = False          # held by a previous run of ours (journal), taken back
         self.signed = False           # it has sent a frame signed with our key
+        self.source = None            # the address its frames come from, on a many-peer link
+        self.source_seen_at = -math.inf
+        self.route_doubt_at = -math.inf   # another source claimed its sysid
+        self.rival = None
+        self.rival_reported_at = -math.inf
 
 
 def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
@@ -356,9 +363,16 @@ class GroundStation:
         self.verifier = Verifier(cfg.signing_key) if cfg.signing_key else None
         self.unix_offset = 0.0          # now + this = Unix time, for signing timestamps (the shell sets it)
         self.rejected = {"unsigned": 0, "bad": 0, "unsigned_from_signed": 0}
+        self.route_alerts = 0
 
     # -- messages -------------------------------------------------------------------------------
-    def on_message(self, link: int, msg, now: float) -> list[Send]:
+    def source_of(self, link: int, sysid: int):
+        """Where replies to (link, sysid) go: the source the core trusts for it, or None."""
+        v = self.vehicles.get((link, sysid))
+        return None if v is None else v.source
+
+    def on_message(self, link: int, msg, now: float, source=None) -> list[Send]:
+        """``source``: where it came from on a link with many peers (a udpin address), or None."""
         sysid, compid, kind = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
         self.last_rx = now
         signed = False
@@ -392,7 +406,14 @@ class GroundStation:
                     self._on_adsb(msg, now)
                 return []
             v = self.vehicles[key] = self._discover(link, sysid, compid, msg)
+            v.source = source
         out: list = []
+        if source is not None and v.source is not None and source != v.source:
+            moved, alert = self._another_source(v, source, msg, signed, now)
+            if not moved:
+                return alert
+        if source is not None and source == v.source:
+            v.source_seen_at = now
         if signed:
             v.signed = True
         if compid == v.compid:
@@ -413,9 +434,9 @@ class GroundStation:
                 if v.guided.holding:
                     f = v.track.fix
                     v.place.advance_past(f.lat, f.lon, self.p.d_thres)
-        elif kind == "COMMAND_ACK":
+        elif kind == "COMMAND_ACK" and compid == v.compid:
             out += [Send(link, sysid, m) for m in v.telemetry.on_command_ack(msg, now)]
-        elif kind in ("PARAM_VALUE", "PARAM_ERROR"):
+        elif kind in ("PARAM_VALUE", "PARAM_ERROR") and compid == v.compid:
             v.params.on_message(msg, now)
         elif kind == "MISSION_CURRENT":
             v.place.on_mission_current(msg.seq, v.guided.holding)
@@ -506,6 +527,29 @@ class GroundStation:
     @property
     def commanding(self) -> bool:
         return self.role is Role.ACTIVE
+
+    def _another_source(self, v: Vehicle, source, msg, signed: bool, now: float) -> tuple[bool, list]:
+        """A frame in v's name from another address than its route. The route moves only for a
+        source that proves itself: a frame signed with our key, or, without signing, a stream
+        that continues the aircraft's own (the next MAVLink sequence number from its autopilot,
+        with the old address silent for ``route_quiet_s``: a radio that rebound its port), never
+        for a lone HEARTBEAT. Anything else is two sources claiming one sysid: it is reported,
+        the frame is dropped, and the aircraft is not commanded while the doubt lasts."""
+        last = v.track.loss.last.get(msg.get_srcComponent())
+        continues = last is not None and msg.get_seq() == (last + 1) % 256
+        if signed or (continues and now - v.source_seen_at >= self.cfg.route_quiet_s):
+            log.warning("%s: moved from %s to %s (%s)", v.track.name, v.source, source,
+                        "signed" if signed else "its stream continues")
+            v.source, v.source_seen_at = source, now
+            return True, []
+        v.route_doubt_at = now
+        self.route_alerts += 1
+        if v.rival != source or now - v.rival_reported_at > 10.0:
+            v.rival, v.rival_reported_at = source, now
+            log.warning("%s: two sources claim it: %s (trusted) and %s; not commanding it while in doubt",
+                        v.track.name, v.source, source)
+            return False, [Send(v.link, v.sysid, statustext(f"APF: 2 sources claim sysid {v.sysid}"))]
+        return False, []
 
     def _take_over_or_not(self, v: Vehicle, now: float) -> None:
         """The vehicle's first heartbeat: was it left in GUIDED, and by whom?"""
@@ -618,6 +662,7 @@ class GroundStation:
         waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
         goals = [_known_goal(v, waypoints[k]) for k, v in enumerate(vehicles)]
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
+                               and now - v.route_doubt_at > cfg.route_doubt_s      # not from a doubtful route
                                for t, v in zip(tracks, vehicles)], bool)
         rtts = [v.rtt.srtt for v in self.vehicles.values() if v.rtt.srtt is not None]
         losses = [v.track.loss.fraction for v in self.vehicles.values()]
@@ -727,7 +772,7 @@ class GroundStation:
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
                 "ticks": self.ticks, "interventions": self.interventions, "role": self.role.value,
-                "signing_rejected": dict(self.rejected),
+                "signing_rejected": dict(self.rejected), "route_alerts": self.route_alerts,
                 "sized": {"cpa_horizon": round(self.sized_params.cpa_horizon, 2),
                           "dtheta_max": round(self.sized_params.dtheta_max, 2)},
                 "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
@@ -749,6 +794,7 @@ class GroundStation:
                 "clock_offset_s": None if v.track.clock.offset is None else round(v.track.clock.offset, 4),
                 "rtt_s": None if v.rtt.srtt is None else round(v.rtt.srtt, 4),
                 "invalid_positions": v.track.invalid, "signed": v.signed,
+                "source": None if v.source is None else str(v.source), "rival_source": None if v.rival is None else str(v.rival),
                 "telemetry_hz": v.telemetry.summary()["measured_hz"], "telemetry_asked": v.telemetry.state.value,
                 "performance": v.params.perf.as_dict(), "params_missing": list(v.params.missing),
             })

@@ -155,7 +155,7 @@ class Recording(Service):
         super().__init__(cfg)
         self.t0, self.positions = t0, []
 
-    def on_message(self, link, msg, now):
+    def on_message(self, link, msg, now, addr=None):
         if msg.get_srcSystem() == 1 and msg.get_type() == "GLOBAL_POSITION_INT":
             self.positions.append((msg.time_boot_ms, time.monotonic() - self.t0 - msg.time_boot_ms / 1000.0))
         super().on_message(link, msg, now)

@@ -648,3 +648,49 @@ def test_require_signing_ignores_an_unsigned_aircraft_and_counts_it():
     w = World([a], cfg=Config(connect=["sim"], signing_key=KEY, require_signing=True))
     w.run(5.0)
     assert w.gs.vehicles == {} and w.gs.rejected["unsigned"] > 20
+
+
+# ------------------------------------------------------------------------------------------
+# routes that cannot be hijacked
+# ------------------------------------------------------------------------------------------
+def _feed(gs, packer, msg, now, source):
+    m = mavlink.MAVLink(None).parse_buffer(packer.pack(msg))[0]
+    return gs.on_message(0, m, now, source=source)
+
+
+def test_a_lone_heartbeat_from_another_address_does_not_take_the_route():
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
+    gs = GroundStation(Config(connect=["sim"]), links=1)
+    real, rogue = Packer(1), Packer(1)
+    A, R = ("127.0.0.1", 40001), ("127.0.0.1", 40666)
+    hb_rtl = mavlink.MAVLink_heartbeat_message(1, 3, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 11, 4, 3)
+    alerts = []
+    for k in range(1, 200):
+        now = k * 0.05
+        for m in a.tick(now):
+            _feed(gs, real, m, now, A)
+        if k % 4 == 0:                                    # 5 Hz of "sysid 1 is in RTL" from elsewhere
+            alerts += [s.msg for s in _feed(gs, rogue, hb_rtl, now, R)]
+        if k % 20 == 0:
+            gs.tick(now)
+    v = gs.vehicles[(0, 1)]
+    assert gs.source_of(0, 1) == A and v.rival == R and gs.route_alerts >= 40
+    assert v.guided.modes.shows(10) and v.track.custom_mode == 10      # the rogue's RTL moved nothing
+    text = alerts[0].text if isinstance(alerts[0].text, str) else alerts[0].text.decode()
+    assert [m.get_type() for m in alerts] == ["STATUSTEXT"] and "2 sources claim sysid 1" in text   # once
+    assert now - v.route_doubt_at <= gs.cfg.route_doubt_s                 # in doubt: not commanded
+
+
+def test_a_radio_that_rebinds_its_port_keeps_its_route_when_its_stream_continues():
+    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
+    gs = GroundStation(Config(connect=["sim"]), links=1)
+    p = Packer(1)
+    A, B = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+    for k in range(1, 60):
+        for m in a.tick(k * 0.05):
+            _feed(gs, p, m, k * 0.05, A)
+    # 2.5 s of nothing, then the same stream (the next sequence numbers) from a new port
+    for k in range(110, 160):
+        for m in a.tick(k * 0.05):
+            _feed(gs, p, m, k * 0.05, B)
+    assert gs.source_of(0, 1) == B and gs.route_alerts == 0

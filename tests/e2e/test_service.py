@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.links import mavlink
+from groundstation.links import mavlink, pack_frame
 from groundstation.processes import last_json
 
 from .conftest import REPO, free_udp_port, write_course
@@ -443,3 +443,57 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     lost_s = killed_unix - last
     print(f"tlog: {len(rec.records)} frames, stopped={rec.stopped!r}, last frame {lost_s:.2f} s before the kill")
     assert lost_s <= 1.0 + 0.25
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("signed", [False, True])
+def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_fleet, start_service, signed):
+    """The attack of issue 14: a second socket sends HEARTBEATs as sysid 1, 5 a second. It must
+    receive no frame addressed to sysid 1; aircraft 1 goes on being commanded."""
+    course = write_course(tmp_path / "four.course", 4, 500, seed=3)
+    port = free_udp_port()
+    key = tmp_path / "key"
+    key.write_text("a fleet passphrase\n")
+    sign = ("--signing-key", key) if signed else ()
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 22, "--policy", "steer", *sign)
+    svc.wait_listening()
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 24, *sign)
+    rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rogue.bind(("127.0.0.1", 0))
+    rogue.settimeout(0.05)
+    mav, parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None)
+    meant_for_1, total = [], 0
+    try:
+        time.sleep(3.0)                                  # the real aircraft 1 is known first
+        end = time.monotonic() + 15.0
+        next_hb = 0.0
+        while time.monotonic() < end:
+            if time.monotonic() >= next_hb:
+                hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                       mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 10, 4, 3)
+                rogue.sendto(pack_frame(mav, hb), ("127.0.0.1", port))
+                next_hb = time.monotonic() + 0.2
+            try:
+                data = rogue.recv(65536)
+            except socket.timeout:
+                continue
+            for m in parser.parse_buffer(data) or []:
+                total += 1
+                if getattr(m, "target_system", 0) == 1:
+                    meant_for_1.append(m.get_type())
+    finally:
+        rogue.close()
+    assert svc.wait(40) == 0, svc.log[-3000:]
+    fp.wait(30)
+    s = svc.summary()
+    a1 = [a for a in s["aircraft"] if a["sysid"] == 1]
+    assert meant_for_1 == [], meant_for_1
+    assert len(a1) == 1
+    if signed:
+        # the rogue's frames are unsigned: dropped before they can cast any doubt, and
+        # aircraft 1 is commanded through the attack as before
+        assert s["signing_rejected"]["unsigned_from_signed"] >= 50 and a1[0]["commands_acknowledged"] >= 10, a1
+    else:
+        # without signing the service cannot tell which is real: it says so, keeps the route
+        # it had, and commands aircraft 1 no more while two sources claim it
+        assert "two sources claim it" in svc.log and a1[0]["commands_sent"] < 10, a1
