@@ -38,6 +38,8 @@ MODULES = {
     "mission": ["tests/test_mission.py"],
     "tracks": ["tests/test_tracks.py"],
     "commands": ["tests/test_commands.py"],
+    "handover": ["tests/test_handover.py"],
+    "channel": ["tests/test_handover.py"],
 }
 COPY = ["groundstation", "simlink", "tests", "missions", "pyproject.toml"]
 
