@@ -372,31 +372,18 @@ class GroundStation:
         return None if v is None else v.source
 
     def on_message(self, link: int, msg, now: float, source=None) -> list[Send]:
-        """``source``: where it came from on a link with many peers (a udpin address), or None."""
+        """``source``: where it came from on a link with many peers (a udpin address), or None.
+        Admitted (signing), then a peer's heartbeat, a new vehicle, or a known one's message
+        from its trusted source, in that order."""
         sysid, compid, kind = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
         self.last_rx = now
-        signed = False
-        if self.verifier is not None:
-            verdict = self.verifier.check(msg.get_msgbuf(), now + self.unix_offset)
-            if verdict is Verdict.BAD:
-                self.rejected["bad"] += 1             # wrong key, replayed, or stale: never taken
-                return []
-            signed = verdict is Verdict.GOOD
-            if not signed:
-                known = self.vehicles.get((link, sysid))
-                if self.cfg.require_signing:
-                    self.rejected["unsigned"] += 1
-                    return []
-                if known is not None and known.signed:
-                    # an aircraft that signs signs everything (ArduPilot's GCS_Signing): an
-                    # unsigned frame in its name is someone else's, and moves nothing of it
-                    self.rejected["unsigned_from_signed"] += 1
-                    return []
+        admitted, signed = self._admit(link, sysid, msg, now)
+        if not admitted:
+            return []
         if kind == "HEARTBEAT" and is_peer_heartbeat(msg):
             self._on_peer(msg, now)
             return []
-        key = (link, sysid)
-        v = self.vehicles.get(key)
+        v = self.vehicles.get((link, sysid))
         if v is None:
             # a vehicle is an autopilot when component 1 sends HEARTBEAT (MAVLink microservices,
             # heartbeat.md); GCSs and companions (type GCS, autopilot INVALID) are not aircraft
@@ -405,38 +392,56 @@ class GroundStation:
                 if kind == "ADSB_VEHICLE":
                     self._on_adsb(msg, now)
                 return []
-            v = self.vehicles[key] = self._discover(link, sysid, compid, msg)
+            v = self.vehicles[(link, sysid)] = self._discover(link, sysid, compid, msg)
             v.source = source
-        out: list = []
         if source is not None and v.source is not None and source != v.source:
             moved, alert = self._another_source(v, source, msg, signed, now)
             if not moved:
                 return alert
         if source is not None and source == v.source:
             v.source_seen_at = now
-        if signed:
-            v.signed = True
-        if compid == v.compid:
+        v.signed = v.signed or signed
+        out = self._vehicle_message(v, msg, kind, compid, now)
+        self._log_events(v)
+        return out
+
+    def _admit(self, link: int, sysid: int, msg, now: float) -> tuple[bool, bool]:
+        """(admitted, signed with our key). Without a key everything is admitted, unsigned."""
+        if self.verifier is None:
+            return True, False
+        verdict = self.verifier.check(msg.get_msgbuf(), now + self.unix_offset)
+        if verdict is Verdict.BAD:
+            self.rejected["bad"] += 1             # wrong key, replayed, or stale: never taken
+            return False, False
+        if verdict is Verdict.GOOD:
+            return True, True
+        if self.cfg.require_signing:
+            self.rejected["unsigned"] += 1
+            return False, False
+        known = self.vehicles.get((link, sysid))
+        if known is not None and known.signed:
+            # an aircraft that signs signs everything (ArduPilot's GCS_Signing): an unsigned
+            # frame in its name is someone else's, and moves nothing of it
+            self.rejected["unsigned_from_signed"] += 1
+            return False, False
+        return True, False
+
+    def _vehicle_message(self, v: Vehicle, msg, kind: str, compid: int, now: float) -> list[Send]:
+        """One message of a known vehicle to its track, place, machines; what they answer."""
+        link, sysid, own = v.link, v.sysid, compid == v.compid
+        out: list = []
+        if own:
             v.track.loss.on_seq(compid, msg.get_seq())
-        if kind == "HEARTBEAT" and compid == v.compid:
+        if kind == "HEARTBEAT" and own:
             v.track.on_heartbeat(msg, now)
             if not v.seen:
                 out += [Send(link, sysid, m) for m in v.params.start(now)]     # reading is not commanding
             v.seen = True
         elif kind == "GLOBAL_POSITION_INT":
-            if not v.track.on_global_position_int(msg, now):
-                self.invalid_positions += 1
-            else:
-                if v.adopted and v.track.fixes == 1:
-                    self.tick_now = True
-                v.telemetry.on_position(msg.time_boot_ms / 1000.0)
-                v.params.perf.observe_speed(math.hypot(v.track.fix.vn, v.track.fix.ve))
-                if v.guided.holding:
-                    f = v.track.fix
-                    v.place.advance_past(f.lat, f.lon, self.p.d_thres)
-        elif kind == "COMMAND_ACK" and compid == v.compid:
+            self._on_position(v, msg, now)
+        elif kind == "COMMAND_ACK" and own:
             out += [Send(link, sysid, m) for m in v.telemetry.on_command_ack(msg, now)]
-        elif kind in ("PARAM_VALUE", "PARAM_ERROR") and compid == v.compid:
+        elif kind in ("PARAM_VALUE", "PARAM_ERROR") and own:
             v.params.on_message(msg, now)
         elif kind == "MISSION_CURRENT":
             v.place.on_mission_current(msg.seq, v.guided.holding)
@@ -449,13 +454,23 @@ class GroundStation:
             wps = v.mission.mission.waypoint_items()
             v.place.items = [(it.seq, it.lat, it.lon, it.alt) for it in wps]
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
-        first_heard = kind == "HEARTBEAT" and compid == v.compid and v.guided.modes.mode is None
+        first_heard = kind == "HEARTBEAT" and own and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
         if first_heard and v.guided.modes.mode is not None:
             self._take_over_or_not(v, now)
-        out += [Send(link, sysid, m) for m in replies]
-        self._log_events(v)
-        return out
+        return out + [Send(link, sysid, m) for m in replies]
+
+    def _on_position(self, v: Vehicle, msg, now: float) -> None:
+        if not v.track.on_global_position_int(msg, now):
+            self.invalid_positions += 1
+            return
+        if v.adopted and v.track.fixes == 1:
+            self.tick_now = True
+        v.telemetry.on_position(msg.time_boot_ms / 1000.0)
+        f = v.track.fix
+        v.params.perf.observe_speed(math.hypot(f.vn, f.ve))
+        if v.guided.holding:
+            v.place.advance_past(f.lat, f.lon, self.p.d_thres)
 
     def _discover(self, link: int, sysid: int, compid: int, hb) -> Vehicle:
         profile = profile_for(hb.autopilot)
