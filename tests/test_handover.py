@@ -597,3 +597,91 @@ def test_a_standby_taking_over_adopts_what_it_saw_held_elsewhere():
     assert c.state is State.HOLDING and took(c, State.HELD_ELSEWHERE, Event.ADOPT, State.HOLDING)
     h.release(2, then=3.0)
     assert c.released and ap.mode is Mode.AUTO and ap.current_seq == 2
+
+
+# ------------------------------------------------------------------------------------------
+# the command channel on its own (pure): what the mutation run found untested
+# ------------------------------------------------------------------------------------------
+from groundstation.channel import CommandChannel, Kind, PendingCommand  # noqa: E402
+from groundstation.rtt import RttEstimator  # noqa: E402
+
+
+def channel(retry=RetryPolicy(base=0.5, cap=4.0, max_attempts=5), srtt=None):
+    rtt = RttEstimator()
+    if srtt is not None:
+        rtt.sample(srtt)
+    return CommandChannel(1, 1, retry=retry, rtt=rtt, own_system=255, own_component=190)
+
+
+def mode_cmd(mode=15):
+    return PendingCommand(Kind.MODE, "mode", lambda a: mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_DO_SET_MODE, a - 1, 1, mode, 0, 0, 0, 0, 0),
+        mode=mode, ack_command=mavlink.MAV_CMD_DO_SET_MODE)
+
+
+def ack(result, command=mavlink.MAV_CMD_DO_SET_MODE):
+    return mavlink.MAVLink_command_ack_message(command, result, 0, 0, 255, 190)
+
+
+def test_in_progress_extends_the_wait_to_cap_times_attempts():
+    c = channel()
+    c.issue(mode_cmd(), 0.0)
+    assert c.on_command_ack(ack(mavlink.MAV_RESULT_IN_PROGRESS), 0.2) is None
+    assert c.pending[Kind.MODE].deadline == pytest.approx(0.2 + 4.0 * 5)
+    out, answers = c.poll(19.0)
+    assert out == [] and answers == []                       # still waiting, no re-send
+    a = c.on_command_ack(ack(mavlink.MAV_RESULT_ACCEPTED), 19.5)
+    assert a.ok and a.result == "MAV_RESULT_ACCEPTED" and Kind.MODE not in c.pending
+
+
+def test_an_ack_for_another_command_or_another_gcs_answers_nothing():
+    c = channel()
+    c.issue(mode_cmd(), 0.0)
+    assert c.on_command_ack(ack(0, command=mavlink.MAV_CMD_DO_REPOSITION), 0.1) is None
+    other = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 254, 190)
+    assert c.on_command_ack(other, 0.1) is None and Kind.MODE in c.pending
+
+
+def test_cancel_by_mode_drops_only_that_mode_and_counts_it():
+    c = channel()
+    c.issue(mode_cmd(15), 0.0)
+    c.cancel(Kind.MODE, mode=10)
+    assert Kind.MODE in c.pending and c.stats.superseded == 0
+    c.cancel(Kind.MODE, mode=15)
+    assert Kind.MODE not in c.pending and c.stats.superseded == 1
+    c.cancel(Kind.MODE)                                      # nothing pending: nothing counted
+    assert c.stats.superseded == 1
+
+
+def test_retries_wait_the_backoff_or_two_round_trips_whichever_is_longer():
+    c = channel(srtt=1.5)
+    c.issue(mode_cmd(), 0.0)
+    assert c.pending[Kind.MODE].deadline == pytest.approx(3.0)           # 2 x 1.5 s > 0.5 s
+    assert c.poll(2.99) == ([], [])
+    out, _ = c.poll(3.0)
+    assert len(out) == 1 and out[0].confirmation == 1 and c.stats.retries == 1
+
+
+def test_the_superseded_target_is_remembered_for_two_round_trips_or_the_cap():
+    tgt = lambda t: PendingCommand(Kind.TARGET, "t", lambda a: None, target=t)     # noqa: E731
+    c = channel(srtt=3.0)
+    c.issue(tgt(T1), 0.0)
+    c.issue(tgt(T2), 0.5)
+    assert c._superseded_in_flight(5.9) is not None        # 2 x 3 s = 6 s after T1 was last sent
+    assert c._superseded_in_flight(6.01) is None
+    c2 = channel(srtt=0.1)
+    c2.issue(tgt(T1), 0.0)
+    c2.issue(tgt(T2), 0.1)
+    assert c2._superseded_in_flight(3.9) is not None and c2._superseded_in_flight(4.01) is None   # the 4 s cap
+
+
+def test_an_ack_sooner_than_most_of_the_minimum_round_trip_is_the_superseded_ones():
+    tgt = lambda t: PendingCommand(Kind.TARGET, "t", lambda a: None, target=t)     # noqa: E731
+    c = channel(srtt=1.0)                                  # rtt_min 1.0 s
+    c.issue(tgt(T1), 0.0)
+    c.issue(tgt(T2), 0.9)
+    mack = mavlink.MAVLink_mission_ack_message(255, 190, 0, 0)
+    a = c.on_mission_ack(mack, 0.9 + 0.79)                 # 0.79 s < 0.8 x 1.0 s: T1's answer
+    assert a.late and a.cmd.target == T1 and c.stats.late_acks == 1
+    b = c.on_mission_ack(mack, 0.9 + 0.81)                 # past 0.8 x rtt_min: T2's
+    assert not b.late and b.cmd.target == T2
