@@ -17,14 +17,13 @@ import os
 import selectors
 import signal
 import time
-
 from pathlib import Path
 
 from . import journal
-from .signing import sign_outgoing
 from .clock import Clock
 from .links import Link, LinkError, PortInUse, TlogWriter, mavlink, pack_frame, parse_url
-from .station import COMMAND_FORMS, POLICIES, Config, GroundStation, Send, Vehicle  # noqa: F401 (re-exported)
+from .signing import sign_outgoing
+from .station import Config, GroundStation, Send
 
 log = logging.getLogger("groundstation")
 

@@ -46,6 +46,7 @@ from .commands import CommandForm, RetryPolicy, Target, copies_for_loss
 from .course import Course
 from .fleet import APFState, Fleet
 from .handover import Handover, State
+from .journal import Held
 from .mission import MissionClient
 from .params import PAPER, Params
 from .percentiles import Percentiles
@@ -592,7 +593,6 @@ class GroundStation:
     def held_records(self, now: float) -> list:
         """What the journal must say now: every aircraft this service holds, and, until they are
         heard, those a previous run held."""
-        from .journal import Held
         out = []
         for v in self.vehicles.values():
             g = v.guided

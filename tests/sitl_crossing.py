@@ -37,10 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
-import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -209,13 +208,12 @@ def test_a_lost_track_is_avoided_at_its_prediction_for_a_bounded_time_and_never_
     w = World([a, b])
     w.run(3.0)
     b.alive = False                        # falls silent: its prediction flies on west
-    lost_at, cmds_after = None, []
+    lost_at = None
     for _ in range(40):
         w.run(1.0)
         v = w.vehicle(2)
         if lost_at is None and v.track.is_lost(w.now, w.cfg.lost_timeout):
             lost_at = w.now
-            n_b = len([x for x in w.sent if x[1] == 2 and x[2].get_type() != "HEARTBEAT"])
     assert lost_at is not None
     after = [x for x in w.sent if x[1] == 2 and x[0] > lost_at + 0.05
              and x[2].get_type() in ("COMMAND_LONG", "MISSION_ITEM_INT", "MISSION_SET_CURRENT")]
