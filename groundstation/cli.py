@@ -110,6 +110,10 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--tlog", metavar="FILE", help="record everything in and out as a .tlog")
     r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
+    r.add_argument("--exit-grace", type=float, default=30.0, metavar="S",
+                   help="on stop (--duration, Ctrl-C, SIGTERM), keep steering each held aircraft until its "
+                        "encounter is over, for at most S seconds, taking nothing new; then hand back the rest "
+                        "(default 30; 0: hand every aircraft back at once; a second Ctrl-C: at once)")
     r.add_argument("--no-compensation", action="store_true", help="no prediction and no uncertainty widening")
     r.add_argument("--redundancy", type=_copies, metavar="N",
                    help="send every command transmission N times back to back (default: from each link's "
@@ -175,7 +179,7 @@ def cmd_run(args) -> int:
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
-                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
+                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration, exit_grace_s=args.exit_grace,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)
     from .clock import parse as parse_clock

@@ -60,6 +60,9 @@ class Service:
         self.sel = selectors.DefaultSelector()
         self.next_open: dict[int, float] = {}
         self.stop_requested = False
+        self.stop_signals = 0           # a second Ctrl-C: hand back at once, without the grace
+        self.next_tick = 0.0
+        self.exit_report: dict = {}
         self.missed_ticks = 0
         self.started = None
         self.link_events: list[str] = []
@@ -174,8 +177,24 @@ class Service:
                 self._open(link, self.clock())
 
     def hand_back_all(self, timeout: float = 10.0) -> None:
-        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO before exit."""
+        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO before exit.
+
+        First each is kept, still steered, until its encounter is over and the hold hysteresis
+        lets it go (the core's STOPPING role), for ``exit_grace_s`` at most, or until a second
+        Ctrl-C; whatever is still held then is handed back at once."""
+        held_at_stop, t0 = len(self.core.holding()), self.clock()
+        self.exit_report = {"held_at_stop": held_at_stop, "released_when_clear": 0, "released_at_once": 0, "wait_s": 0.0}
+        if not held_at_stop:
+            return
+        if self.cfg.exit_grace_s > 0 and self.stop_signals < 2:
+            self.core.stop(self.clock())
+            log.info("stopping: %d aircraft held; each handed back when clear (at most %g s; Ctrl-C again: now)",
+                     len(self.core.holding()), self.cfg.exit_grace_s)
+            self._loop(self.clock() + self.cfg.exit_grace_s,
+                       lambda: not self.core.holding() or self.stop_signals >= 2)
         held = self.core.holding()
+        self.exit_report.update(released_when_clear=held_at_stop - len(held), released_at_once=len(held),
+                                wait_s=round(self.clock() - t0, 2))
         if not held:
             return
         self.deliver(self.core.release_all(self.clock()))
@@ -208,30 +227,12 @@ class Service:
     def run(self) -> dict:
         cfg = self.cfg
         self.started = self.core.started = self.clock()
-        period = 1.0 / cfg.tick_hz
-        next_tick = self.started + period
+        self.next_tick = self.started + 1.0 / cfg.tick_hz
         stop_at = self.started + cfg.duration if cfg.duration else math.inf
         self.open_links()
         if cfg.status:
             self.write_status(self.started)
-        while not self.stop_requested:
-            now = self.clock()
-            if now >= stop_at:
-                break
-            self._pump(max(0.0, min(next_tick - now, 0.05)))
-            now = self.clock()
-            self.poll_machines(now)
-            if self.core.tick_now and now < next_tick:
-                self.tick(now)              # an extra decision, off the schedule (the core asked)
-            if now >= next_tick:
-                late = now - next_tick
-                if late > period:
-                    self.missed_ticks += int(late // period)
-                    next_tick += period * int(late // period)
-                self.tick(now)
-                next_tick += period
-                if cfg.status:
-                    self.write_status(now)
+        self._loop(stop_at, lambda: self.stop_requested)
         self.hand_back_all()
         self.write_journal(self.clock())
         summary = self.summary(self.clock())
@@ -240,8 +241,31 @@ class Service:
         self.close()
         return summary
 
+    def _loop(self, until: float, done) -> None:
+        """Read, poll and tick on schedule until ``until`` or ``done()``."""
+        period = 1.0 / self.cfg.tick_hz
+        while not done():
+            now = self.clock()
+            if now >= until:
+                break
+            self._pump(max(0.0, min(self.next_tick - now, 0.05)))
+            now = self.clock()
+            self.poll_machines(now)
+            if self.core.tick_now and now < self.next_tick:
+                self.tick(now)              # an extra decision, off the schedule (the core asked)
+            if now >= self.next_tick:
+                late = now - self.next_tick
+                if late > period:
+                    self.missed_ticks += int(late // period)
+                    self.next_tick += period * int(late // period)
+                self.tick(now)
+                self.next_tick += period
+                if self.cfg.status:
+                    self.write_status(now)
+
     def request_stop(self, *_args) -> None:
         self.stop_requested = True
+        self.stop_signals += 1
 
     def install_signals(self) -> None:
         signal.signal(signal.SIGINT, self.request_stop)
@@ -282,6 +306,7 @@ class Service:
             "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,
             "signing_rejected": dict(core.rejected),
             "links": [self._link_status(l) for l in self.links], "link_events": self.link_events,
+            "exit": self.exit_report,
             "decision_ms_p50": pct(core.decision_ms, 50), "decision_ms_p99": pct(core.decision_ms, 99),
             "decision_latency_ms_p50": pct(core.decision_latency_ms, 50),
             "decision_latency_ms_p99": pct(core.decision_latency_ms, 99),

@@ -97,6 +97,7 @@ class Config:
     route_doubt_s: float = 5.0      # an aircraft two sources claim is not commanded until this long after
     signing_key: bytes | None = None  # MAVLink 2 signing (groundstation.signing): we sign, and check
     require_signing: bool = False   # with a key: ignore every frame from an aircraft not signed with it
+    exit_grace_s: float = 30.0      # on stop, keep what we hold this long at most, until each is clear
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -121,6 +122,9 @@ class Role(enum.Enum):
     LISTENING = "listening"     # just started: commands nothing until it knows there is no active peer
     ACTIVE = "active"
     STANDBY = "standby"
+    # asked to stop (Ctrl-C, SIGTERM, --duration): it keeps steering what it holds until each is
+    # clear and takes nothing new, so no aircraft is dropped mid-encounter (Config.exit_grace_s)
+    STOPPING = "stopping"
 
 
 APF_MARK = 0x4150 << 16        # "AP" in the high half of a GCS HEARTBEAT's custom_mode
@@ -542,7 +546,15 @@ class GroundStation:
 
     @property
     def commanding(self) -> bool:
-        return self.role is Role.ACTIVE
+        return self.role in (Role.ACTIVE, Role.STOPPING)
+
+    def stop(self, now: float) -> None:
+        """Asked to stop: from now on nothing new is taken, and what is held is handed back by
+        the ordinary hold hysteresis, each when its own encounter is over (plan()); the shell
+        bounds the wait by ``exit_grace_s`` and then hands back the rest (release_all)."""
+        if self.role is Role.ACTIVE:
+            self._become(Role.STOPPING, now, f"stopping: handing each held aircraft back when it is clear "
+                         f"(at most {self.cfg.exit_grace_s:g} s)")
 
     def _another_source(self, v: Vehicle, source, msg, signed: bool, now: float) -> tuple[bool, list]:
         """A frame in v's name from another address than its route. The route moves only for a
@@ -693,6 +705,9 @@ class GroundStation:
         for k, t in enumerate(tracks):
             self.apf_state[t.key] = bool(d.looping[k])
         self._monitor(tracks, vehicles, pic.fleet)
+        if self.role is Role.STOPPING:
+            # stopping: only what we hold is still steered (and released when clear)
+            controlled &= np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
         if cfg.avoidance != "none" and self.commanding:
             out += self._act(d, pic, tracks, vehicles, controlled, now)
         ms = (time.perf_counter() - t0) * 1000
@@ -708,7 +723,9 @@ class GroundStation:
         last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
         resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
         alt = [t.fix.alt if t.fix is not None else 100.0 for t in tracks]
-        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, cfg.policy, cfg.hold_s, cfg.lookahead_s)
+        # stopping, even the steer policy lets each aircraft go once nothing repels it
+        policy = "intervene" if self.role is Role.STOPPING else cfg.policy
+        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy, cfg.hold_s, cfg.lookahead_s)
         for k in range(n):
             if vehicles[k] is not None:
                 vehicles[k].last_repelled = float(last[k])
@@ -831,7 +848,7 @@ def heartbeat_message(role: Role = Role.ACTIVE, nonce: int = 0):
     """Ours: a GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID), as heartbeat.md asks of a GCS; its
     system_status says whether it commands (ACTIVE) or stands by (STANDBY), and custom_mode
     carries APF_MARK and our nonce."""
-    status = mavlink.MAV_STATE_ACTIVE if role is Role.ACTIVE else mavlink.MAV_STATE_STANDBY
+    status = mavlink.MAV_STATE_ACTIVE if role in (Role.ACTIVE, Role.STOPPING) else mavlink.MAV_STATE_STANDBY
     return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0,
                                              APF_MARK | (int(nonce) & 0xFFFF), status, 3)
 

@@ -126,8 +126,10 @@ class FleetConfig:
     speed: float = 1.0
     clock_origin: float | None = None       # CLOCK_MONOTONIC origin shared with the service
     personality: str = "arduplane"
-    airframe: str = "easystar"              # simlink.airframe.AIRFRAMES
-    preset: str | None = None               # the arduplane airframe's preset (default sitl)
+    # ArduPlane's navigation flying an Easystar-sized aircraft (12 m/s, 28.5 m loiter): the paper's
+    # courses are laid out for the Easystar; "easystar" is the paper's kinematic aircraft
+    airframe: str = "arduplane"             # simlink.airframe.AIRFRAMES
+    preset: str | None = "easystar"         # the arduplane airframe's preset (None: sitl)
     airframe_params: dict = field(default_factory=dict)   # ArduPlane names over the preset, every aircraft
     start_mode: str = "AUTO"
     delete_on_collision: bool = False

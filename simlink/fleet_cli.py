@@ -27,6 +27,8 @@ PROG = "simlink fleet"
 EPILOG = """examples:
   simlink fleet missions/demo_8_500m.course --gcs udpout:127.0.0.1:14550
       eight fake ArduPlanes in AUTO, for groundstation run --connect udpin:127.0.0.1:14550
+  simlink fleet missions/demo_8_500m.course --airframe easystar
+      the paper's kinematic Easystars instead (constant speed, 22.5 deg/s turns at once)
   simlink fleet my.course --latency-ms 250 --loss 0.1 --seed 2 --truth truth.json --tlog fleet.tlog
       impaired links, the ground truth and a .tlog at exit
   simlink fleet my.course --speed 10 --clock-origin 12345.678 --duration 600 --json
@@ -61,14 +63,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated seconds per real second (default 1: real time)")
     p.add_argument("--personality", choices=sorted(PERSONALITIES), default="arduplane",
                    help="mode numbers and accepted guided messages (default arduplane)")
-    p.add_argument("--airframe", choices=sorted(AIRFRAMES), default="easystar",
-                   help="how each aircraft flies: easystar, the paper's kinematic Easystar (11.176 m/s, "
-                        "22.5 deg/s turns at once), or arduplane, ArduPlane's L1 navigation over an aircraft "
-                        "that rolls into its turns (default easystar for now: the service is not yet "
-                        "sized to real aircraft)")
+    p.add_argument("--airframe", choices=sorted(AIRFRAMES), default="arduplane",
+                   help="how each aircraft flies: arduplane (default), ArduPlane's L1 navigation over an "
+                        "aircraft that rolls into its turns, calibrated against ArduPlane SITL; or easystar, "
+                        "the paper's kinematic Easystar (11.176 m/s, 22.5 deg/s turns at once)")
     p.add_argument("--preset", choices=sorted(ARDUPLANE_PRESETS), default=None,
-                   help="the arduplane airframe's parameters: stock (ArduPlane's defaults), sitl "
-                        "(Tools/autotest/models/plane.parm, the default), easystar (12 m/s, tight turns)")
+                   help="the arduplane airframe's parameters: easystar (the default: 12 m/s, 28.5 m loiter, "
+                        "the size of the paper's aircraft, for which its courses are laid out), stock "
+                        "(ArduPlane's defaults), sitl (SITL's plane: Tools/autotest/models/plane.parm, 22 m/s)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set_params",
                    help="an arduplane airframe parameter for every aircraft, over the preset (repeatable): "
                         + ", ".join(ARDUPLANE_PARAM_NAMES) + "; also settable per aircraft with PARAM_SET")
@@ -123,7 +125,8 @@ def _config(args) -> FleetConfig:
                      duplicate=args.duplicate, reorder=args.reorder)
     return FleetConfig(gcs=args.gcs, bind=args.bind, base_port=args.base_port, rate_hz=args.rate, impairment=imp,
                        seed=args.seed, speed=args.speed, clock_origin=args.clock_origin, personality=args.personality, start_mode=args.start_mode,
-                       airframe=args.airframe, preset=args.preset, airframe_params=overrides,
+                       airframe=args.airframe, airframe_params=overrides,
+                       preset=args.preset or ("easystar" if args.airframe == "arduplane" else None),
                        delete_on_collision=args.delete_on_collision, duration=args.duration,
                        truth_path=args.truth, tlog_path=args.tlog,
                        signing_key=read_key(args.signing_key) if args.signing_key else None)

@@ -173,8 +173,10 @@ def airborne_together(fleet: sitl.Sitl, missions, alt: float, cruise: float, tru
     from the moment the EKF is ready."""
     k = max(fleet.speedup, 1.0)
     fleet.wait_all(sitl._ekf_ready, 90.0 / min(k, 2.0) + 30, "EKF using GPS")
-    params = {**fleet.params, "AIRSPEED_CRUISE": cruise}
-    for ac, wps in zip(fleet, missions):
+    cruises = cruise if isinstance(cruise, (list, tuple)) else [cruise]
+    for k, (ac, wps) in enumerate(zip(fleet, missions)):
+        # a mixed fleet: aircraft k cruises at cruises[k % len(cruises)]
+        params = {**fleet.params, "AIRSPEED_CRUISE": cruises[k % len(cruises)]}
         ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, TRUTH_HZ)
         if ack.result != M.MAV_RESULT_ACCEPTED:
             raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
@@ -331,7 +333,7 @@ def service_numbers(summary: dict | None) -> dict | None:
 def table(r: dict) -> str:
     w = r["window"]
     rows = [
-        ("run", f"{r['planes']} aircraft, {r['cruise']:g} m/s, {r['seconds']:g} s, speedup {r['speedup']:g}, "
+        ("run", f"{r['planes']} aircraft, {r['cruise']} m/s, {r['seconds']:g} s, speedup {r['speedup']:g}, "
                 + ("service" if r["service"] else "no service")),
         ("conflicts (<24 m, per s)", w["conflicts"]),
         ("collisions (<12 m, per s)", w["collisions"]),
@@ -370,11 +372,23 @@ def table(r: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def _speeds(text: str) -> list[float]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: m/s, or a comma-separated list of them") from None
+    if not v or any(not 5.0 <= x <= 40.0 for x in v):
+        raise argparse.ArgumentTypeError(f"{text!r}: each between 5 and 40 m/s")
+    return v
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.sitl_crossing", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--planes", type=int, default=4)
-    ap.add_argument("--cruise", type=float, default=22.0, help="AIRSPEED_CRUISE, m/s (stock 22)")
+    ap.add_argument("--cruise", type=_speeds, default=[22.0], metavar="MPS[,MPS...]",
+                    help="AIRSPEED_CRUISE, m/s (stock 22); a list is a mixed fleet, aircraft k at the "
+                         "k-th speed, cycled (e.g. 12,22)")
     ap.add_argument("--seconds", type=float, default=180.0, help="scored window after all are airborne")
     ap.add_argument("--no-service", action="store_true")
     ap.add_argument("--speedup", type=float, default=1.0)
@@ -388,7 +402,7 @@ def main(argv=None) -> int:
     if why:
         print(f"cannot run: {why}", file=sys.stderr)
         return 2
-    r = run(a.planes, a.cruise, a.seconds, not a.no_service, a.speedup, a.service_arg, a.radius, a.keep,
+    r = run(a.planes, a.cruise if len(a.cruise) > 1 else a.cruise[0], a.seconds, not a.no_service, a.speedup, a.service_arg, a.radius, a.keep,
             progress=lambda s: print(s, file=sys.stderr, flush=True))
     print(table(r), flush=True)
     if a.json:

@@ -168,6 +168,43 @@ def test_an_aircraft_is_held_hold_s_past_its_last_repulsion_and_resumes_at_the_i
         assert msg.seq == want and resumed[s] == (want, Mode.AUTO), (s, msg.seq, resumed[s], passed[s])
 
 
+def _stopped_mid_encounter(stop):
+    """A head-on pair, and a second pair 3 km north timed to meet later. The service is stopped
+    (``stop(world)``) the tick both of the first pair are first held; the run goes on 60 s.
+    Returns the world, the first pair's closest approach after the stop, the second pair's."""
+    a, b = head_on()
+    c, d = (Autopilot(3, north_of(LAT0, LON0, 3000.0) + (100.0,), [(*north_of(*east(1500.0), 3000.0), 100.0)],
+                      0.0, heading=90.0),
+            Autopilot(4, north_of(*east(1500.0), 3000.0) + (100.0,), [(*north_of(LAT0, LON0, 3000.0), 100.0)],
+                      0.0, heading=270.0))
+    w = World([a, b, c, d])
+    held = lambda s: (0, s) in w.gs.vehicles and w.vehicle(s).guided.holding
+    while not (held(1) and held(2)):
+        w.run(1.0)
+        assert w.now < 60.0, "the head-on pair was never held"
+    stop(w)
+    first, second = [], []
+    w.run(60.0, each_tick=lambda w: (first.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))),
+                                      second.append(float(geo.distance(c.lat, c.lon, d.lat, d.lon)))))
+    return w, min(first), min(second)
+
+
+def test_a_stop_mid_encounter_keeps_each_held_aircraft_until_clear_and_takes_nothing_new():
+    w, first, second = _stopped_mid_encounter(lambda w: w.gs.stop(w.now))
+    # the held pair is steered on until its encounter is over, then each is handed back
+    assert first > separation_floor(), first
+    for s in (1, 2):
+        v = w.vehicle(s)
+        assert not v.guided.holding and v.guided.handbacks == 1, s
+        assert w.planes[s].mode is Mode.AUTO
+    # the second pair, not held when the stop came, is never taken (it meets unavoided)
+    assert w.sent_to(3, "MISSION_ITEM_INT") == [] and w.sent_to(4, "MISSION_ITEM_INT") == []
+    assert second < 12.0, second
+    # against the old hand-back at once, at the same moment: the first pair collides
+    _, at_once, _ = _stopped_mid_encounter(lambda w: w._to_planes(w.gs.release_all(w.now)) or w.gs.stop(w.now))
+    assert at_once < 12.0, at_once
+
+
 def test_targets_lie_lookahead_seconds_of_flight_ahead():
     a, b = head_on()
     w = World([a, b])

@@ -104,7 +104,8 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     speed, origin = 2.0, time.monotonic()
     clock = ("--sim-clock", f"{speed}@{origin}")
     # PX4 both ways it can be steered: DO_REPOSITION (AUTO_LOITER) and an OFFBOARD setpoint stream
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 72, *clock,
+    # --exit-grace 5: the hand-back waits for clear air at most 5 s, well inside the fleets' last 10
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 72, "--exit-grace", 5, *clock,
                         *(("--command", form) if form else ()))
     svc.wait_listening()                              # listening before the aircraft speak
     with_truth, without_truth = tmp_path / "with.json", tmp_path / "without.json"
@@ -124,6 +125,7 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     assert {a["form"] for a in s["aircraft"]} == {form or "guided-item"}
     assert s["interventions"] > 0
     assert all(not a["held_at_exit"] for a in s["aircraft"]), s["aircraft"]
+    assert s["exit"]["wait_s"] <= 5.5 + 1.0, s["exit"]
     assert sum(a["handbacks"] for a in s["aircraft"]) >= sum(a["interventions"] for a in s["aircraft"]) - 0
     assert all(m == "AUTO" for m in final_modes(with_)), final_modes(with_)
     assert sum(a["commands_failed"] for a in s["aircraft"]) == 0

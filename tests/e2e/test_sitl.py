@@ -69,28 +69,25 @@ def test_two_sitl_aircraft_on_a_crossing_course_are_airborne_and_stream_position
     assert all(p.poll() is not None for p in procs)       # the context manager stopped them
 
 
-# What the 4-aircraft 22 m/s crossing measured under the service at its defaults (tests/
-# sitl_crossing.py, 180 s scored at speedup 1): 0 collisions, 0 conflicts, closest 47.1 m on main
-# b02851e and 44.5 m on a904c9b (41 conflicts, 15 collisions, closest 0.1 m with no service), so
-# zero is asserted. This test itself passed on d2682e5: 0 collisions, closest 49.0 m in 120 s.
-ZERO_COLLISIONS_MEASURED = True
-
-
-@pytest.mark.timeout(600)
-def test_four_sitl_aircraft_crossing_under_the_service_at_its_defaults_end_in_auto():
-    """Issue 12: four real SITL ArduPlanes meeting at one centre at 22 m/s, 120 s scored under
-    ``groundstation run`` at its defaults (speedup 1: the service runs on wall time). Every
-    aircraft must be back in AUTO 10 s after the service hands back; collisions are recorded,
-    and asserted zero only if the measured 180 s run had none."""
-    r = sitl_crossing.run(planes=4, cruise=22.0, seconds=120.0, service=True, speedup=1.0)
+# Measured under the service at its defaults (tests/sitl_crossing.py, 180 s at speedup 1): 0
+# collisions in every run (4 and 8 aircraft at 22 and 12 m/s, and a mixed 12/22 fleet), against
+# 15 to 112 with no service; so zero is asserted.
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("planes, cruise", [(4, 22.0), (8, 22.0), (8, [12.0, 22.0])],
+                         ids=["4x22", "8x22", "8-mixed-12-22"])
+def test_sitl_aircraft_crossing_under_the_service_at_its_defaults_never_collide_and_end_in_auto(planes, cruise):
+    """Issue 12: real SITL ArduPlanes meeting at one centre, 120 s scored under ``groundstation
+    run`` at its defaults (speedup 1: the service runs on wall time). No collision, and every
+    aircraft back in AUTO 10 s after the service hands back."""
+    r = sitl_crossing.run(planes=planes, cruise=cruise, seconds=120.0, service=True, speedup=1.0)
     print()
     print(sitl_crossing.table(r))
     w = r["window"]
-    print(f"collisions {w['collisions']}, conflicts {w['conflicts']}, closest {w['closest_m']} m")
     assert r["service_rc"] == 0, r["service_stderr_tail"]
     assert r["service_summary"] is not None, r["service_stderr_tail"]
-    assert r["modes_at_exit"] == [sitl.AUTO] * 4, r["modes_at_exit"]
+    assert r["modes_at_exit"] == [sitl.AUTO] * planes, r["modes_at_exit"]
     assert all(r["armed_at_exit"])
     assert all(n > 0 for n in r["waypoints"]), r["waypoints"]
-    if ZERO_COLLISIONS_MEASURED:
-        assert w["collisions"] == 0, w
+    assert w["collisions"] == 0, w
+    # the hand-back at exit waited for clear air: nobody collides after the service is gone either
+    assert r["after_window"] is None or r["after_window"]["collisions"] == 0, r["after_window"]
