@@ -53,7 +53,10 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 ENV_BINARY = "ARDUPLANE_SITL"
 ENV_DEFAULTS = "ARDUPLANE_DEFAULTS"
-GCS_SYSID, GCS_COMPID = 255, 190
+# the launcher is a second GCS beside the service (255/190): a sysid of its own, so that what
+# ArduPilot routes back to one (GCS_MAVLINK::routing, MAVLink_routing.cpp) is never taken for
+# the other's
+GCS_SYSID, GCS_COMPID = 254, 190
 
 # ArduPlane custom modes (ArduPlane/mode.h, enum Mode::Number)
 MANUAL, RTL, AUTO, GUIDED = 0, 11, 10, 15
