@@ -25,6 +25,11 @@ EPILOG = """examples:
       two links, and QGroundControl/MAVProxy on 14560 keep their picture
   groundstation run --connect /dev/ttyUSB0,57600 --policy steer --command reposition
   groundstation run --connect udpin:127.0.0.1:14550 --duration 120 --json --tlog flight.tlog
+  groundstation run --connect udpin:0.0.0.0:14550 --web 127.0.0.1:8080 --decisions flight.jsonl
+      the operator's page on http://127.0.0.1:8080/ (map, alerts, links, decisions), and every
+      decision (intervention, new target, hand-back, lost track, refused or failed command) logged
+  groundstation run --connect udpin:0.0.0.0:14550 --web 0.0.0.0:8080 --tiles 'http://tiles.local/{z}/{x}/{y}.png'
+      the page over map tiles from a tile server of your own (the page itself needs no network)
 
 The service discovers each aircraft by the HEARTBEAT of its component 1, keyed by (link,
 sysid), downloads its mission (or takes it from --course), and each tick runs the APF over every
@@ -45,6 +50,10 @@ REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
+  groundstation replay flight.tlog --decisions flight.jsonl
+      the report, and the service's decisions beside it
+  groundstation replay flight.tlog --decisions flight.jsonl --web 127.0.0.1:8080
+      the operator's page over the recorded flight, with a time slider, play and pause
 """
 
 DEMO_EPILOG = """examples:
@@ -110,6 +119,15 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--tlog", metavar="FILE", help="record everything in and out as a .tlog")
     r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
+    r.add_argument("--web", metavar="HOST:PORT",
+                   help="serve the operator's page here (port 0: any free one; the log says which): the live "
+                        "map, alert levels, links and decisions, streamed over a WebSocket 4 times a second, "
+                        "and GET /api/state, /api/decisions?since=T for scripts")
+    r.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
+    r.add_argument("--decisions", metavar="FILE.jsonl",
+                   help="append one JSON line per decision: intervention, target change, hand-back, lost "
+                        "track, refused or failed command, with the intruders, range, bearing, predicted miss "
+                        "and time to it, the command form, the target sent and its acknowledgement")
     r.add_argument("--no-compensation", action="store_true", help="no prediction and no uncertainty widening")
     r.add_argument("--redundancy", type=_copies, metavar="N",
                    help="send every command transmission N times back to back (default: from each link's "
@@ -148,6 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--avoidance", choices=apf.MODES, default="paper")
     rp.add_argument("--forward", metavar="URL", help="re-emit the log onto a MAVLink link instead of analysing it")
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
+    rp.add_argument("--decisions", metavar="FILE.jsonl", help="the service's decision log of the same flight "
+                                                               "(groundstation run --decisions): shown with the log")
+    rp.add_argument("--web", metavar="HOST:PORT", help="serve the operator's page over the log, with a time slider, "
+                                                        "play and pause, until Ctrl-C")
+    rp.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
     d = sub.add_parser("demo", help="a simulated fleet under the live service, compared with no service",
                        description="Fly missions/demo_8_500m.course as fake ArduPlanes twice, without and with the "
                                    "service, and compare their ground truth.",
@@ -176,6 +199,7 @@ def cmd_run(args) -> int:
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
+                 web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)
     from .clock import parse as parse_clock

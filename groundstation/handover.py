@@ -154,6 +154,8 @@ class Handover:
         self._pt_target: Target | None = None       # last point sent as position-target
         self._pt_sent_at = -math.inf
         self._events: list[str] = []
+        # refused and failed commands, for the decision log: (kind, what, result, attempts)
+        self._failures: list[tuple[str, str, str, int]] = []
         self.transitions: list[tuple[State, Event, State]] = []
 
     # -- derived state, for the service and its reports ----------------------------------------
@@ -290,6 +292,12 @@ class Handover:
         events, self._events = self._events, []
         return events
 
+    def drain_failures(self) -> list[tuple[str, str, str, int]]:
+        """Commands refused (not sent: the vehicle is in a mode we do not command from) or
+        failed (answered with an error, or unanswered after every retry) since the last call."""
+        out, self._failures = self._failures, []
+        return out
+
     def summary(self) -> dict:
         return {**self.channel.stats.as_dict(), "form": self.form.value, "state": self.state.value,
                 "holding": self.holding, "released": self.released, "overridden": self.overridden,
@@ -345,6 +353,7 @@ class Handover:
     # FREE -> OVERRIDDEN
     def _note_refused(self, before: State, now: float) -> list:
         self._event(f"in {self.modes.name()}: not commanding")
+        self._failures.append(("refused", "steer", f"in {self.modes.name()}", 0))
         return []
 
     # HOLDING / SETTING_CURRENT / RETURNING -> SETTING_CURRENT
@@ -450,6 +459,7 @@ class Handover:
             return self.channel.issue(self._mode_command(a.cmd.mode), now)
         if not a.ok:
             self._event(f"{a.cmd.label} failed: {a.result} after {a.cmd.attempts} attempt(s)")
+            self._failures.append(("failed", a.cmd.label, str(a.result), int(a.cmd.attempts)))
         if kind is Kind.TARGET:
             if a.ok:
                 self._flying(a.cmd.target, now)

@@ -89,6 +89,23 @@ class Params:
     # --- latency compensation in the live service (not in the paper) -----------------------
     latency_horizon_gain: float = 1.0 # look this many reaction times further ahead (tuned)
 
+    # --- the operator's alerts (not in the paper; groundstation/alerts.py) ------------------
+    # Graded as ASTM F3442 / DO-365 grade a detect-and-avoid alert: preventive (advisory),
+    # corrective (warning), and resolution (here: the service is commanding). A level is raised
+    # by the predicted miss at the closest point of approach (both flying straight on) falling
+    # under a distance, within a time to that point. The distances are seconds of flight at
+    # the faster aircraft's speed, never less than the paper's zones, so that a 22 m/s ArduPlane
+    # is warned as early, in seconds, as the 11 m/s Easystar.
+    alert_advisory_tau: float = 20.0  # s to the CPA within which a near miss is advised
+    alert_warning_tau: float = 10.0   # s to the CPA within which a loss of separation is warned
+    alert_advisory_miss_s: float = 4.0  # advisory: miss under this many seconds of flight...
+    alert_advisory_miss_m: float = 48.0 # ...and never under this (twice the conflict zone)
+    alert_warning_miss_s: float = 2.0   # warning: miss under this many seconds of flight...
+    alert_warning_miss_m: float = 24.0  # ...and never under the conflict zone (d_conflict)
+    alert_hysteresis: float = 1.25    # a level clears only outside its thresholds times this
+    alert_min_dwell_s: float = 3.0    # a level is held this long before it may step down
+    alert_cleared_report_s: float = 5.0  # COLLISION with threat level NONE this long after a clear
+
     # ------------------------------------------------------------------------------------
     @property
     def tuned_reach(self) -> float:

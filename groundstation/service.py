@@ -19,11 +19,11 @@ import signal
 import time
 from pathlib import Path
 
-from . import journal
+from . import decisions as decisions_mod, journal
 from .clock import Clock
 from .links import Link, LinkError, PortInUse, TlogWriter, mavlink, pack_frame, parse_url
 from .signing import sign_outgoing
-from .station import Config, GroundStation, Send
+from .station import FORWARD, Config, GroundStation, Send
 
 log = logging.getLogger("groundstation")
 
@@ -63,6 +63,16 @@ class Service:
         self.missed_ticks = 0
         self.started = None
         self.link_events: list[str] = []
+        # COLLISION about an aircraft goes out in that aircraft's name (station.collision_message):
+        # a packer of its own per system, so its sequence numbers are a stream of their own
+        self.proxies: dict[int, mavlink.MAVLink] = {}
+        self.decision_log = decisions_mod.Writer(cfg.decisions) if cfg.decisions else None
+        self.web = None
+        if cfg.web:
+            from .web import WebServer
+            self.web = WebServer(cfg.web, tiles=cfg.tiles)
+        self.publish_hz = 4.0           # the page's snapshots a second (real time)
+        self._next_publish = 0.0
 
     @property
     def vehicles(self) -> dict:
@@ -106,11 +116,56 @@ class Service:
                 self.forward.send(frame)
 
     def deliver(self, sends: list[Send]) -> None:
-        """What the core returned, to the links it names (a link that is down drops it)."""
+        """What the core returned, to the links it names (a link that is down drops it); what
+        is for the forwarded GCS alone (alerts) to the tlog and --forward only."""
         for s in sends:
+            if s.link == FORWARD:
+                self._to_gcs(s)
+                continue
             link = self.links[s.link]
             if link.up:
                 self.send(link, [s.msg], s.sysid)
+        self._log_decisions()
+
+    def _to_gcs(self, s: Send) -> None:
+        if self.forward is None and self.tlog is None:
+            return
+        if s.source is None:
+            mav = self.senders[0] if self.senders else mavlink.MAVLink(None, srcSystem=self.cfg.sysid,
+                                                                        srcComponent=self.cfg.compid)
+        else:
+            mav = self.proxies.get(s.source)
+            if mav is None:
+                mav = self.proxies[s.source] = mavlink.MAVLink(None, srcSystem=s.source, srcComponent=self.cfg.compid)
+                if self.cfg.signing_key:
+                    sign_outgoing(mav, self.cfg.signing_key, len(self.links), self.clock.unix())
+        frame = pack_frame(mav, s.msg)
+        if self.tlog:
+            self.tlog.write(frame)
+        if self.forward is not None and self.forward.up:
+            self.forward.send(frame)
+
+    def _log_decisions(self) -> None:
+        new = self.core.drain_decisions()
+        if not new:
+            return
+        if self.decision_log is not None:
+            self.decision_log.write(new)
+        if self.web is not None:
+            self.web.add_decisions(new)
+
+    def publish(self, now: float) -> None:
+        """The page's snapshot, ``publish_hz`` times a real second."""
+        if self.web is None:
+            return
+        real = time.monotonic()
+        if real < self._next_publish:
+            return
+        self._next_publish = real + 1.0 / self.publish_hz
+        snap = self.core.snapshot(now)
+        snap["links"] = [self._link_status(l) for l in self.links]
+        snap["forward"] = None if self.forward is None else self._link_status(self.forward)
+        self.web.publish(snap)
 
     def on_message(self, link: Link, msg, now: float, addr=None) -> None:
         if self.tlog:
@@ -153,6 +208,7 @@ class Service:
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
         self.write_journal(now)
+        self.publish(now)
 
     def write_journal(self, now: float) -> None:
         """Whenever what we hold changes (a hold, a new target, a release), atomically. Only the
@@ -168,7 +224,10 @@ class Service:
 
     def open_links(self) -> None:
         """Listen (and dial) now, before the first loop turn: a caller that starts aircraft
-        right after wants none of their first messages lost."""
+        right after wants none of their first messages lost. The page's server too."""
+        if self.web is not None and self.web._loop is None:
+            self.web.start()
+            log.info("operator's page on %s", self.web.url)
         for link in self.links + ([self.forward] if self.forward else []):
             if not link.up:
                 self._open(link, self.clock())
@@ -248,10 +307,15 @@ class Service:
         signal.signal(signal.SIGTERM, self.request_stop)
 
     def close(self) -> None:
+        self._log_decisions()
         for link in self.links + ([self.forward] if self.forward else []):
             link.close()
         if self.tlog:
             self.tlog.close()
+        if self.decision_log is not None:
+            self.decision_log.close()
+        if self.web is not None:
+            self.web.stop()
 
     # -- reports --------------------------------------------------------------------------------
     def write_status(self, now: float) -> None:

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import apf, geo, predict, separation
+from . import alerts as alerts_mod, apf, decisions as dec, geo, predict, separation
 from .autopilots import AutopilotProfile, profile_for
 from .channel import CommandChannel
 from .commands import CommandForm, RetryPolicy, Target, copies_for_loss
@@ -96,6 +96,10 @@ class Config:
     route_quiet_s: float = 2.0      # a sysid's route moves to a continuing stream only after this silence
     route_doubt_s: float = 5.0      # an aircraft two sources claim is not commanded until this long after
     signing_key: bytes | None = None  # MAVLink 2 signing (groundstation.signing): we sign, and check
+    decision_answer_s: float = 10.0  # a decision's command unanswered this long is logged as such
+    decisions: str | None = None    # the decision log, JSON lines (groundstation.decisions)
+    web: str | None = None          # HOST:PORT of the operator's page (groundstation.web)
+    tiles: str | None = None        # the page's map tiles, a {z}/{x}/{y} URL (None: no map)
     require_signing: bool = False   # with a key: ignore every frame from an aircraft not signed with it
 
     def check(self) -> None:
@@ -109,6 +113,11 @@ class Config:
             raise ValueError("give at least one --connect URL")
         if self.require_signing and not self.signing_key:
             raise ValueError("--require-signing needs --signing-key")
+        if self.web:
+            from .web import parse_address
+            parse_address(self.web)
+        if self.tiles and not self.web:
+            raise ValueError("--tiles needs --web")
 
 
 class Role(enum.Enum):
@@ -126,11 +135,15 @@ class Role(enum.Enum):
 APF_MARK = 0x4150 << 16        # "AP" in the high half of a GCS HEARTBEAT's custom_mode
 
 
+FORWARD = -1       # Send.link for what only a forwarded GCS is told (alerts): no aircraft link
+
+
 @dataclass(frozen=True)
 class Send:
-    link: int
+    link: int               # a link index, or FORWARD
     sysid: int | None       # the system it is for (routing); None: every peer on the link
     msg: object
+    source: int | None = None   # pack as this system (COLLISION about an aircraft); None: ours
 
 
 class MissionPlace:
@@ -202,6 +215,7 @@ class Vehicle:
         self.params = ParamReader(sysid, compid, profile.performance_params, rtt=self.rtt,
                                   own_system=cfg.sysid, own_component=cfg.compid)
         self.mission_requested_at: float | None = None
+        self.lost_reported = False    # its lost track is in the decision log
         self.conflicts = 0
         self.min_sep = math.inf
         self.last_repelled = -math.inf
@@ -365,6 +379,15 @@ class GroundStation:
         self.unix_offset = 0.0          # now + this = Unix time, for signing timestamps (the shell sets it)
         self.rejected = {"unsigned": 0, "bad": 0, "unsigned_from_signed": 0}
         self.route_alerts = 0
+        # the operator's picture (groundstation.alerts, groundstation.decisions)
+        self.board = alerts_mod.AlertBoard(self.p)
+        self.alerts: list[alerts_mod.Alert] = []
+        self.measures: dict[tuple[int, int], alerts_mod.Measure] = {}
+        self.last_picture: Picture | None = None
+        self.last_tracks: list[Track] = []
+        self.decisions: deque[dict] = deque(maxlen=1000)    # the recent ones, for the page
+        self.new_decisions: list[dict] = []                 # not yet taken by the shell's log
+        self.awaiting: dict[tuple[int, int], tuple[dict, object]] = {}   # a target or hand-back's answer
 
     # -- messages -------------------------------------------------------------------------------
     def source_of(self, link: int, sysid: int):
@@ -403,7 +426,7 @@ class GroundStation:
             v.source_seen_at = now
         v.signed = v.signed or signed
         out = self._vehicle_message(v, msg, kind, compid, now)
-        self._log_events(v)
+        self._log_events(v, now)
         return out
 
     def _admit(self, link: int, sysid: int, msg, now: float) -> tuple[bool, bool]:
@@ -623,9 +646,17 @@ class GroundStation:
         if not t.on_adsb_vehicle(msg, now):
             self.invalid_positions += 1
 
-    def _log_events(self, v: Vehicle) -> None:
+    def _log_events(self, v: Vehicle, now: float | None = None) -> None:
         for e in v.guided.drain_events():
             log.info("sysid %d: %s", v.sysid, e)
+        for kind, what, result, attempts in v.guided.drain_failures():
+            if now is None:
+                now = self.last_rx
+            ack = f"{result}" + (f" after {attempts} attempt(s)" if attempts else "")
+            pending = self.awaiting.get(v.track.key)
+            if kind == "failed" and pending is not None and pending[1][0] == "target" and "MODE" not in what:
+                self._emit(v.track.key, "failed: " + ack)       # the target command it awaited
+            self._decide(now, kind=dec.REFUSED if kind == "refused" else dec.FAILED, v=v, ack=ack, detail=what)
 
     # -- protocol timers ------------------------------------------------------------------------
     def poll(self, now: float) -> list[Send]:
@@ -645,7 +676,8 @@ class GroundStation:
                 if self.commanding and not (v.track.fix is not None and v.track.is_lost(now, self.cfg.lost_timeout)):
                     msgs += v.telemetry.start(now) if v.telemetry.state is Ask.IDLE else v.telemetry.poll(now)
             out += [Send(v.link, v.sysid, m) for m in msgs]
-            self._log_events(v)
+            self._log_events(v, now)
+        self._resolve_awaiting(now)
         return out
 
     # -- the tick -------------------------------------------------------------------------------
@@ -667,9 +699,11 @@ class GroundStation:
         self._update_role(now)
         out = [Send(i, None, m) for i in range(self.links)
                for m in (heartbeat_message(self.role, self.nonce), mavlink.MAVLink_timesync_message(0, int(now * 1e9)))]
+        self._lost_tracks(now)
         tracks = self.live(now)
         if not tracks:
-            return out
+            self.last_tracks, self.last_picture = [], None
+            return out + self._update_alerts([], set(), now)
         vehicles = [self.vehicles.get(t.key) if t.cooperative else None for t in tracks]
         if self.frame is None:
             self.frame = geo.LocalFrame.around(np.array([t.fix.lat for t in tracks]),
@@ -693,6 +727,8 @@ class GroundStation:
         for k, t in enumerate(tracks):
             self.apf_state[t.key] = bool(d.looping[k])
         self._monitor(tracks, vehicles, pic.fleet)
+        self.last_tracks, self.last_picture = tracks, pic
+        out += self._alerts(d, pic, tracks, vehicles, now)
         if cfg.avoidance != "none" and self.commanding:
             out += self._act(d, pic, tracks, vehicles, controlled, now)
         ms = (time.perf_counter() - t0) * 1000
@@ -722,16 +758,21 @@ class GroundStation:
                 v.guided.observe_track(f.lat, f.lon, f.heading, now)
             if isinstance(a, Steer):
                 starting = not v.guided.holding
-                msgs += v.guided.steer(a.target, now)
+                sent = v.guided.steer(a.target, now)
+                msgs += sent
                 if starting and v.guided.holding:
                     msgs += self._announce(v, a.row, d, tracks, a.target, pic.fleet, now)
+                if v.guided.holding and v.guided.want_target == a.target and (sent or starting):
+                    self._decide_target(v, a.row, d, tracks, a.target, pic.fleet, now,
+                                        dec.INTERVENTION if starting else dec.TARGET_CHANGE)
             else:
                 msgs += v.guided.release(a.seq, now)
                 if msgs:
                     log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
                     msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
+                    self._decide_handback(v, a.seq, now, "clear of every field for the hold time")
             out += [Send(v.link, v.sysid, m) for m in msgs]
-            self._log_events(v)
+            self._log_events(v, now)
         return out
 
     def _announce(self, v: Vehicle, k: int, d: apf.Decision, tracks, target: Target, fleet: Fleet, now: float) -> list:
@@ -759,6 +800,133 @@ class GroundStation:
                 if sep[k] < self.p.d_conflict:
                     v.conflicts += 1
 
+    # -- alerts (groundstation.alerts) ------------------------------------------------------------
+    def _alerts(self, d: apf.Decision, pic: Picture, tracks, vehicles, now: float) -> list[Send]:
+        """This decision's pair measures, the alert machines, and what a forwarded GCS is told."""
+        f = pic.fleet
+        sysids = [t.sysid for t in tracks]
+        commanding = set()
+        for k, v in enumerate(vehicles):
+            j = int(d.threat[k])
+            if v is not None and j >= 0 and v.guided.holding and not v.guided.releasing:
+                commanding.add(tuple(sorted((sysids[k], sysids[j]))))
+        speed = f.speed if f.speed is not None else np.full(len(f), self.p.d_onesec)
+        alt = [t.fix.alt for t in tracks]
+        measures = alerts_mod.assess(sysids, f.x, f.y, f.heading, speed, alt, self.p, commanding)
+        adsb = {t.sysid for t in tracks if not t.cooperative}
+        return self._update_alerts(measures, adsb, now)
+
+    def _update_alerts(self, measures, adsb: set, now: float) -> list[Send]:
+        self.measures = {m.pair: m for m in measures}
+        self.alerts, edges, cleared = self.board.update(measures, now)
+        out: list[Send] = []
+        for a in edges:
+            i, j = a.pair
+            if a.level is alerts_mod.Level.NONE:
+                text, sev = f"APF alert clear {i}-{j}", mavlink.MAV_SEVERITY_INFO
+            else:
+                text = (f"APF {a.level.name.lower()} {i}-{j}: miss {a.miss_m:.0f}m in {a.t_cpa_s:.0f}s, "
+                        f"{a.range_m:.0f}m")
+                sev = {alerts_mod.Level.ADVISORY: mavlink.MAV_SEVERITY_NOTICE,
+                       alerts_mod.Level.WARNING: mavlink.MAV_SEVERITY_WARNING}.get(a.level, mavlink.MAV_SEVERITY_CRITICAL)
+            log.info("alert %s: %s", a.edge.value, text)
+            out.append(Send(FORWARD, None, statustext(text, sev)))
+        # COLLISION once a decision (AP_Avoidance::handle_threat_gcs_notify: once a second while a
+        # threat lasts, and a cleared one, at threat level NONE, for a few seconds after), about
+        # each of our aircraft in the pair, from that aircraft's system id: a GCS shows COLLISION
+        # on the vehicle that sent it, and has no other field to say which aircraft is threatened
+        ours = {v.sysid for v in self.vehicles.values()}
+        reports = [(a.pair, a.level, a.commanding, a.t_cpa_s, a.alt_delta_m, a.miss_m) for a in self.alerts]
+        reports += [(m.pair, alerts_mod.Level.NONE, False, m.t_cpa_s, m.alt_delta_m, m.miss_m) for m in cleared]
+        for pair, level, cmd, t_cpa, dalt, miss in reports:
+            for me, other in (pair, pair[::-1]):
+                if me in ours and me not in adsb:
+                    out.append(Send(FORWARD, None, collision_message(other, level, cmd, t_cpa, dalt, miss,
+                                                                    adsb=other in adsb), source=me))
+        return out
+
+    # -- the decision log (groundstation.decisions) -------------------------------------------
+    def _decide(self, now: float, kind: str, v: Vehicle, awaiting=None, **fields) -> dict:
+        r = dec.record(t=now + self.unix_offset, t_s=round(now - (self.started if self.started is not None else now), 3),
+                       kind=kind, aircraft=v.sysid, link=v.link,
+                       avoidance=f"{self.cfg.avoidance}/{self.cfg.policy}", form=v.form.value, **fields)
+        if awaiting is None:
+            self.decisions.append(r)
+            self.new_decisions.append(r)
+        else:
+            previous = self.awaiting.get(v.track.key)
+            if previous is not None:
+                self._emit(v.track.key, "superseded")
+            self.awaiting[v.track.key] = (r, awaiting, now)
+        return r
+
+    def _emit(self, key, ack: str) -> None:
+        r, _, _ = self.awaiting.pop(key)
+        r["ack"] = ack
+        self.decisions.append(r)
+        self.new_decisions.append(r)
+
+    def _decide_target(self, v: Vehicle, k: int, d: apf.Decision, tracks, target: Target, fleet: Fleet,
+                       now: float, kind: str) -> None:
+        j = int(d.threat[k])
+        me = v.sysid
+        intruders = [tracks[j].sysid] if j >= 0 else []
+        intruders += [q for a in self.alerts if me in a.pair for q in a.pair if q != me and q not in intruders]
+        m = self.measures.get(tuple(sorted((me, intruders[0])))) if intruders else None
+        brg = float(geo.compass(fleet.x[j] - fleet.x[k], fleet.y[j] - fleet.y[k])) if j >= 0 else None
+        self._decide(now, kind, v, awaiting=("target", target, v.guided.handbacks), intruders=intruders,
+                     range_m=None if j < 0 else round(float(d.threat_dist[k]), 1),
+                     bearing_deg=None if brg is None else round(brg, 1),
+                     miss_m=None if m is None else round(m.miss_m, 1), t_cpa_s=None if m is None else round(m.t_cpa_s, 1),
+                     target={"lat": round(target.lat, 7), "lon": round(target.lon, 7), "alt": round(target.alt, 1)},
+                     detail=f"APF bearing {d.bearing[k]:.0f}, turn {d.turn[k]:+.1f}"
+                     + ("" if j >= 0 else " (steer policy)" if self.cfg.policy == "steer"
+                        else f" (no force this tick: held for {self.cfg.hold_s:.0f} s after the last)"))
+
+    def _decide_handback(self, v: Vehicle, seq: int, now: float, why: str) -> None:
+        self._decide(now, dec.HAND_BACK, v, awaiting=("handback", seq, v.guided.handbacks),
+                     target={"mission_item": int(seq)}, detail=why)
+
+    def _resolve_awaiting(self, now: float) -> None:
+        """A target's or a hand-back's answer, written into its decision once known."""
+        acks = {CommandForm.GUIDED_ITEM: "MISSION_ACK", CommandForm.REPOSITION: "COMMAND_ACK",
+                CommandForm.POSITION_TARGET: "the track turning to it"}
+        for key, (r, (what, arg, handbacks), t0) in list(self.awaiting.items()):
+            v = self.vehicles.get(key)
+            g = v.guided
+            if what == "target":
+                if g.flying_target == arg and g.flying_target_time is not None:
+                    self._emit(key, f"accepted ({acks.get(g.form, 'ack')}) after {max(0.0, g.flying_target_time - t0):.2f} s")
+                elif g.want_target != arg:
+                    self._emit(key, "superseded" if g.state is State.HOLDING or g.releasing
+                               else f"not flown: {g.state.value}")
+            else:
+                if g.handbacks > handbacks:
+                    self._emit(key, f"AUTO seen after {now - t0:.2f} s")
+                elif g.state is State.HOLDING:
+                    self._emit(key, "abandoned: steered again")
+                elif g.state is State.OVERRIDDEN:
+                    self._emit(key, f"overridden: {g.modes.name()}")
+            if key in self.awaiting and now - t0 > self.cfg.decision_answer_s:
+                self._emit(key, f"no answer in {self.cfg.decision_answer_s:.0f} s")
+
+    def _lost_tracks(self, now: float) -> None:
+        for v in self.vehicles.values():
+            if v.track.fix is None:
+                continue
+            lost = v.track.is_lost(now, self.cfg.lost_timeout)
+            if lost and not v.lost_reported:
+                f = v.track.fix
+                self._decide(now, dec.LOST_TRACK, v, target=None, ack=None,
+                             detail=f"no position for {v.track.age(now):.1f} s; last at {f.lat:.6f},{f.lon:.6f}; "
+                                    f"avoided at its prediction for {self.cfg.forget_after:.0f} s"
+                                    + ("; held: not commanded while lost" if v.guided.holding else ""))
+            v.lost_reported = lost
+
+    def drain_decisions(self) -> list[dict]:
+        out, self.new_decisions = self.new_decisions, []
+        return out
+
     # -- the end --------------------------------------------------------------------------------
     def release_all(self, now: float) -> list[Send]:
         """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO (a standby holds
@@ -768,8 +936,11 @@ class GroundStation:
             return out
         for v in self.vehicles.values():
             if v.guided.holding:
-                out += [Send(v.link, v.sysid, m) for m in v.guided.release(v.place.resume_seq, now)]
-                self._log_events(v)
+                msgs = v.guided.release(v.place.resume_seq, now)
+                out += [Send(v.link, v.sysid, m) for m in msgs]
+                if msgs:
+                    self._decide_handback(v, v.place.resume_seq, now, "the service is stopping")
+                self._log_events(v, now)
         return out
 
     def holding(self) -> list[Vehicle]:
@@ -792,6 +963,68 @@ class GroundStation:
                           "dtheta_max": round(self.sized_params.dtheta_max, 2)},
                 "tracks": [self.vehicle_status(v, now) for v in self.vehicles.values()]
                 + [t.status(now, self.cfg.lost_timeout) for t in self.traffic.values()]}
+
+    def snapshot(self, now: float, recent: int = 50) -> dict:
+        """The operator's picture at ``now`` (groundstation.web serves it): every aircraft with
+        its fix, mode, target, mission legs ahead and predicted path over the avoidance horizon,
+        all also in the airspace's local frame (metres east/north of ``frame``); the alerts in
+        force; the recent decisions. Plain data: the shell hands a copy to the web thread."""
+        frame = self.frame
+        horizon = float(self.sized_params.cpa_horizon)
+        craft = []
+        rows = [(v, v.track) for v in self.vehicles.values() if v.track.fix is not None]
+        rows += [(None, t) for t in self.traffic.values() if t.fix is not None]
+        if frame is None and rows:
+            frame = geo.LocalFrame.around(np.array([t.fix.lat for _, t in rows]), np.array([t.fix.lon for _, t in rows]))
+        if rows:
+            lat = np.array([t.fix.lat for _, t in rows])
+            lon = np.array([t.fix.lon for _, t in rows])
+            x, y = frame.to_local(lat, lon)
+            hdg = np.array([t.fix.heading for _, t in rows])
+            spd = np.array([math.hypot(t.fix.vn, t.fix.ve) for _, t in rows])
+            goals = [None if v is None else _known_goal(v, v.place.current_waypoint()) for v, _ in rows]
+            gx, gy = _local(frame, goals)
+            steps = 6
+            path = [(x.copy(), y.copy())]
+            px, py, ph = x.copy(), y.copy(), hdg.copy()
+            for _ in range(steps):
+                px, py, ph = predict.toward_goals(px, py, ph, spd, gx, gy, np.full(len(rows), horizon / steps), self.p)
+                path.append((px, py))
+        for k, (v, t) in enumerate(rows):
+            f = t.fix
+            st = t.status(now, self.cfg.lost_timeout)
+            e = {"sysid": t.sysid, "link": t.link, "name": t.name, "cooperative": t.cooperative,
+                 "lat": f.lat, "lon": f.lon, "alt": round(f.alt, 1), "heading": round(f.heading, 1),
+                 "speed": round(float(spd[k]), 2), "x": round(float(x[k]), 2), "y": round(float(y[k]), 2),
+                 "fix_time": round(f.t + self.unix_offset, 3), "age_s": st["age_s"], "lost": st["lost"],
+                 "path": [[round(float(px_[k]), 1), round(float(py_[k]), 1)] for px_, py_ in path],
+                 "loss": st["packet_loss"], "rtt_s": st["rtt_s"]}
+            if v is None:
+                e.update(mode="ADS-B", held=False, target=None, telemetry_hz=None, mission=[], state=None)
+            else:
+                g = v.guided
+                tgt = (g.want_target or g.flying_target) if g.holding else None
+                if tgt is not None:
+                    tx, ty = frame.to_local(np.array([tgt.lat]), np.array([tgt.lon]))
+                    tgt = {"lat": tgt.lat, "lon": tgt.lon, "alt": tgt.alt, "x": round(float(tx[0]), 1),
+                           "y": round(float(ty[0]), 1), "acknowledged": g.flying_target is not None and g.flying_target == g.want_target}
+                ahead = [it for it in (v.place.items or []) if v.place.expected is None or it[0] >= v.place.expected][:3]
+                if ahead:
+                    mx, my = frame.to_local(np.array([it[1] for it in ahead]), np.array([it[2] for it in ahead]))
+                    mission = [[int(it[0]), round(float(a), 1), round(float(b), 1)] for it, a, b in zip(ahead, mx, my)]
+                else:
+                    mission = []
+                mode = "lost" if st["lost"] else ("held" if g.state is State.HELD_ELSEWHERE or g.overridden
+                                                  else g.modes.name())
+                e.update(mode=mode, held=g.holding, state=g.state.value, target=tgt,
+                         telemetry_hz=v.telemetry.summary()["measured_hz"], mission=mission)
+            craft.append(e)
+        return {"time": round(now + self.unix_offset, 3), "uptime_s": round(now - (self.started if self.started is not None else now), 2),
+                "role": self.role.value, "avoidance": self.cfg.avoidance, "policy": self.cfg.policy,
+                "frame": None if frame is None else {"lat0": frame.lat0, "lon0": frame.lon0},
+                "zones": {"conflict_m": self.p.d_conflict, "collision_m": self.p.d_collision, "horizon_s": round(horizon, 2)},
+                "aircraft": craft, "alerts": [a.as_dict() for a in self.alerts],
+                "decisions": list(self.decisions)[-recent:], "interventions": self.interventions}
 
     def aircraft_summary(self) -> list[dict]:
         out = []
@@ -841,5 +1074,21 @@ def is_peer_heartbeat(msg) -> bool:
             and msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID and (msg.custom_mode & 0xFFFF0000) == APF_MARK)
 
 
-def statustext(text: str):
-    return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_NOTICE, text.encode()[:50], 0, 0)
+def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE):
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+
+
+def collision_message(threat: int, level, commanding: bool, t_cpa: float, alt_delta: float, miss: float,
+                      adsb: bool = False):
+    """MAVLink COLLISION (247) about one threat: ``id`` is its sysid (its ICAO address for
+    ADS-B traffic), its source the message it is known by (GLOBAL_POSITION_INT, or
+    ADSB_VEHICLE), the threat level LOW for an advisory, HIGH from a warning on (as
+    AP_Avoidance grades by time and distance to the closest approach), and the action
+    MOVE_HORIZONTALLY while the service steers one of the pair away, else REPORT."""
+    Level = alerts_mod.Level
+    tl = {Level.NONE: mavlink.MAV_COLLISION_THREAT_LEVEL_NONE, Level.ADVISORY: mavlink.MAV_COLLISION_THREAT_LEVEL_LOW}
+    return mavlink.MAVLink_collision_message(
+        mavlink.MAV_COLLISION_SRC_ADSB if adsb else mavlink.MAV_COLLISION_SRC_MAVLINK_GPS_GLOBAL_INT, int(threat),
+        mavlink.MAV_COLLISION_ACTION_MOVE_HORIZONTALLY if commanding and level is Level.RESOLUTION
+        else mavlink.MAV_COLLISION_ACTION_REPORT,
+        tl.get(level, mavlink.MAV_COLLISION_THREAT_LEVEL_HIGH), float(t_cpa), float(alt_delta), float(miss))
