@@ -162,9 +162,10 @@ class PairAlert:
                 self.started, self.peak = now, raw
             self.peak = max(self.peak, raw)
         elif edge is Edge.EASE or edge is Edge.CLEAR:
-            # step down to what the widened thresholds still call for, at least one level
-            self.level = min(Level(self.level - 1), max(raw, held))
-            self.since, self.below_since = now, None
+            # one level at a time, each held for the dwell: a warning clears through an advisory
+            self.level = Level(self.level - 1)
+            # still below the new level: its dwell below starts now, not at the next decision
+            self.since, self.below_since = now, (now if max(raw, held) < self.level else None)
             if self.level is Level.NONE:
                 edge = Edge.CLEAR
         return edge, self.level
