@@ -229,15 +229,54 @@ def cmd_replay(args) -> int:
         raise FileNotFoundError(f"{args.tlog}: no such file")
     if args.forward:
         return replay.forward(args.tlog, args.forward, args.speed)
+    if args.tiles and not args.web:
+        raise ValueError("--tiles needs --web")
+    from . import decisions
+    if args.decisions and not Path(args.decisions).is_file():
+        raise FileNotFoundError(f"{args.decisions}: no such file")
+    logged = decisions.read(args.decisions) if args.decisions else None
+    if args.web:
+        return replay_web(args, logged)
     rep, paths = replay.analyse(args.tlog, PAPER, args.avoidance)
     if args.json:
-        print(replay.write_json(rep))
+        d = rep.to_dict()
+        if logged is not None:
+            d["decisions"] = logged
+        print(json.dumps(d))
     else:
         replay.print_report(rep)
+        if logged is not None:
+            lr = replay.read_tlog(args.tlog)
+            replay.print_decisions(logged, lr.records[0][0] if lr.records else None)
     if args.plot:
         replay.plot(rep, paths, args.plot)
         if not args.json:
             print(f"wrote {args.plot}")
+    return 0
+
+
+def replay_web(args, logged) -> int:
+    """The operator's page over a recorded flight, until Ctrl-C or SIGTERM."""
+    import signal
+    import threading
+    from . import replay
+    from .web import WebServer, parse_address
+    parse_address(args.web)
+    data = replay.frames(args.tlog, logged)
+    if not data["frames"]:
+        raise ValueError(f"{args.tlog}: no aircraft with positions in the log: nothing to show")
+    server = WebServer(args.web, mode="replay", tiles=args.tiles, replay=data)
+    server.start()
+    print(f"replay of {args.tlog}: {len(data['frames'])} frames over {data['duration_s']:.0f} s, "
+          f"{len(data['decisions'])} decisions; open {server.url}  (Ctrl-C to stop)", flush=True)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        server.stop()
     return 0
 
 

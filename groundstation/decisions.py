@@ -45,12 +45,13 @@ def record(**kw) -> dict:
         raise ValueError(f"decision record: unknown field(s) {sorted(unknown)}")
     if kw.get("kind") not in KINDS:
         raise ValueError(f"decision record: kind {kw.get('kind')!r} is not one of {', '.join(KINDS)}")
-    return {f: kw.get(f) for f in FIELDS}
+    # rounded here, once, so that the file, the API and the page carry the same numbers
+    return {f: _round(kw.get(f)) for f in FIELDS}
 
 
 def _round(v):
     if isinstance(v, float):
-        return round(v, 7) if abs(v) < 1000 else round(v, 3)
+        return round(v, 7) if abs(v) < 1000 else round(v, 3)      # a Unix time to the millisecond
     return v
 
 
@@ -64,7 +65,7 @@ class Writer:
 
     def write(self, records: list[dict]) -> None:
         for r in records:
-            self.fh.write(json.dumps({k: _round(v) for k, v in r.items()}, separators=(",", ":")) + "\n")
+            self.fh.write(json.dumps(r, separators=(",", ":")) + "\n")
             self.lines += 1
         if records:
             self.fh.flush()

@@ -119,6 +119,9 @@ class Aircraft:
     boot: list = field(default_factory=list)                # time_boot_ms of each fix, s
     rx: list = field(default_factory=list)                  # the log's timestamp of each fix
     mission_current: list = field(default_factory=list)     # (t, seq)
+    alt: list = field(default_factory=list)                 # relative altitude of each fix, m
+    speed: list = field(default_factory=list)               # ground speed of each fix, m/s
+    modes: list = field(default_factory=list)               # (t, custom_mode, autopilot) per HEARTBEAT
 
 
 def tracks(records, gcs_sysids=(255,)) -> dict[int, Aircraft]:
@@ -147,6 +150,10 @@ def tracks(records, gcs_sysids=(255,)) -> dict[int, Aircraft]:
             a.lat.append(pos.lat)
             a.lon.append(pos.lon)
             a.heading.append(pos.course(a.heading[-1] if a.heading else 0.0))
+            a.alt.append(pos.alt_rel)
+            a.speed.append(math.hypot(pos.vn, pos.ve))
+        elif kind == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != mavlink.MAV_TYPE_GCS:
+            a.modes.append((t, int(m.custom_mode), int(m.autopilot)))
         elif kind == "MISSION_CURRENT":
             a.mission_current.append((t, m.seq))
     out = {}
@@ -171,6 +178,8 @@ def tracks(records, gcs_sysids=(255,)) -> dict[int, Aircraft]:
         a.lat = [a.lat[k] for k in keep]
         a.lon = [a.lon[k] for k in keep]
         a.heading = [a.heading[k] for k in keep]
+        a.alt = [a.alt[k] for k in keep]
+        a.speed = [a.speed[k] for k in keep]
         if len(a.t) >= 2:
             out[s] = a
     return out
@@ -362,3 +371,78 @@ def forward(path: str, url: str, speed: float, out=print) -> int:
 
 def write_json(rep: Report) -> str:
     return json.dumps(rep.to_dict())
+
+
+def frames(path: str, decision_log: list | None = None, p: Params = PAPER, step_s: float = 0.5) -> dict:
+    """The recorded flight as the operator's page draws it (groundstation/web.py, replay mode):
+    a frame every ``step_s`` of log time, each shaped as the live service's snapshot
+    (GroundStation.snapshot): every aircraft live then, interpolated, in the airspace's local
+    frame, its mode from its last HEARTBEAT, its straight-on path over the avoidance horizon,
+    and the alerts the live service's machines (groundstation.alerts) raise on it. Times are
+    the log's (Unix seconds), as the decision log's are."""
+    from . import alerts
+    from .autopilots import profile_for
+    lr = read_tlog(path)
+    craft = tracks(lr.records)
+    ids = sorted(craft)
+    out = {"file": str(path), "step_s": step_s, "frames": [], "decisions": list(decision_log or []),
+           "duration_s": 0.0, "stopped": lr.stopped}
+    if not ids:
+        return out
+    t0 = min(craft[s].t[0] for s in ids)
+    t1 = max(craft[s].t[-1] for s in ids)
+    out["duration_s"] = round(float(t1 - t0), 2)
+    frame = geo.LocalFrame.around(np.concatenate([craft[s].lat for s in ids]), np.concatenate([craft[s].lon for s in ids]))
+    board = alerts.AlertBoard(p)
+    horizon = p.cpa_horizon
+    for t in t0 + np.arange(0.0, t1 - t0 + 1e-3, step_s):
+        live = [s for s in ids if craft[s].t[0] <= t <= craft[s].t[-1] + 2.0]
+        rows = []
+        for s in live:
+            a = craft[s]
+            ts = np.asarray(a.t)
+            lat, lon = float(np.interp(t, ts, a.lat)), float(np.interp(t, ts, a.lon))
+            hdg = float(_interp_heading(t, ts, a.heading))
+            spd = float(np.interp(t, ts, a.speed))
+            k = int(np.searchsorted(ts, t, side="right")) - 1
+            seen = [mo for mo in a.modes if mo[0] <= t]
+            mode = profile_for(seen[-1][2]).name_of(seen[-1][1]) if seen else "?"
+            rows.append((s, lat, lon, hdg, spd, float(np.interp(t, ts, a.alt)), mode,
+                         float(t - ts[max(k, 0)]) if k >= 0 else None))
+        lat = np.array([r[1] for r in rows])
+        lon = np.array([r[2] for r in rows])
+        x, y = frame.to_local(lat, lon) if rows else (np.zeros(0), np.zeros(0))
+        hdg = np.array([r[3] for r in rows])
+        spd = np.array([r[4] for r in rows])
+        measures = alerts.assess([r[0] for r in rows], x, y, hdg, spd, [r[5] for r in rows], p)
+        active, _, _ = board.update(measures, float(t))
+        aircraft = []
+        for k, (s, la, lo, h, v, alt, mode, age) in enumerate(rows):
+            e, n = math.sin(math.radians(h)), math.cos(math.radians(h))
+            aircraft.append({"sysid": s, "link": 0, "name": f"sysid {s}", "cooperative": True, "lat": la, "lon": lo,
+                             "alt": round(alt, 1), "heading": round(h, 1), "speed": round(v, 2),
+                             "x": round(float(x[k]), 2), "y": round(float(y[k]), 2), "fix_time": None,
+                             "age_s": None if age is None else round(age, 2), "lost": False,
+                             "path": [[round(float(x[k] + e * v * q), 1), round(float(y[k] + n * v * q), 1)]
+                                      for q in np.linspace(0.0, horizon, 7)],
+                             "mode": mode, "held": mode == "GUIDED", "state": None, "target": None, "mission": [],
+                             "rtt_s": None, "loss": None, "telemetry_hz": None})
+        out["frames"].append({"time": round(float(t), 3), "t_s": round(float(t - t0), 2),
+                              "frame": {"lat0": frame.lat0, "lon0": frame.lon0},
+                              "zones": {"conflict_m": p.d_conflict, "collision_m": p.d_collision, "horizon_s": horizon},
+                              "aircraft": aircraft, "alerts": [a.as_dict() for a in active], "links": []})
+    return out
+
+
+def print_decisions(records: list, t0: float | None, out=print, max_rows: int = 30) -> None:
+    """The service's decisions beside the report: counts by kind, then the first ones."""
+    from collections import Counter
+    counts = Counter(r["kind"] for r in records)
+    out(f"decisions: {len(records)} (" + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) + ")")
+    for r in records[:max_rows]:
+        at = f"{r['t'] - t0:>7.1f} s" if t0 is not None else f"{r.get('t_s', 0):>7.1f} s"
+        why = f" from {r['intruders']}" if r.get("intruders") else ""
+        rng = f" at {r['range_m']:.0f} m" if r.get("range_m") is not None else ""
+        out(f"  {at}  sysid {r['aircraft']}: {r['kind']}{why}{rng}; {r.get('ack') or ''}")
+    if len(records) > max_rows:
+        out(f"  ... {len(records) - max_rows} more (--json for all)")
