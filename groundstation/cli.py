@@ -61,6 +61,8 @@ DEMO_EPILOG = """examples:
       the bundled 8-aircraft course for 120 s, without and with the service
   groundstation demo --duration 300 --avoidance paper --out results/demo_paper
   groundstation demo --course missions/matrix/apf_16_1000m_1.course --policy steer
+  groundstation demo --web 0.0.0.0:8080
+      the page for a browser on another machine (default: this machine only, 127.0.0.1:8080)
 """
 
 
@@ -181,6 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--policy", choices=("intervene", "steer"), default="intervene")
     d.add_argument("--avoidance", choices=apf.MODES, default="tuned")
     d.add_argument("--out", type=Path, default=Path("results/demo"), help="where logs and truth files go")
+    d.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
+                   help="the operator's page of the run under the service (default 127.0.0.1:8080, or any free "
+                        "port if that one is taken; the address is printed)")
+    d.add_argument("--no-web", action="store_true", help="no page")
     return ap
 
 

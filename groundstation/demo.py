@@ -29,6 +29,19 @@ from .service import Config, Service
 log = logging.getLogger("groundstation")
 
 
+DEMO_WEB = "127.0.0.1:8080"      # the demo's page, on by default (--no-web turns it off)
+
+
+def port_free(address: str) -> bool:
+    host, _, port = address.rpartition(":")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, int(port)))
+        except OSError:
+            return False
+    return True
+
+
 def bundled_course() -> Path:
     here = Path(__file__).resolve().parents[1] / "missions" / "demo_8_500m.course"
     if not here.is_file():
@@ -103,17 +116,23 @@ def run_demo(args) -> int:
             t.unlink()
     env = dict(os.environ)
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
+    web = None if getattr(args, "no_web", False) else getattr(args, "web", DEMO_WEB)
+    if web and web.endswith(":8080") and not port_free(web):
+        web = web.rsplit(":", 1)[0] + ":0"        # 8080 taken: any free port (printed below)
     cfg = Config(connect=[f"udpin:127.0.0.1:{port_b}"], avoidance=args.avoidance, policy=args.policy,
                  duration=duration - 1.0, params=PAPER, tlog=str(out_dir / "service.tlog"),
-                 status=str(out_dir / "status.json"))
-    if (out_dir / "service.tlog").exists():
-        (out_dir / "service.tlog").unlink()
+                 status=str(out_dir / "status.json"), web=web, decisions=str(out_dir / "decisions.jsonl"))
+    for old in ("service.tlog", "decisions.jsonl"):
+        if (out_dir / old).exists():
+            (out_dir / old).unlink()
     svc = Service(cfg)
     procs = []
     stop = threading.Event()
     try:
         # the service listens before the fleet starts, so nothing of B is flown unseen
         svc.open_links()
+        if svc.web is not None:
+            say(f"  the operator's page (B, live): {svc.web.url}")
         procs.append(subprocess.Popen(fleet_command(course_path, port_a, duration, truth_a), env=env,
                                       stdout=subprocess.DEVNULL, stderr=open(out_dir / "fleet_no_service.log", "w")))
         procs.append(subprocess.Popen(fleet_command(course_path, port_b, duration, truth_b), env=env,
@@ -147,5 +166,7 @@ def run_demo(args) -> int:
     acked = sum(x["commands_acknowledged"] for x in summary["aircraft"])
     say(f"service: {summary['interventions']} interventions, {sent} commands sent, {acked} acknowledged, "
         f"{held} aircraft still in GUIDED at exit, {summary['missed_ticks']} missed ticks")
-    say(f"files: {out_dir}/ (truth_*.json, service.tlog, status.json, service_summary.json)")
+    say(f"files: {out_dir}/ (truth_*.json, service.tlog, decisions.jsonl, status.json, service_summary.json)")
+    say(f"  replay B with its decisions: groundstation replay {out_dir}/service.tlog --decisions "
+        f"{out_dir}/decisions.jsonl --web 127.0.0.1:8080")
     return 0

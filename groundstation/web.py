@@ -153,9 +153,16 @@ class WebServer:
         sockets = getattr(site._server, "sockets", None) or []
         if sockets:
             self.port = sockets[0].getsockname()[1]
-        asyncio.get_running_loop().create_task(self._fan_out())
+        self._fan_task = asyncio.get_running_loop().create_task(self._fan_out())
 
     async def _shutdown(self) -> None:
+        task = getattr(self, "_fan_task", None)
+        if task is not None:
+            task.cancel()
+            try:
+                await task
+            except asyncio.CancelledError:
+                pass
         for ws in list(self._clients):
             await ws.close()
         if self._runner is not None:
