@@ -71,7 +71,10 @@ class Service:
         if cfg.web:
             from .web import WebServer
             self.web = WebServer(cfg.web, tiles=cfg.tiles)
-        self.publish_hz = 4.0           # the page's snapshots a second (real time)
+        # the page's snapshots a second (real time): the issue asks at least 4, and the loop wakes
+        # every 50 ms, so 5 on a fixed grid keeps every second above 4; 1 while no page is connected
+        # (/api/state is then at most a second old, and nothing is built that nobody reads)
+        self.publish_hz, self.publish_idle_hz = 5.0, 1.0
         self._next_publish = 0.0
 
     @property
@@ -161,7 +164,9 @@ class Service:
         real = time.monotonic()
         if real < self._next_publish:
             return
-        self._next_publish = real + 1.0 / self.publish_hz
+        period = 1.0 / (self.publish_hz if self.web.clients else self.publish_idle_hz)
+        # on a grid, so that the loop's wake-up jitter does not lengthen every period
+        self._next_publish = self._next_publish + period if real - self._next_publish < period else real + period
         snap = self.core.snapshot(now)
         snap["links"] = [self._link_status(l) for l in self.links]
         snap["forward"] = None if self.forward is None else self._link_status(self.forward)

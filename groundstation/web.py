@@ -2,10 +2,11 @@
 
 The service's loop is a selector loop, not asyncio, so the server (aiohttp: HTTP and WebSocket
 in one small, well-kept asyncio library) runs its own event loop in a daemon thread. The loop
-hands it a snapshot a quarter second (:meth:`WebServer.publish`: a dict the core built and
+hands it a snapshot 5 times a second while a page is connected, once a second otherwise
+(:meth:`WebServer.publish`: a dict the core built and
 nobody changes after), and the new decision records (:meth:`WebServer.add_decisions`); the
 server never reads the core. Every connected page gets the newest snapshot as it is
-published, so at least 4 a second; one that reads slower skips snapshots rather than queue
+published, so more than 4 a second; one that reads slower skips snapshots rather than queue
 them (only the newest matters).
 
 Routes:
@@ -97,6 +98,11 @@ class WebServer:
         self.published += 1
         if self._loop is not None and self._new is not None:
             self._loop.call_soon_threadsafe(self._new.set)
+
+    @property
+    def clients(self) -> int:
+        """Pages connected now (read from the service's thread: a len, no lock needed)."""
+        return len(self._clients)
 
     def add_decisions(self, records: list[dict]) -> None:
         if not records:

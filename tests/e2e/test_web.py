@@ -165,6 +165,10 @@ def test_live_page_draws_8_aircraft_and_a_head_on_alert_that_escalates_and_clear
         return browser.execute_script(f"return window.gs.alertsSeen['{key}'] || []")
 
     until(lambda: {"warning", "resolution"} & set(seen()), 40, f"the {key} alert to escalate")
+    try:        # the picture is best with the service resolving it, if it comes to that
+        until(lambda: "resolution" in seen(), 8, "the resolution")
+    except AssertionError:
+        pass
     browser.save_screenshot(str(tmp_path / "operator.png"))
     if os.environ.get("GS_SCREENSHOT"):
         shutil.copy(tmp_path / "operator.png", os.environ["GS_SCREENSHOT"])
