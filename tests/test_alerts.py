@@ -165,3 +165,17 @@ def test_head_on_pair_alerts_escalate_resolve_and_clear_with_collision_and_decis
         assert first["target"]["lat"] and first["avoidance"] == "tuned/intervene"
         assert mine[-1]["kind"] == "hand-back" and mine[-1]["ack"].startswith("AUTO seen")
         assert any(r["kind"] == "target-change" for r in mine)
+
+
+def test_a_lost_track_is_a_decision_once():
+    from test_station import World, head_on
+
+    a, b = head_on(gap=3000.0)
+    w = World([a, b])
+    w.run(5.0)
+    assert not [r for r in w.gs.decisions if r["kind"] == "lost-track"]
+    del w.planes[2]                     # sysid 2 falls silent
+    w.run(8.0)
+    lost = [r for r in w.gs.decisions if r["kind"] == "lost-track"]
+    assert [r["aircraft"] for r in lost] == [2], lost
+    assert lost[0]["detail"].startswith("no position for") and lost[0]["t"] > 5.0 + w.cfg.lost_timeout
