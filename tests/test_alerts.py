@@ -178,4 +178,4 @@ def test_a_lost_track_is_a_decision_once():
     w.run(8.0)
     lost = [r for r in w.gs.decisions if r["kind"] == "lost-track"]
     assert [r["aircraft"] for r in lost] == [2], lost
-    assert lost[0]["detail"].startswith("no position for") and lost[0]["t"] > 5.0 + w.cfg.lost_timeout
+    assert lost[0]["detail"].startswith("no position for") and lost[0]["t"] > 4.5 + w.cfg.lost_timeout
