@@ -25,6 +25,11 @@ EPILOG = """examples:
       two links, and QGroundControl/MAVProxy on 14560 keep their picture
   groundstation run --connect /dev/ttyUSB0,57600 --policy steer --command reposition
   groundstation run --connect udpin:127.0.0.1:14550 --duration 120 --json --tlog flight.tlog
+  groundstation run --connect udpin:0.0.0.0:14550 --web 127.0.0.1:8080 --decisions flight.jsonl
+      the operator's page on http://127.0.0.1:8080/ (map, alerts, links, decisions), and every
+      decision (intervention, new target, hand-back, lost track, refused or failed command) logged
+  groundstation run --connect udpin:0.0.0.0:14550 --web 0.0.0.0:8080 --tiles 'http://tiles.local/{z}/{x}/{y}.png'
+      the page over map tiles from a tile server of your own (the page itself needs no network)
 
 The service discovers each aircraft by the HEARTBEAT of its component 1, keyed by (link,
 sysid), downloads its mission (or takes it from --course), and each tick runs the APF over every
@@ -45,6 +50,10 @@ REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
+  groundstation replay flight.tlog --decisions flight.jsonl
+      the report, and the service's decisions beside it
+  groundstation replay flight.tlog --decisions flight.jsonl --web 127.0.0.1:8080
+      the operator's page over the recorded flight, with a time slider, play and pause
 """
 
 DEMO_EPILOG = """examples:
@@ -52,6 +61,8 @@ DEMO_EPILOG = """examples:
       the bundled 8-aircraft course for 120 s, without and with the service
   groundstation demo --duration 300 --avoidance paper --out results/demo_paper
   groundstation demo --course missions/matrix/apf_16_1000m_1.course --policy steer
+  groundstation demo --web 0.0.0.0:8080
+      the page for a browser on another machine (default: this machine only, 127.0.0.1:8080)
 """
 
 
@@ -114,6 +125,15 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="on stop (--duration, Ctrl-C, SIGTERM), keep steering each held aircraft until its "
                         "encounter is over, for at most S seconds, taking nothing new; then hand back the rest "
                         "(default 30; 0: hand every aircraft back at once; a second Ctrl-C: at once)")
+    r.add_argument("--web", metavar="HOST:PORT",
+                   help="serve the operator's page here (port 0: any free one; the log says which): the live "
+                        "map, alert levels, links and decisions, streamed over a WebSocket 4 times a second, "
+                        "and GET /api/state, /api/decisions?since=T for scripts")
+    r.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
+    r.add_argument("--decisions", metavar="FILE.jsonl",
+                   help="append one JSON line per decision: intervention, target change, hand-back, lost "
+                        "track, refused or failed command, with the intruders, range, bearing, predicted miss "
+                        "and time to it, the command form, the target sent and its acknowledgement")
     r.add_argument("--no-compensation", action="store_true", help="no prediction and no uncertainty widening")
     r.add_argument("--redundancy", type=_copies, metavar="N",
                    help="send every command transmission N times back to back (default: from each link's "
@@ -152,6 +172,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--avoidance", choices=apf.MODES, default="paper")
     rp.add_argument("--forward", metavar="URL", help="re-emit the log onto a MAVLink link instead of analysing it")
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
+    rp.add_argument("--decisions", metavar="FILE.jsonl", help="the service's decision log of the same flight "
+                                                               "(groundstation run --decisions): shown with the log")
+    rp.add_argument("--web", metavar="HOST:PORT", help="serve the operator's page over the log, with a time slider, "
+                                                        "play and pause, until Ctrl-C")
+    rp.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
     d = sub.add_parser("demo", help="a simulated fleet under the live service, compared with no service",
                        description="Fly missions/demo_8_500m.course as fake ArduPlanes twice, without and with the "
                                    "service, and compare their ground truth.",
@@ -162,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--policy", choices=("intervene", "steer"), default="intervene")
     d.add_argument("--avoidance", choices=apf.MODES, default="tuned")
     d.add_argument("--out", type=Path, default=Path("results/demo"), help="where logs and truth files go")
+    d.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
+                   help="the operator's page of the run under the service (default 127.0.0.1:8080, or any free "
+                        "port if that one is taken; the address is printed)")
+    d.add_argument("--no-web", action="store_true", help="no page")
     return ap
 
 
@@ -180,6 +209,7 @@ def cmd_run(args) -> int:
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration, exit_grace_s=args.exit_grace,
+                 web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)
     from .clock import parse as parse_clock
@@ -209,15 +239,54 @@ def cmd_replay(args) -> int:
         raise FileNotFoundError(f"{args.tlog}: no such file")
     if args.forward:
         return replay.forward(args.tlog, args.forward, args.speed)
+    if args.tiles and not args.web:
+        raise ValueError("--tiles needs --web")
+    from . import decisions
+    if args.decisions and not Path(args.decisions).is_file():
+        raise FileNotFoundError(f"{args.decisions}: no such file")
+    logged = decisions.read(args.decisions) if args.decisions else None
+    if args.web:
+        return replay_web(args, logged)
     rep, paths = replay.analyse(args.tlog, PAPER, args.avoidance)
     if args.json:
-        print(replay.write_json(rep))
+        d = rep.to_dict()
+        if logged is not None:
+            d["decisions"] = logged
+        print(json.dumps(d))
     else:
         replay.print_report(rep)
+        if logged is not None:
+            lr = replay.read_tlog(args.tlog)
+            replay.print_decisions(logged, lr.records[0][0] if lr.records else None)
     if args.plot:
         replay.plot(rep, paths, args.plot)
         if not args.json:
             print(f"wrote {args.plot}")
+    return 0
+
+
+def replay_web(args, logged) -> int:
+    """The operator's page over a recorded flight, until Ctrl-C or SIGTERM."""
+    import signal
+    import threading
+    from . import replay
+    from .web import WebServer, parse_address
+    parse_address(args.web)
+    data = replay.frames(args.tlog, logged)
+    if not data["frames"]:
+        raise ValueError(f"{args.tlog}: no aircraft with positions in the log: nothing to show")
+    server = WebServer(args.web, mode="replay", tiles=args.tiles, replay=data)
+    server.start()
+    print(f"replay of {args.tlog}: {len(data['frames'])} frames over {data['duration_s']:.0f} s, "
+          f"{len(data['decisions'])} decisions; open {server.url}  (Ctrl-C to stop)", flush=True)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        server.stop()
     return 0
 
 
