@@ -29,7 +29,7 @@ from .fleet import APFState, Fleet
 from .geo import compass, wrap180
 from .params import Params
 
-MODES = ("none", "paper", "tuned")
+MODES = ("none", "paper", "tuned", "coordinated")
 
 
 @dataclass
@@ -44,9 +44,19 @@ class Decision:
     deadlock: np.ndarray          # bool: the 15 deg right turn was applied (4.3.2)
     looping: np.ndarray           # bool: the waypoint is repulsive (4.3.5); the new state
     mirrored: np.ndarray          # how many pair forces the right-hand rule mirrored (4.3.3)
+    # coordinated only (groundstation.coordinated): the manoeuvre chosen per row
+    target: np.ndarray | None = None      # target bearing held, nan: fly to the waypoint
+    hold: np.ndarray | None = None        # s the target is held before heading back (inf: all the horizon)
+    min_sep: np.ndarray | None = None     # predicted closest approach to any other row over the horizon, m
+    cluster: np.ndarray | None = None     # conflict cluster of the row, -1 if none
+    degraded: np.ndarray | None = None    # bool: the compute budget ran out; the row flies tuned's bearing
 
     def state(self) -> APFState:
-        return APFState(looping=self.looping.copy())
+        n = len(self.bearing)
+        return APFState(looping=self.looping.copy(),
+                        target=np.full(n, np.nan) if self.target is None else self.target.copy(),
+                        hold=np.zeros(n) if self.hold is None else self.hold.copy(),
+                        commanded=self.bearing.copy())
 
     @property
     def repelled(self) -> np.ndarray:
@@ -273,6 +283,9 @@ def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper") -
     """One decision for every row of the fleet."""
     if mode not in MODES:
         raise ValueError(f"unknown avoidance mode {mode!r}; choose one of {', '.join(MODES)}")
+    if mode == "coordinated":
+        from . import coordinated          # it builds on tuned's decision (its fallback)
+        return coordinated.step(fleet, state, p)
     n = len(fleet)
     x, y, h = fleet.x, fleet.y, fleet.heading
     state = (state or APFState.empty(n)).resized(n)

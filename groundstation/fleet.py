@@ -56,9 +56,23 @@ class Fleet:
 
 @dataclass
 class APFState:
-    """What the APF carries from one decision to the next (4.3.5: looping persists)."""
+    """What the policy carries from one decision to the next: 4.3.5's looping flag, and for the
+    ``coordinated`` mode the manoeuvre chosen last (its stability term prefers it) and the
+    bearing last commanded (what an aircraft keeps flying if the next command is lost)."""
 
     looping: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    target: np.ndarray | None = None      # coordinated: target bearing chosen, nan = its waypoint
+    hold: np.ndarray | None = None        # coordinated: s that target is still held (inf: no return)
+    commanded: np.ndarray | None = None   # the bearing last commanded, nan if none
+
+    def __post_init__(self):
+        n = len(self.looping)
+        if self.target is None:
+            self.target = np.full(n, np.nan)
+        if self.hold is None:
+            self.hold = np.zeros(n)
+        if self.commanded is None:
+            self.commanded = np.full(n, np.nan)
 
     @classmethod
     def empty(cls, n: int) -> "APFState":
@@ -68,3 +82,24 @@ class APFState:
         if len(self.looping) == n:
             return self
         return APFState.empty(n)
+
+    def take(self, rows) -> "APFState":
+        rows = np.asarray(rows)
+        return APFState(self.looping[rows].copy(), self.target[rows].copy(), self.hold[rows].copy(),
+                        self.commanded[rows].copy())
+
+    def put(self, rows, other: "APFState") -> None:
+        rows = np.asarray(rows)
+        self.looping[rows], self.target[rows] = other.looping, other.target
+        self.hold[rows], self.commanded[rows] = other.hold, other.commanded
+
+    def row(self, k: int) -> tuple:
+        """One row, for a caller that keys its state by identity (the service's tracks)."""
+        return (bool(self.looping[k]), float(self.target[k]), float(self.hold[k]), float(self.commanded[k]))
+
+    @classmethod
+    def from_rows(cls, rows: list) -> "APFState":
+        """``rows``: a ``row()`` tuple or None (nothing known) per row."""
+        full = [r if r is not None else (False, np.nan, 0.0, np.nan) for r in rows]
+        return cls(np.array([r[0] for r in full], bool), np.array([r[1] for r in full], float),
+                   np.array([r[2] for r in full], float), np.array([r[3] for r in full], float))

@@ -86,6 +86,27 @@ class Params:
     tuned_priority: bool = True       # priority halves lower-priority pushes instead of ignoring
     tuned_loop_straight: bool = True  # loop fix: fly straight instead of a repulsive waypoint
 
+    # --- coordinated policy (not in the paper; issue 17, groundstation/coordinated.py). The
+    # service sees and commands every aircraft, so it picks one manoeuvre per aircraft jointly
+    # for each cluster of predicted conflicts, checked against everyone's predicted flight.
+    coord_horizon: float = 12.0       # s of flight each candidate is predicted over
+    coord_dt: float = 1.0             # s per prediction step (the 1 Hz world's decision period)
+    coord_d_safe: float = 34.0        # m: a predicted separation under this costs (conflict zone 24 + margin)
+    coord_offset_step: float = 22.5   # deg between candidate headings (one 1 Hz maximum turn)
+    coord_offset_n: int = 4           # candidate headings on each side of the present one
+    coord_t_return: float = 5.0       # s a returning candidate holds its heading, then flies to its waypoint (0: none)
+    coord_w_collision: float = 1000.0 # cost of a predicted step inside the collision zone (12 m)
+    coord_w_conflict: float = 50.0    # cost of a predicted step inside the conflict zone (24 m)
+    coord_w_sep: float = 5.0          # cost of a step at zero separation on the margin's quadratic ramp to coord_d_safe
+    coord_w_progress: float = 2.0     # cost of the horizon's whole flight lost to the waypoint
+    coord_w_stability: float = 0.5    # cost of reversing last decision's target bearing (180 deg)
+    coord_w_lost: float = 0.5         # weight of the same costs if the next command is lost (0: off)
+    coord_t_lost: float = 1.0         # s a lost command leaves the aircraft on its last commanded bearing
+    coord_exhaustive: int = 3         # clusters of up to this many aircraft are searched exhaustively
+    coord_sweeps: int = 4             # iterated best-response sweeps over a larger cluster
+    coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
+    coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
+
     # --- latency compensation in the live service (not in the paper) -----------------------
     latency_horizon_gain: float = 1.0 # look this many reaction times further ahead (tuned)
 

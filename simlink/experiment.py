@@ -119,12 +119,12 @@ def cells(rows: list[Row]) -> dict[tuple[str, int, int], dict]:
     return dict(acc)
 
 
-MODE_ORDER = ("none", "paper", "tuned")
+MODE_ORDER = ("none", "paper", "tuned", "coordinated")
 GHOST_LABEL = "ghost (none, collisions ignored)"
 
 
 def mode_key(m: str):
-    """none, paper, tuned first (the issue's side-by-side order), then anything else (ghost)."""
+    """none, paper, tuned, coordinated first (the issue's side-by-side order), then anything else (ghost)."""
     return (MODE_ORDER.index(m) if m in MODE_ORDER else len(MODE_ORDER), m)
 
 

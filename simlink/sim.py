@@ -117,9 +117,8 @@ class Simulation:
         if len(rows) == 0:
             return
         fleet = self.fleet(rows)
-        state = APFState(looping=self.state.looping[rows])
-        decision = apf.step(fleet, state, p, self.avoidance)
-        self.state.looping[rows] = decision.looping
+        decision = apf.step(fleet, self.state.take(rows), p, self.avoidance)
+        self.state.put(rows, decision.state())
 
         lat, lon, hdg, dist = airframe.step(self.lat[rows], self.lon[rows], self.heading[rows],
                                             decision.bearing, 1.0, p, self.geod)
