@@ -46,7 +46,7 @@ class Decision:
     mirrored: np.ndarray          # how many pair forces the right-hand rule mirrored (4.3.3)
     # coordinated only (groundstation.coordinated): the manoeuvre chosen per row
     target: np.ndarray | None = None      # target bearing held, nan: fly to the waypoint
-    hold: np.ndarray | None = None        # s the target is held before heading back (inf: all the horizon)
+    hold: np.ndarray | None = None        # s from now the target is held, then the waypoint (inf: all the horizon)
     min_sep: np.ndarray | None = None     # predicted closest approach to any other row over the horizon, m
     cluster: np.ndarray | None = None     # conflict cluster of the row, -1 if none
     degraded: np.ndarray | None = None    # bool: the compute budget ran out; the row flies tuned's bearing

@@ -72,8 +72,12 @@ def candidates(fleet: Fleet, state: APFState, tuned_bearing: np.ndarray, p: Para
     n = len(fleet)
     h = fleet.heading
     off = offsets(p)
-    last_t = np.where(np.isfinite(state.target), state.target, np.nan)
-    last_h = np.where(np.isfinite(state.target), state.hold, 0.0)
+    # last decision's plan, one decision period on: a returning manoeuvre whose hold has run
+    # out is flying to its waypoint again
+    last_h = state.hold - 1.0 / p.decision_hz
+    keep = np.isfinite(state.target) & (last_h > 1e-9)
+    last_t = np.where(keep, state.target, np.nan)
+    last_h = np.where(keep, last_h, 0.0)
     cols_t = [np.full(n, np.nan), tuned_bearing, last_t]
     cols_h = [np.zeros(n), np.full(n, np.inf), last_h]
     for hold in ([np.inf] + ([p.coord_t_return] if p.coord_t_return > 0 else [])):
@@ -233,7 +237,7 @@ class _Plan:
         u = p.coord_w_progress * progress + p.coord_w_stability * stab
         u[~f.controlled, 1:] = np.inf
         # keeping last decision's choice when there was none is flying to the waypoint
-        u[~np.isfinite(state.target), LAST] = np.inf
+        u[np.isnan(self.target[:, LAST]), LAST] = np.inf
         return u
 
     # -- pair tables ----------------------------------------------------------------------
@@ -476,13 +480,9 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
     ctrl = fleet.controlled
     bearing = np.where(ctrl, bearing, np.mod(fleet.heading, 360.0))
     turn = np.where(ctrl, wrap180(bearing - fleet.heading), 0.0)
-    # what is held next decision: the rest of a returning candidate's hold
-    period = 1.0 / p.decision_hz
-    target = np.where(ch == NOMINAL, np.nan, target)
-    hold = np.where(np.isfinite(hold), hold - period, hold)
-    back = np.isfinite(target) & (hold <= 0)
-    target[back], hold[back] = np.nan, 0.0
-    target[~ctrl] = np.nan
+    # the plan chosen, from now: a target bearing held for hold s (nan: the waypoint)
+    free = (ch == NOMINAL) | ~ctrl | np.isnan(target)
+    target[free], hold[free] = np.nan, 0.0
 
     # every pair in reach under the chosen plan: the closest approach predicted, per row
     i, j = plan.i, plan.j
@@ -560,7 +560,10 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
     for k in range(n):
         reached[k] = has_wp(k) and dist_wp(k, *pos[k]) < p.d_thres
     best = [math.inf] * n
-    tracks = [[pos[k]] for k in range(n)]
+    for a in range(n):                       # now is part of the horizon
+        for b in range(n):
+            if a != b:
+                best[a] = min(best[a], math.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
     for s in range(k_steps):
         t = s * dt
         new_pos, new_hdg = [], []
@@ -610,5 +613,4 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
         for k in range(n):
             if has_wp(k) and dist_wp(k, *pos[k]) < p.d_thres:
                 reached[k] = True
-            tracks[k].append(pos[k])
     return min(best, default=math.inf), np.array(best)

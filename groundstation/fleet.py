@@ -62,7 +62,7 @@ class APFState:
 
     looping: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     target: np.ndarray | None = None      # coordinated: target bearing chosen, nan = its waypoint
-    hold: np.ndarray | None = None        # coordinated: s that target is still held (inf: no return)
+    hold: np.ndarray | None = None        # coordinated: s it was to be held from that decision (inf: no return)
     commanded: np.ndarray | None = None   # the bearing last commanded, nan if none
 
     def __post_init__(self):

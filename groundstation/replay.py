@@ -218,7 +218,7 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
     encounters = []
     advisories = []
     min_sep = math.inf
-    state: dict[int, bool] = {}
+    state: dict[int, tuple] = {}     # APFState.row() per sysid
     paths = {s: ([], []) for s in ids}
     # every track interpolated to the whole grid at once (np.interp does the same arithmetic
     # for one time or many), and which aircraft are live at each second
@@ -269,10 +269,11 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
         wx = x + 1000.0 * np.sin(np.radians(hdg))
         wy = y + 1000.0 * np.cos(np.radians(hdg))
         fleet = Fleet.make(x, y, hdg, wx, wy)
-        st = APFState(looping=np.array([state.get(s, False) for s in live]))
+        st = APFState.from_rows([state.get(s) for s in live])
         d = apf.step(fleet, st, p, avoidance)
+        new_state = d.state()
         for k, s in enumerate(live):
-            state[s] = bool(d.looping[k])
+            state[s] = new_state.row(k)
             if d.repelled[k]:
                 j = int(d.threat[k])
                 advisories.append({"t_s": round(t - t0, 1), "sysid": s, "intruder": live[j] if j >= 0 else None,

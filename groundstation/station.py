@@ -255,7 +255,9 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
         # lost and re-sent) a round trip after that: predict every track to the moment the
         # commands take effect, and look that much further ahead.
         react = rtt * (1.0 + 2.0 * loss)
-        p = p.replace(cpa_horizon=p.cpa_horizon + p.latency_horizon_gain * react)
+        # coordinated: a lost command leaves the last one in force until the re-sent one lands
+        p = p.replace(cpa_horizon=p.cpa_horizon + p.latency_horizon_gain * react,
+                      coord_t_lost=p.coord_t_lost + react)
     pred = [t.predicted(now + (t.clock.one_way_delay if compensate else 0.0), p, compensate) for t in tracks]
     lat = np.array([q[0] for q in pred])
     lon = np.array([q[1] for q in pred])
@@ -343,7 +345,7 @@ class GroundStation:
         self.vehicles: dict[tuple[int, int], Vehicle] = {}
         self.traffic: dict[int, Track] = {}           # ADS-B, keyed by ICAO address
         self.frame: geo.LocalFrame | None = None
-        self.apf_state: dict[tuple, bool] = {}        # looping flag per track key
+        self.apf_state: dict[tuple, tuple] = {}       # APFState.row() per track key (looping, last choice)
         self.started: float | None = None
         self.ticks = 0
         self.last_rx = 0.0
@@ -696,14 +698,17 @@ class GroundStation:
         # sized to the aircraft flown (their parameters, their speed), fleet-wide
         p = sized(self.p, [v.params.perf for k, v in enumerate(vehicles) if v is not None and controlled[k]]) \
             if cfg.size_to_aircraft else self.p
+        # the coordinated mode's held manoeuvres count down by the decision period
+        p = p.replace(decision_hz=cfg.tick_hz)
         self.sized_params = p
         pic = picture(tracks, waypoints, goals, controlled, self.frame, now, p, cfg.compensate,
                       cfg.avoidance, float(np.median(rtts)) if rtts else 0.0,
                       float(np.median(losses)) if losses else 0.0)
-        state = APFState(looping=np.array([self.apf_state.get(t.key, False) for t in tracks], bool))
+        state = APFState.from_rows([self.apf_state.get(t.key) for t in tracks])
         d = apf.step(pic.fleet, state, pic.p, cfg.avoidance)
+        new_state = d.state()
         for k, t in enumerate(tracks):
-            self.apf_state[t.key] = bool(d.looping[k])
+            self.apf_state[t.key] = new_state.row(k)
         self._monitor(tracks, vehicles, pic.fleet)
         if self.role is Role.STOPPING:
             # stopping: only what we hold is still steered (and released when clear)

@@ -1,0 +1,186 @@
+"""The coordinated mode (groundstation/coordinated.py), checked against its oracle.
+
+Frame: metres east (x) and north (y); bearings are compass degrees; speed d_onesec = 11.176
+m/s unless a fleet says otherwise. ``oracle_min_separation`` replays a plan one aircraft and one
+sub-step at a time in plain Python; the tests hold the vectorised planner to it.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from groundstation import apf, coordinated
+from groundstation.fleet import APFState, Fleet
+from groundstation.params import PAPER as P
+
+FAR = 5000.0
+V = P.d_onesec
+
+
+def fleet(*planes, controlled=None, pad=None, speed=None):
+    """planes: (x, y, heading, wx, wy)."""
+    a = np.array(planes, dtype=float)
+    return Fleet.make(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], controlled=controlled, pad=pad, speed=speed)
+
+
+def random_fleet(n, side, seed, wp_far=400.0):
+    rng = np.random.default_rng(seed)
+    x, y, h = rng.uniform(0, side, n), rng.uniform(0, side, n), rng.uniform(0, 360, n)
+    a = rng.uniform(0, 2 * np.pi, n)
+    return Fleet.make(x, y, h, x + wp_far * np.sin(a), y + wp_far * np.cos(a))
+
+
+def fly(f: Fleet, bearing, p=P) -> Fleet:
+    """One second of the 1 Hz world (simlink.airframe.step): snap onto the bearing within the
+    turn limit, then fly d_onesec."""
+    h = np.mod(f.heading + np.clip(apf.wrap180(np.asarray(bearing) - f.heading), -p.dtheta_max, p.dtheta_max), 360)
+    b = np.radians(h)
+    return Fleet(f.x + p.d_onesec * np.sin(b), f.y + p.d_onesec * np.cos(b), h, f.wx, f.wy, f.controlled, f.pad,
+                 f.speed)
+
+
+def closed_loop(f: Fleet, seconds: int, mode="coordinated", p=P):
+    """Fly ``seconds`` under ``mode``; returns the smallest separation seen, the conflicts
+    counted as the original evaluator does (every pair under 24 m, every second) and the fleet."""
+    state, seen, conflicts = None, math.inf, 0
+    for _ in range(seconds):
+        d = apf.step(f, state, p, mode)
+        state = d.state()
+        f = fly(f, d.bearing, p)
+        dist = np.hypot(f.x[:, None] - f.x[None, :], f.y[:, None] - f.y[None, :])
+        dist = dist[np.triu_indices(len(f), 1)]
+        seen = min(seen, float(dist.min()))
+        conflicts += int(np.count_nonzero(dist < p.d_conflict))
+    return seen, conflicts, f
+
+
+def test_registered_wherever_avoidance_is():
+    from groundstation.station import Config
+    assert "coordinated" in apf.MODES
+    Config(connect=["udpin:127.0.0.1:1"], avoidance="coordinated").check()
+    d = apf.step(fleet((0, 0, 0, 0, FAR), (0, 200, 180, 0, -FAR)), None, P, "coordinated")
+    assert d.target is not None and d.min_sep is not None
+
+
+def test_head_on_pair_resolved_by_the_plan_and_the_oracle_agrees():
+    # A at the origin north, B 250 m north heading south, waypoints far behind each other:
+    # straight on they meet in 11.2 s, inside the 12 s horizon
+    f = fleet((0, 0, 0, 0, FAR), (0, 250, 180, 0, -FAR))
+    nominal, _ = coordinated.oracle_min_separation(f, [math.nan, math.nan], [0.0, 0.0], P)
+    assert nominal < P.d_collision
+    d = apf.step(f, None, P, "coordinated")
+    assert (d.cluster >= 0).all() and not d.degraded.any()
+    assert np.isfinite(d.target).any()                           # someone manoeuvres
+    worst, per_row = coordinated.oracle_min_separation(f, d.target, d.hold, P)
+    assert worst >= P.coord_d_safe
+    assert d.min_sep == pytest.approx(per_row, abs=0.3)
+    # and flown in closed loop, the pair never comes within the conflict zone
+    seen, _, _ = closed_loop(f, 40)
+    assert seen >= P.d_conflict
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_reported_separation_is_the_oracles(seed):
+    # 14 aircraft in 500 m: clusters, exhaustive and best-response searches alike
+    f = random_fleet(14, 500.0, seed)
+    d = apf.step(f, None, P, "coordinated")
+    hold = np.where(np.isfinite(d.target), d.hold, 0.0)
+    _, per_row = coordinated.oracle_min_separation(f, d.target, hold, P)
+    fin = np.isfinite(d.min_sep)
+    assert fin.any()
+    assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=0.3)
+    # a row with no pair in reach cannot come within the safe distance of anyone
+    assert (per_row[~fin] >= P.coord_d_safe).all()
+
+
+def test_deterministic():
+    f = random_fleet(24, 500.0, 7)
+    a = apf.step(f, None, P, "coordinated")
+    b = apf.step(f, None, P, "coordinated")
+    assert a.bearing.tolist() == b.bearing.tolist()
+    np.testing.assert_array_equal(a.target, b.target)
+    np.testing.assert_array_equal(a.cluster, b.cluster)
+
+
+@pytest.mark.parametrize("dtheta", [22.5, 9.0])
+def test_turn_limit_is_each_aircrafts(dtheta):
+    p = P.replace(dtheta_max=dtheta)
+    for seed in range(3):
+        f = random_fleet(20, 400.0, seed)
+        d = apf.step(f, None, p, "coordinated")
+        assert np.all(np.abs(d.turn) <= dtheta + 1e-9)
+        assert np.allclose(np.mod(f.heading + d.turn, 360.0), d.bearing)
+
+
+def test_budget_exhausted_degrades_to_tuned():
+    f = random_fleet(20, 400.0, 5)
+    tuned = apf.step(f, None, P, "tuned")
+    d = apf.step(f, None, P.replace(coord_budget=0.0), "coordinated")
+    clustered = d.cluster >= 0
+    assert clustered.any()
+    assert (d.degraded == clustered).all()
+    np.testing.assert_allclose(d.bearing[clustered], tuned.bearing[clustered])
+    # with the budget, the same clusters are solved, not degraded
+    full = apf.step(f, None, P, "coordinated")
+    assert not full.degraded.any()
+
+
+def test_an_aircraft_we_cannot_command_is_predicted_and_kept_clear_of():
+    # B is traffic (or a lost track) flying straight south at A: it is never commanded,
+    # A alone must open the miss, and B's uncertainty pad widens what A keeps
+    for pad in (0.0, 15.0):
+        f = fleet((0, 0, 0, 0, FAR), (0, 250, 180, 0, -FAR), controlled=[True, False], pad=[0.0, pad])
+        d = apf.step(f, None, P, "coordinated")
+        assert d.turn[1] == 0.0 and np.isnan(d.target[1])
+        worst, _ = coordinated.oracle_min_separation(f, d.target, d.hold, P)
+        assert worst >= P.coord_d_safe + pad - 0.5
+
+
+def test_stability_keeps_last_decisions_side():
+    # exactly symmetric head-on: left and right cost the same but for the stability term,
+    # so last decision's side decides, whichever it was
+    f = fleet((0, 0, 0, 0, FAR), (0, 250, 180, 0, -FAR))
+    first = apf.step(f, None, P, "coordinated")
+    k = int(np.flatnonzero(np.isfinite(first.target))[0])
+    side = np.sign(apf.wrap180(first.target[k] - f.heading[k]))
+    for want in (side, -side):
+        st = APFState.empty(2)
+        st.target[k] = np.mod(f.heading[k] + want * 45.0, 360.0)
+        st.hold[k] = np.inf
+        d = apf.step(f, st, P, "coordinated")
+        assert np.sign(d.turn[k]) == want
+
+
+def test_lost_command_variant_is_planned_for():
+    # A's last command points it at B. If the next command is lost, A flies that bearing for
+    # coord_t_lost more seconds: with the lost-command cost the plan also holds up then.
+    f = fleet((0, 0, 0, 0, FAR), (70, 110, 270, -FAR, 110))
+    st = APFState.empty(2)
+    st.commanded[:] = [20.0, 270.0]
+    pre = np.array([20.0, 270.0])
+    worst = {}
+    for w in (0.0, 5.0):
+        p = P.replace(coord_w_lost=w)
+        d = apf.step(f, st, p, "coordinated")
+        worst[w], _ = coordinated.oracle_min_separation(f, d.target, d.hold, p, pre=pre,
+                                                        pre_s=P.coord_t_lost)
+    assert worst[5.0] >= worst[0.0]
+    assert worst[5.0] >= P.d_conflict
+
+
+def test_dense_closed_loop_has_no_collision_and_fewer_conflicts_than_tuned():
+    # 16 aircraft on a 60 m grid, each flying to the point mirrored through the centre: all
+    # of them cross the middle within a few seconds of each other. Flown 60 s by each mode
+    # (measured: tuned closes to 8.8 m with 28 conflicts, coordinated keeps 27.3 m, none).
+    gx, gy = np.meshgrid(np.arange(4) * 60.0, np.arange(4) * 60.0)
+    x, y = gx.ravel(), gy.ravel()
+    cx, cy = x.mean(), y.mean()
+    wx, wy = 2 * cx - x + 1e-3, 2 * cy - y
+    h = np.degrees(np.arctan2(wx - x, wy - y)) % 360
+    f = Fleet.make(x, y, h, wx + (wx - x) * 3, wy + (wy - y) * 3)
+    seen_t, conflicts_t, _ = closed_loop(f, 60, "tuned")
+    seen_c, conflicts_c, _ = closed_loop(f, 60, "coordinated")
+    print(f"tuned: closest {seen_t:.1f} m, {conflicts_t} conflicts; coordinated: {seen_c:.1f} m, {conflicts_c}")
+    assert seen_c >= P.d_conflict
+    assert conflicts_c < conflicts_t
