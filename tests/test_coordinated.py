@@ -153,20 +153,52 @@ def test_stability_keeps_last_decisions_side():
 
 
 def test_lost_command_variant_is_planned_for():
-    # A's last command points it at B. If the next command is lost, A flies that bearing for
-    # coord_t_lost more seconds: with the lost-command cost the plan also holds up then.
-    f = fleet((0, 0, 0, 0, FAR), (70, 110, 270, -FAR, 110))
+    # B 77.2 m from A at bearing 049, flying 286 across A's nose; A's last command was 344.3,
+    # B's 278.8. If the next command is lost, each keeps its last one for coord_t_lost s. Found
+    # by a search over random encounters (measured: planned without the lost-command cost,
+    # the lost case closes to 20.7 m; with it, 32.0 m).
+    d0, brg, hb = 77.2, math.radians(49.0), 286.0
+    xb, yb = d0 * math.sin(brg), d0 * math.cos(brg)
+    hr = math.radians(hb)
+    f = fleet((0, 0, 0, 0, FAR), (xb, yb, hb, xb + FAR * math.sin(hr), yb + FAR * math.cos(hr)))
+    pre = np.array([344.3, 278.8])
     st = APFState.empty(2)
-    st.commanded[:] = [20.0, 270.0]
-    pre = np.array([20.0, 270.0])
+    st.commanded[:] = pre
     worst = {}
-    for w in (0.0, 5.0):
+    for w in (0.0, P.coord_w_lost):
         p = P.replace(coord_w_lost=w)
         d = apf.step(f, st, p, "coordinated")
-        worst[w], _ = coordinated.oracle_min_separation(f, d.target, d.hold, p, pre=pre,
-                                                        pre_s=P.coord_t_lost)
-    assert worst[5.0] >= worst[0.0]
-    assert worst[5.0] >= P.d_conflict
+        worst[w], _ = coordinated.oracle_min_separation(f, d.target, d.hold, p, pre=pre, pre_s=P.coord_t_lost)
+    assert worst[0.0] < P.d_conflict                     # the encounter is one where it matters
+    assert worst[P.coord_w_lost] >= P.d_conflict
+
+
+def test_step_cost_zones():
+    p = P
+    ramp = lambda d: p.coord_w_sep * ((p.coord_d_safe - d) / p.coord_d_safe) ** 2
+    d = np.array([5.0, 20.0, 30.0, p.coord_d_safe, 60.0])
+    want = [p.coord_w_collision + p.coord_w_conflict + ramp(5.0), p.coord_w_conflict + ramp(20.0), ramp(30.0), 0, 0]
+    assert coordinated.step_cost(d, 0.0, p) == pytest.approx(want)
+    # a pad moves every zone out by itself
+    assert coordinated.step_cost(d + 10.0, 10.0, p) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("continuous", [True, False])
+def test_pruned_trajectory_cost_equals_the_full_sum(continuous):
+    # fast pairs that cross between the samples: the pruned sum must still see every step
+    p = P.replace(coord_continuous=continuous)
+    rng = np.random.default_rng(3)
+    e, n_k = 400, 12
+    t = np.arange(n_k + 1)[None, :]
+    va, vb = rng.uniform(5, 25, (e, 1)), rng.uniform(5, 25, (e, 1))
+    ha, hb = rng.uniform(0, 2 * np.pi, (e, 1)), rng.uniform(0, 2 * np.pi, (e, 1))
+    ax, ay = rng.uniform(-150, 150, (e, 1)) + va * np.sin(ha) * t, rng.uniform(-150, 150, (e, 1)) + va * np.cos(ha) * t
+    bx, by = vb * np.sin(hb) * t, vb * np.cos(hb) * t
+    pad = rng.uniform(0, 10, e)
+    full = coordinated.step_cost(coordinated.step_separation(ax, ay, bx, by, continuous), pad[:, None], p).sum(-1)
+    got = coordinated.trajectory_cost(ax, ay, bx, by, pad, (va + vb)[:, 0], p)
+    assert np.count_nonzero(full) > 20
+    assert got == pytest.approx(full)
 
 
 def test_dense_closed_loop_has_no_collision_and_fewer_conflicts_than_tuned():
