@@ -37,6 +37,8 @@ BENCH_EPILOG = """examples:
   groundstation bench
       32, 128, 1024 and 10000 aircraft, the reference beside the vectorised step up to 1024
   groundstation bench --sizes 64,256 --repeats 5 --json
+  groundstation bench --modes tuned,coordinated --sizes 32,128,1024
+      each mode's step in the same run, and its cost as a multiple of the first mode's
 """
 
 REPLAY_EPILOG = """examples:
@@ -53,6 +55,14 @@ DEMO_EPILOG = """examples:
   groundstation demo --duration 300 --avoidance paper --out results/demo_paper
   groundstation demo --course missions/matrix/apf_16_1000m_1.course --policy steer
 """
+
+
+def _bench_modes(text: str) -> tuple:
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in modes if m not in apf.MODES]
+    if not modes or bad:
+        raise argparse.ArgumentTypeError(f"unknown mode {', '.join(bad) or text!r}; choose from {', '.join(apf.MODES)}")
+    return modes
 
 
 def _copies(text: str) -> int:
@@ -141,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", default="32,128,1024,10000", help="comma-separated N (default 32,128,1024,10000)")
     b.add_argument("--repeats", type=int, default=15)
     b.add_argument("--json", action="store_true", help="one JSON object per line")
+    b.add_argument("--modes", default="paper", type=_bench_modes,
+                   help=f"comma-separated avoidance modes to time, from {', '.join(apf.MODES)} (default paper; "
+                        "the reference is timed beside paper only)")
     rp = sub.add_parser("replay", help="replay a .tlog: conflicts, encounters, APF advisories",
                         description="Rebuild every aircraft's track from a .tlog by the log's own time; report "
                                     "conflicts (< 24 m) and potential collisions (< 12 m) by the original rules, each "
@@ -234,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args)
         if args.command_name == "bench":
             from . import bench
-            bench.run([int(v) for v in args.sizes.split(",")], repeats=args.repeats, as_json=args.json)
+            bench.run([int(v) for v in args.sizes.split(",")], repeats=args.repeats, as_json=args.json,
+                      modes=args.modes)
             return 0
         if args.command_name == "replay":
             return cmd_replay(args)

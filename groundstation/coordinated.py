@@ -195,16 +195,22 @@ class _Plan:
     """The per-tick workspace: predictions, pairs, their tables, the choice per row."""
 
     def __init__(self, fleet: Fleet, state: APFState, tuned: apf.Decision, p: Params):
-        self.fleet, self.p, self.tuned = fleet, p, tuned
+        self.fleet, self.p, self.tuned, self.state = fleet, p, tuned, state
         n = len(fleet)
         self.target, self.hold = candidates(fleet, state, tuned.bearing, p)
         self.m = self.target.shape[1]
-        self.x, self.y, self.h, reached = rollout(fleet, self.target, self.hold, p)
         self.lost = p.coord_w_lost > 0
+        self.pre = np.where(np.isfinite(state.commanded), state.commanded, fleet.heading)
+        # every row's own flight first (column 0), copied to every column: a row's other
+        # candidates are flown only once it is in or beside a cluster (expand)
+        x, y, h, r = rollout(fleet, self.target[:, :1], self.hold[:, :1], p)
+        self.x, self.y, self.h = (np.repeat(a, self.m, axis=1) for a in (x, y, h))
+        self.reached = np.repeat(r, self.m, axis=1)
         if self.lost:
-            pre = np.where(np.isfinite(state.commanded), state.commanded, fleet.heading)
-            self.lx, self.ly, _, _ = rollout(fleet, self.target, self.hold, p, pre=pre, pre_s=p.coord_t_lost)
-        self.unary = self._unary(state, reached)
+            lx, ly, _, _ = rollout(fleet, self.target[:, :1], self.hold[:, :1], p, pre=self.pre, pre_s=p.coord_t_lost)
+            self.lx, self.ly = np.repeat(lx, self.m, axis=1), np.repeat(ly, self.m, axis=1)
+        self.active = np.zeros(n, bool)
+        self.unary = None
         v = p.d_onesec if fleet.speed is None else float(np.max(fleet.speed, initial=p.d_onesec))
         pad_max = float(np.max(fleet.pad, initial=0.0))
         self.reach = 2.0 * v * n_steps(p) * p.coord_dt + p.coord_d_safe + 2.0 * pad_max
@@ -219,6 +225,23 @@ class _Plan:
         self.v = np.full(n, p.d_onesec) if fleet.speed is None else np.asarray(fleet.speed, float)
         self.tables: dict[int, np.ndarray] = {}
         self._zero = np.zeros((self.m, self.m))
+        self._env = None
+
+    def expand(self, rows: np.ndarray) -> None:
+        """Fly every candidate of ``rows`` (the clusters' members and their neighbours)."""
+        rows = np.unique(rows)
+        rows = rows[~self.active[rows]]
+        if len(rows):
+            p, sub = self.p, self.fleet.subset(rows)
+            x, y, h, r = rollout(sub, self.target[rows], self.hold[rows], p)
+            self.x[rows], self.y[rows], self.h[rows], self.reached[rows] = x, y, h, r
+            if self.lost:
+                lx, ly, _, _ = rollout(sub, self.target[rows], self.hold[rows], p, pre=self.pre[rows],
+                                       pre_s=p.coord_t_lost)
+                self.lx[rows], self.ly[rows] = lx, ly
+            self.active[rows] = True
+        self.unary = self._unary(self.state, self.reached)
+        self.unary[~self.active, 1:] = np.inf
         self._env = None
 
     def _unary(self, state: APFState, reached) -> np.ndarray:
@@ -248,15 +271,23 @@ class _Plan:
 
     def _envelopes(self):
         """Per row and step, a circle holding every candidate's predicted position (and every
-        lost-command variant's): its centre (n, K + 1, 2) and radius (n, K + 1)."""
+        lost-command variant's): its centre (n, K + 1, 2) and radius (n, K + 1). A row not
+        expanded flies its one prediction: its circle is that point (lost variant aside)."""
+        rows = np.flatnonzero(self.active)
         xs = [self.x] + ([self.lx] if self.lost else [])
         ys = [self.y] + ([self.ly] if self.lost else [])
-        ax, ay = np.concatenate(xs, axis=1), np.concatenate(ys, axis=1)
-        ok = np.isfinite(self.unary)
-        ok = np.concatenate([ok] * len(xs), axis=1)[..., None]
-        cx = (np.where(ok, ax, -np.inf).max(axis=1) + np.where(ok, ax, np.inf).min(axis=1)) / 2.0
-        cy = (np.where(ok, ay, -np.inf).max(axis=1) + np.where(ok, ay, np.inf).min(axis=1)) / 2.0
-        r = np.where(ok, np.hypot(ax - cx[:, None], ay - cy[:, None]), 0.0).max(axis=1)
+        cx, cy = self.x[:, 0].copy(), self.y[:, 0].copy()
+        r = np.zeros_like(cx)
+        if self.lost:
+            r = np.hypot(self.lx[:, 0] - cx, self.ly[:, 0] - cy)
+        if len(rows):
+            ax = np.concatenate([a[rows] for a in xs], axis=1)
+            ay = np.concatenate([a[rows] for a in ys], axis=1)
+            ok = np.concatenate([np.isfinite(self.unary[rows])] * len(xs), axis=1)[..., None]
+            ex = (np.where(ok, ax, -np.inf).max(axis=1) + np.where(ok, ax, np.inf).min(axis=1)) / 2.0
+            ey = (np.where(ok, ay, -np.inf).max(axis=1) + np.where(ok, ay, np.inf).min(axis=1)) / 2.0
+            cx[rows], cy[rows] = ex, ey
+            r[rows] = np.where(ok, np.hypot(ax - ex[:, None], ay - ey[:, None]), 0.0).max(axis=1)
         return cx, cy, r
 
     def could_conflict(self, q: np.ndarray) -> np.ndarray:
@@ -441,6 +472,11 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
         key = (int(first[q1]), int(min(plan.i[q1], plan.j[q1])))
         urgency[c] = min(urgency.get(c, key), key)
     order = sorted(urgency, key=lambda c: urgency[c])
+    members_all = np.flatnonzero(cluster >= 0)
+    ring = plan.incident(members_all)
+    plan.expand(np.concatenate([members_all, plan.i[ring], plan.j[ring]]))
+    if plan.table_work(ring) <= p.coord_budget:
+        plan.ensure_tables(ring)               # every cluster's tables in one pass
     degraded = np.zeros(n, bool)
     solved = np.zeros(n, bool)
     for idx, c in enumerate(order):
