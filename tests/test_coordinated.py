@@ -216,3 +216,32 @@ def test_dense_closed_loop_has_no_collision_and_fewer_conflicts_than_tuned():
     print(f"tuned: closest {seen_t:.1f} m, {conflicts_t} conflicts; coordinated: {seen_c:.1f} m, {conflicts_c}")
     assert seen_c >= P.d_conflict
     assert conflicts_c < conflicts_t
+
+
+# ------------------------------------------------------------------------------------------
+# in the live core (groundstation.station) with fake ArduPlanes on simulated links
+# ------------------------------------------------------------------------------------------
+def test_the_service_flies_coordinated_head_on_apart():
+    from groundstation import geo
+    from groundstation.station import Config
+    from test_station import World, head_on
+    a, b = head_on()
+    w = World([a, b], cfg=Config(connect=["sim"], avoidance="coordinated"))
+    closest = []
+    w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+    assert w.sent_to(1, "MISSION_ITEM_INT") or w.sent_to(2, "MISSION_ITEM_INT")
+    assert min(closest) > P.d_conflict, min(closest)
+    # the core kept each track's last choice for the stability term
+    assert all(len(v) == 4 for v in w.gs.apf_state.values())
+
+
+def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
+    from groundstation import geo
+    from groundstation.station import Config
+    from test_station import World, crossing
+    planes = crossing(4, "sitl")
+    w = World(planes, cfg=Config(connect=["sim"], avoidance="coordinated"))
+    closest = []
+    w.run(100.0, each_tick=lambda w: closest.append(min(
+        float(geo.distance(a.lat, a.lon, b.lat, b.lon)) for i, a in enumerate(planes) for b in planes[i + 1:])))
+    assert min(closest) > P.d_conflict, min(closest)
