@@ -97,6 +97,19 @@ def _progress(svc: Service, stop: threading.Event, duration: float, out) -> None
         out(progress_line(status, time.monotonic() - start, duration))
 
 
+EXIT_GRACE_S = 15.0
+TAIL_S = EXIT_GRACE_S + 10.0
+
+
+def within(truth: dict, duration: float) -> dict:
+    """The fleet's ground truth scored over its first ``duration`` seconds (it flew longer: the
+    service's hand-back), and the modes at its end."""
+    enc = [e for e in truth["encounters"] if e["t"] <= duration]
+    return {**truth, "encounters": enc, "conflicts": len(enc), "collisions": sum(1 for e in enc if e["collision"]),
+            "waypoints": sum(1 for p in truth["per_plane"] for t in p["reached_at"] if t <= duration),
+            "final_modes": truth["positions"][-1]["mode"] if truth.get("positions") else []}
+
+
 def run_demo(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname).1s %(message)s", datefmt="%H:%M:%S")
     course_path = Path(args.course) if args.course else bundled_course()
@@ -119,8 +132,11 @@ def run_demo(args) -> int:
     web = None if getattr(args, "no_web", False) else getattr(args, "web", DEMO_WEB)
     if web and web.endswith(":8080") and not port_free(web):
         web = web.rsplit(":", 1)[0] + ":0"        # 8080 taken: any free port (printed below)
+    # the service stops at `duration` and hands each aircraft back once it is clear (at most
+    # EXIT_GRACE_S); the fleets fly TAIL_S longer so that the hand-back finds them flying, and the
+    # table scores the first `duration` seconds only
     cfg = Config(connect=[f"udpin:127.0.0.1:{port_b}"], avoidance=args.avoidance, policy=args.policy,
-                 duration=duration - 1.0, params=PAPER, tlog=str(out_dir / "service.tlog"),
+                 duration=duration - 1.0, exit_grace_s=EXIT_GRACE_S, params=PAPER, tlog=str(out_dir / "service.tlog"),
                  status=str(out_dir / "status.json"), web=web, decisions=str(out_dir / "decisions.jsonl"))
     for old in ("service.tlog", "decisions.jsonl"):
         if (out_dir / old).exists():
@@ -133,16 +149,16 @@ def run_demo(args) -> int:
         svc.open_links()
         if svc.web is not None:
             say(f"  the operator's page (B, live): {svc.web.url}")
-        procs.append(subprocess.Popen(fleet_command(course_path, port_a, duration, truth_a), env=env,
+        procs.append(subprocess.Popen(fleet_command(course_path, port_a, duration + TAIL_S, truth_a), env=env,
                                       stdout=subprocess.DEVNULL, stderr=open(out_dir / "fleet_no_service.log", "w")))
-        procs.append(subprocess.Popen(fleet_command(course_path, port_b, duration, truth_b), env=env,
+        procs.append(subprocess.Popen(fleet_command(course_path, port_b, duration + TAIL_S, truth_b), env=env,
                                       stdout=subprocess.DEVNULL, stderr=open(out_dir / "fleet_with_service.log", "w")))
         threading.Thread(target=_progress, args=(svc, stop, duration, say), daemon=True).start()
         svc.install_signals()
         summary = svc.run()
         stop.set()
         for p in procs:
-            p.wait(timeout=duration + 30)
+            p.wait(timeout=duration + TAIL_S + 30)
     finally:
         stop.set()
         stop_all(procs, grace=5.0)
@@ -150,7 +166,7 @@ def run_demo(args) -> int:
         if p.returncode not in (0, None):
             say(f"fleet {name} exited with {p.returncode}; see {out_dir}/fleet_*.log")
             return 1
-    a, b = json.loads(truth_a.read_text()), json.loads(truth_b.read_text())
+    a, b = (within(json.loads(t.read_text()), duration) for t in (truth_a, truth_b))
     (out_dir / "service_summary.json").write_text(json.dumps(summary, indent=1))
     say("")
     say(f"ground truth after {duration:.0f} s (simlink, original rules: conflict < 24 m, collision < 12 m, per second)")
@@ -164,8 +180,12 @@ def run_demo(args) -> int:
     held = sum(1 for x in summary["aircraft"] if x["held_at_exit"])
     sent = sum(x["commands_sent"] for x in summary["aircraft"])
     acked = sum(x["commands_acknowledged"] for x in summary["aircraft"])
+    ex = summary.get("exit") or {}
     say(f"service: {summary['interventions']} interventions, {sent} commands sent, {acked} acknowledged, "
-        f"{held} aircraft still in GUIDED at exit, {summary['missed_ticks']} missed ticks")
+        f"{summary['missed_ticks']} missed ticks")
+    say(f"at its stop: {ex.get('held_at_stop', 0)} aircraft held, {ex.get('released_when_clear', 0)} handed back "
+        f"once clear (in {ex.get('wait_s', 0.0):g} s), {ex.get('released_at_once', 0)} at the {EXIT_GRACE_S:g} s bound; "
+        f"{held} still in GUIDED at exit; modes at the fleet's end: {', '.join(b['final_modes'])}")
     say(f"files: {out_dir}/ (truth_*.json, service.tlog, decisions.jsonl, status.json, service_summary.json)")
     say(f"  replay B with its decisions: groundstation replay {out_dir}/service.tlog --decisions "
         f"{out_dir}/decisions.jsonl --web 127.0.0.1:8080")

@@ -73,3 +73,15 @@ def test_progress_line_reads_what_the_service_writes(tmp_path):
     svc.write_status(1.0)
     line = demo.progress_line(demo.read_status(tmp_path / "s.json"), 1.0, 60.0)
     assert "0 aircraft, 0 in GUIDED, 0 interventions, closest approach so far -" in line
+
+
+def test_the_demo_scores_only_its_own_duration_of_a_fleet_that_flew_on():
+    from groundstation.demo import within
+    truth = {"encounters": [{"t": 10.0, "collision": False}, {"t": 20.0, "collision": True},
+                            {"t": 130.0, "collision": True}],
+             "per_plane": [{"reached_at": [5.0, 119.0, 121.0]}, {"reached_at": [140.0]}],
+             "positions": [{"t": 0.0, "mode": ["AUTO", "AUTO"]}, {"t": 145.0, "mode": ["AUTO", "GUIDED"]}],
+             "conflicts": 3, "collisions": 2, "waypoints": 4}
+    w = within(truth, 120.0)
+    assert (w["waypoints"], w["conflicts"], w["collisions"]) == (2, 2, 1)
+    assert w["final_modes"] == ["AUTO", "GUIDED"]
