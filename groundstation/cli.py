@@ -2,6 +2,7 @@
 
   groundstation run --connect URL [--connect URL ...]   the live avoidance service
   groundstation demo                                    a simulated fleet under the service
+  groundstation signing setup|clear --connect URL --sysid N   an aircraft's signing key
 """
 
 from __future__ import annotations
@@ -45,6 +46,24 @@ REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
+"""
+
+SIGNING_EPILOG = """examples:
+  groundstation signing setup --connect tcp:127.0.0.1:5760 --sysid 1 --signing-key fleet.key
+      key SITL's aircraft 1 over SERIAL0; exit 0 once its frames arrive signed with the key
+  groundstation signing setup --connect /dev/ttyACM0,115200 --sysid 3 --signing-key new.key --current-key old.key
+      change the key of an aircraft that holds old.key (a keyed aircraft listens only to frames
+      signed with its key, except on channel 0, USB)
+  groundstation signing clear --connect udpin:127.0.0.1:14551 --sysid 2 --signing-key fleet.key
+      take the key away (MAVProxy's signing remove); exit 0 once its frames arrive unsigned
+
+SETUP_SIGNING carries the key (the SHA-256 of the passphrase in FILE, as MAVProxy's signing
+setup derives it) and now as initial timestamp (10 us units since 2015-01-01). MAVLink does not
+acknowledge it: the command waits for the aircraft's own frames to show the key in place (or
+gone), sends it again (3 times in all) while they do not, and exits 1 naming what it saw: no
+such sysid, a refusal ("ERROR: Won't setup signing when armed": ArduPilot takes a key only while
+disarmed), frames still unsigned, or signed with another key. Use a trusted link: the key
+crosses it in clear.
 """
 
 DEMO_EPILOG = """examples:
@@ -148,6 +167,31 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--avoidance", choices=apf.MODES, default="paper")
     rp.add_argument("--forward", metavar="URL", help="re-emit the log onto a MAVLink link instead of analysing it")
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
+    sg = sub.add_parser("signing", help="give an aircraft its MAVLink 2 signing key, or take it away",
+                        description="Send SETUP_SIGNING to one aircraft over a trusted link, as MAVProxy's signing "
+                                    "setup (or signing remove) does, and confirm from its frames that it took.",
+                        epilog=SIGNING_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sg.set_defaults(signing_parser=sg)
+    sgs = sg.add_subparsers(dest="signing_action", metavar="ACTION")
+    for action, text in (("setup", "install the key of --signing-key FILE"),
+                         ("clear", "remove the key (an all-zero key, timestamp 0)")):
+        a = sgs.add_parser(action, help=text, description=text, epilog=SIGNING_EPILOG,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        a.add_argument("--connect", required=True, metavar="URL",
+                       help="the link to the aircraft: udpin:HOST:PORT, tcp:HOST:PORT, udpout:, tcpin:, or DEVICE,BAUD")
+        a.add_argument("--sysid", type=int, required=True, metavar="N", help="the aircraft's system id")
+        a.add_argument("--compid", type=int, default=1, metavar="N",
+                       help="its component (default 1, MAV_COMP_ID_AUTOPILOT1)")
+        if action == "setup":
+            a.add_argument("--signing-key", required=True, metavar="FILE", help="FILE holds the new passphrase")
+            a.add_argument("--current-key", metavar="FILE",
+                           help="the passphrase the aircraft holds now, if it holds one: signs the SETUP_SIGNING")
+        else:
+            a.add_argument("--signing-key", metavar="FILE",
+                           help="the passphrase the aircraft holds: signs the SETUP_SIGNING (without it, it is "
+                                "sent unsigned, which a keyed ArduPilot takes only on channel 0, USB or SITL's SERIAL0)")
+        a.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                       help="seconds to wait to hear the aircraft at all (default 5)")
     d = sub.add_parser("demo", help="a simulated fleet under the live service, compared with no service",
                        description="Fly missions/demo_8_500m.course as fake ArduPlanes twice, without and with the "
                                    "service, and compare their ground truth.",
@@ -217,6 +261,59 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_signing(args) -> int:
+    """The shell of provision.Provisioner: one link, our frames packed (and signed with the
+    aircraft's current key, when there is one), until the machine is done."""
+    import selectors
+    import time
+
+    from .links import LinkError, mavlink, pack_frame, parse_url
+    from .provision import Provisioner, SetupTimes
+    from .signing import sign_outgoing
+    if args.timeout <= 0:
+        raise ValueError(f"--timeout {args.timeout}: must be positive")
+    setup = args.signing_action == "setup"
+    new = read_key(args.signing_key) if setup else None
+    current = read_key(args.current_key) if setup and args.current_key else \
+        (read_key(args.signing_key) if not setup and args.signing_key else None)
+    link = parse_url(0, args.connect)
+    try:
+        link.open()
+    except LinkError as exc:
+        if isinstance(exc, PortInUse):
+            raise
+        print(f"groundstation signing {args.signing_action}: {exc}", file=sys.stderr)
+        return 1
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    if current is not None:
+        sign_outgoing(mav, current, 0, time.time())
+    prov = Provisioner(args.sysid, new, time.time(), compid=args.compid, current_key=current,
+                       times=SetupTimes(listen_s=args.timeout))
+    sel = selectors.DefaultSelector()
+    sel.register(link.fileno(), selectors.EVENT_READ)
+    try:
+        while not prov.done:
+            sel.select(0.05)
+            out = []
+            for m, addr in link.read():
+                if addr is not None and m.get_srcSystem() == args.sysid and m.get_srcComponent() == args.compid:
+                    link.route[args.sysid] = addr        # a trusted link: reply where it speaks from
+                out += prov.on_message(m, time.time())
+            out += prov.poll(time.time())
+            for msg in out:
+                link.send(pack_frame(mav, msg), args.sysid)
+                print(f"sent SETUP_SIGNING ({'clear' if new is None else 'key'}) to sysid {args.sysid} "
+                      f"on {args.connect}", flush=True)
+    finally:
+        sel.close()
+        link.close()
+    if not prov.ok:
+        print(f"groundstation signing {args.signing_action}: {prov.result}", file=sys.stderr)
+        return 1
+    print(prov.result)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -237,6 +334,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command_name == "demo":
             from .demo import run_demo
             return run_demo(args)
+        if args.command_name == "signing":
+            if not args.signing_action:
+                args.signing_parser.print_help()
+                return 2
+            return cmd_signing(args)
     except (CourseError, ValueError, FileNotFoundError) as exc:
         print(f"groundstation {args.command_name}: {exc}", file=sys.stderr)
         return 1

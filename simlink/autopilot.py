@@ -60,7 +60,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation import geo
 from groundstation.links import pack_frame
-from groundstation.signing import Verdict, Verifier, sign_outgoing
+from groundstation.signing import NEW_STREAM_WINDOW, Verdict, Verifier, sign_outgoing
 from groundstation.params import PAPER, Params
 
 from . import airframe
@@ -220,9 +220,16 @@ class Packer:
     def __init__(self, sysid: int, compid: int = 1):
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
 
-    def pack(self, msg, key: bytes | None = None, now_unix: float = 0.0) -> bytes:
+    def pack(self, msg, key: bytes | None = None, now_unix: float = 0.0, key_timestamp: int = 0) -> bytes:
+        """``key_timestamp``: the initial_timestamp the key came with (SETUP_SIGNING), 0 for a
+        key given at start. GCS_MAVLINK::load_signing_key starts signing "1 minute past the
+        last recorded timestamp" (key.timestamp + 60 s), and update_signing_timestamp raises
+        it to the GPS clock whenever that is later (the fake always has GPS time)."""
         if key is not None and self.mav.signing.secret_key != key:
+            self.mav.signing.timestamp = 0
             sign_outgoing(self.mav, key, 0, now_unix)
+            if key_timestamp:
+                self.mav.signing.timestamp = max(self.mav.signing.timestamp, key_timestamp + NEW_STREAM_WINDOW)
         elif key is None and self.mav.signing.sign_outgoing:
             self.mav.signing.sign_outgoing, self.mav.signing.secret_key = False, None
         return pack_frame(self.mav, msg)
@@ -251,7 +258,7 @@ class Autopilot:
                  rate_hz: float | None = None, params: Params = PAPER, geod=geo.WGS84, heading: float = 0.0,
                  mode: Mode = Mode.AUTO, boot_ms: int = 0, home_amsl: float = DEFAULT_HOME_AMSL, compid: int = 1,
                  airframe: str = "easystar", preset: str | None = None, airframe_params: dict | None = None,
-                 signing_key: bytes | None = None, unix_offset: float = 0.0):
+                 signing_key: bytes | None = None, unix_offset: float = 0.0, armed: bool = True):
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
         if rate_hz is not None and rate_hz <= 0:
@@ -287,6 +294,9 @@ class Autopilot:
         self.mission_complete = False
 
         self.mode = Mode.MANUAL
+        # armed: flying. Disarmed, it sits where it is (an ArduPlane on the ground: no throttle)
+        # until MAV_CMD_COMPONENT_ARM_DISARM arms it; only then will it not take SETUP_SIGNING
+        self.armed = bool(armed)
         self.target: Target | None = None
         # the AUTO leg's start (Plane::set_next_WP): prev_WP_loc and auto_state.crosstrack
         self._leg_start: tuple = (self.lat, self.lon, False)
@@ -305,6 +315,7 @@ class Autopilot:
         self.params = self._default_params()
         # GCS_Signing: with a key, only signed frames are acted on (RADIO_STATUS excepted)
         self.key: bytes | None = None
+        self.key_timestamp = 0                       # SETUP_SIGNING's initial_timestamp (Packer)
         self.verifier: Verifier | None = None
         self.unix_offset = float(unix_offset)        # caller's now + this = Unix time (signing stamps)
         if signing_key is not None:
@@ -355,8 +366,9 @@ class Autopilot:
         out += self.mission.tick(now)
         return out
 
-    def set_key(self, key: bytes | None) -> None:
+    def set_key(self, key: bytes | None, initial_timestamp: int = 0) -> None:
         self.key = bytes(key) if key else None
+        self.key_timestamp = int(initial_timestamp) if key else 0
         self.verifier = Verifier(self.key) if self.key else None
 
     def handle(self, msg, now: float) -> list:
@@ -367,9 +379,11 @@ class Autopilot:
         self.stats["received"] += 1
         if self.verifier is not None:
             verdict = self.verifier.check(msg.get_msgbuf(), now + self.unix_offset)
-            # GCS_MAVLINK::accept_unsigned_callback: with a key, an unsigned frame is taken only
-            # for RADIO_STATUS (a radio cannot sign); a badly signed one never
-            if verdict is not Verdict.GOOD and not (verdict is Verdict.UNSIGNED and msg.get_type() == "RADIO_STATUS"):
+            # accept_unsigned_callback (GCS_Signing.cpp): with a key, an unsigned frame is taken
+            # only for RADIO_STATUS and RADIO (a radio cannot sign); a badly signed one never. (Its
+            # other exception, channel 0 -- USB, "assumed to be secure" -- has no counterpart:
+            # the fake's one link is a telemetry link, SERIAL1 and up.)
+            if verdict is not Verdict.GOOD and not (verdict is Verdict.UNSIGNED and msg.get_type() in _UNSIGNED_OK):
                 self.stats["unsigned_rejected" if verdict is Verdict.UNSIGNED else "badsig_rejected"] = \
                     self.stats.get("unsigned_rejected" if verdict is Verdict.UNSIGNED else "badsig_rejected", 0) + 1
                 return out
@@ -408,6 +422,10 @@ class Autopilot:
 
     def _step(self) -> None:
         dt = STEP_MS / 1000.0
+        if not self.armed:
+            self.t_ms += STEP_MS                        # on the ground: the clock runs, nothing moves
+            self.turn_rate = 0.0
+            return
         lat, lon, hdg, dist = self.flight.step(self.lat, self.lon, self.heading, self._nav(), dt, self.geod)
         self.turn_rate = self.flight.turn_rate
         self.lat, self.lon, self.heading = lat, lon, hdg
@@ -636,12 +654,17 @@ class Autopilot:
         raise KeyError(msgid)
 
     def _heartbeat(self):
+        base = self.personality.base_mode(self.mode)
+        if not self.armed:
+            base &= ~mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        # GCS_MAVLINK_Plane::vehicle_system_status: STANDBY on the ground, disarmed
         return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_FIXED_WING, self.personality.autopilot, self.personality.base_mode(self.mode),
-            self.personality.custom_modes[self.mode], mavlink.MAV_STATE_ACTIVE, 3)
+            mavlink.MAV_TYPE_FIXED_WING, self.personality.autopilot, base,
+            self.personality.custom_modes[self.mode],
+            mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY, 3)
 
     def _global_position_int(self):
-        v = self.flight.speed
+        v = self.flight.speed if self.armed else 0.0
         h = math.radians(self.heading)
         return mavlink.MAVLink_global_position_int_message(
             self.time_boot_ms(), int(round(self.lat * 1e7)), int(round(self.lon * 1e7)),
@@ -751,8 +774,16 @@ class Autopilot:
         if c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(int(msg.param1), float(msg.param2)), []
         if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            # Already armed and flying: arming is a no-op, disarming in the air is refused.
-            return (M.MAV_RESULT_ACCEPTED if msg.param1 == 1 else M.MAV_RESULT_FAILED), []
+            # GCS_MAVLINK::handle_command_component_arm_disarm: arming an armed aircraft, or
+            # disarming a disarmed one, is ACCEPTED; arming a disarmed one arms it (the fake has
+            # no arming checks: ARMING_CHECK 0) and it flies from there; disarming in the air is
+            # refused (the fake is in the air whenever it is armed)
+            if msg.param1 == 1:
+                self.armed = True
+                return M.MAV_RESULT_ACCEPTED, []
+            if msg.param1 == 0:
+                return (M.MAV_RESULT_FAILED if self.armed else M.MAV_RESULT_ACCEPTED), []
+            return M.MAV_RESULT_UNSUPPORTED, []
         return M.MAV_RESULT_UNSUPPORTED, []
 
     def _set_interval(self, msgid: int, interval_us: float) -> int:
@@ -815,11 +846,22 @@ class Autopilot:
         return [self._param_value(name)]
 
     def _on_setup_signing(self, msg, now):
-        # GCS_MAVLINK::handle_setup_signing: installs the key (and timestamp); an all-zero key
-        # with timestamp 0 clears it. With a key held, this frame was already checked above: only
-        # a signed, authorised sender can change or clear it.
+        # GCS_MAVLINK::handle_setup_signing (GCS_Signing.cpp): refused while armed ("setting up
+        # signing key when armed generally not useful / possibly not a good idea"), with this
+        # STATUSTEXT; otherwise it stores the key and initial_timestamp and load_signing_key
+        # activates them at once on every link, where an all-zero key with timestamp 0
+        # disables signing. Nothing acknowledges it: a GCS sees it took by the frames that follow
+        # (signed, or no longer signed). Without a key held any sender may set one (an unkeyed
+        # link accepts every frame, signed or not); with a key held this frame was checked in
+        # handle(): only a sender signing with that key can change or clear it.
+        if self.armed:
+            return [_statustext(mavlink.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")]
         key = bytes(msg.secret_key)
-        self.set_key(None if (not any(key) and msg.initial_timestamp == 0) else key)
+        if not any(key) and msg.initial_timestamp == 0:
+            self.set_key(None)
+        else:
+            self.set_key(key, msg.initial_timestamp)
+        self.stats["signing_setups"] = self.stats.get("signing_setups", 0) + 1
         return []
 
     # GCS_MAVLINK::handle_request_data_stream: the old stream groups, no acknowledgement;
@@ -978,6 +1020,10 @@ class Autopilot:
                     heading=self.heading, mission_seq=self.current_seq, mission_items=len(self.mission.items),
                     truth_waypoints=self.truth_reached, odometer_m=round(self.odometer, 1),
                     uploads=self.mission.uploads, **self.stats)
+
+
+# accept_unsigned_callback's accept_list (GCS_Signing.cpp)
+_UNSIGNED_OK = frozenset({"RADIO_STATUS", "RADIO"})
 
 
 def _statustext(severity: int, text: str):

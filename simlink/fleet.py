@@ -135,6 +135,7 @@ class FleetConfig:
     truth_path: str | None = None
     tlog_path: str | None = None
     signing_key: bytes | None = None        # every aircraft signs, and acts only on signed frames
+    armed: bool = True                      # False: on the ground until armed (SETUP_SIGNING is taken)
     params: Params = PAPER
 
 
@@ -223,7 +224,7 @@ class Fleet:
                                rate_hz=cfg.rate_hz, params=cfg.params, geod=geo.WGS84, mode=mode,
                                boot_ms=rng.randint(20_000, 120_000), airframe=cfg.airframe, preset=cfg.preset,
                                airframe_params=cfg.airframe_params, signing_key=cfg.signing_key,
-                               unix_offset=self.clock.unix() - self.clock.now())
+                               unix_offset=self.clock.unix() - self.clock.now(), armed=cfg.armed)
                 up = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:up")
                 down = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:down")
                 ep = Endpoint(pid, ap, sock, up, down)
@@ -365,7 +366,7 @@ class Fleet:
 
     def _emit(self, ep: Endpoint, msgs: list, now: float) -> None:
         for msg in msgs:
-            data = ep.packer.pack(msg, ep.ap.key, self.clock.unix())
+            data = ep.packer.pack(msg, ep.ap.key, self.clock.unix(), ep.ap.key_timestamp)
             ep.msgs_out += 1
             self._log(data)
             ep.down.send(data, now)

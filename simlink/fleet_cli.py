@@ -31,6 +31,8 @@ EPILOG = """examples:
       impaired links, the ground truth and a .tlog at exit
   simlink fleet my.course --speed 10 --clock-origin 12345.678 --duration 600 --json
       ten times real time on a clock shared with groundstation run --sim-clock 10@12345.678
+  simlink fleet my.course --disarmed --gcs udpout:127.0.0.1:14551
+      aircraft on the ground, to be keyed by groundstation signing setup --connect udpin:127.0.0.1:14551
   simlink fleet my.course --airframe arduplane --preset sitl --set NAVL1_PERIOD=18 --set RLL2SRV_TCONST=0.4
       aircraft that fly as ArduPlane does (L1 navigation, rolling into turns) with SITL's
       parameters, two of them changed
@@ -80,6 +82,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing: FILE holds a passphrase, the key is its SHA-256 (as MAVProxy's "
                         "signing setup); every aircraft signs, and acts only on signed frames (RADIO_STATUS excepted)")
+    p.add_argument("--disarmed", action="store_true",
+                   help="start every aircraft disarmed, standing where the course starts it (as an ArduPlane on "
+                        "the ground) until MAV_CMD_COMPONENT_ARM_DISARM arms it: ArduPilot takes SETUP_SIGNING "
+                        "(groundstation signing setup) only while disarmed")
     p.add_argument("--delete-on-collision", action="store_true",
                    help="delete both aircraft of a collision, as the original evaluator did")
     p.add_argument("--json", action="store_true", help="print the summary at exit as one JSON object")
@@ -125,7 +131,7 @@ def _config(args) -> FleetConfig:
                        seed=args.seed, speed=args.speed, clock_origin=args.clock_origin, personality=args.personality, start_mode=args.start_mode,
                        airframe=args.airframe, preset=args.preset, airframe_params=overrides,
                        delete_on_collision=args.delete_on_collision, duration=args.duration,
-                       truth_path=args.truth, tlog_path=args.tlog,
+                       truth_path=args.truth, tlog_path=args.tlog, armed=not args.disarmed,
                        signing_key=read_key(args.signing_key) if args.signing_key else None)
 
 
