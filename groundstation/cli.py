@@ -46,6 +46,8 @@ REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
+  groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --signing-key fleet.key
+      the same, every frame signed anew, for groundstation run --signing-key fleet.key --require-signing
 """
 
 SIGNING_EPILOG = """examples:
@@ -167,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--avoidance", choices=apf.MODES, default="paper")
     rp.add_argument("--forward", metavar="URL", help="re-emit the log onto a MAVLink link instead of analysing it")
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
+    rp.add_argument("--signing-key", metavar="FILE",
+                    help="with --forward: sign every frame anew with the passphrase in FILE (its SHA-256, as "
+                         "MAVProxy's), with fresh timestamps: the recorded signatures would be rejected as replays")
     sg = sub.add_parser("signing", help="give an aircraft its MAVLink 2 signing key, or take it away",
                         description="Send SETUP_SIGNING to one aircraft over a trusted link, as MAVProxy's signing "
                                     "setup (or signing remove) does, and confirm from its frames that it took.",
@@ -247,8 +252,11 @@ def cmd_replay(args) -> int:
     from . import replay
     if not Path(args.tlog).is_file():
         raise FileNotFoundError(f"{args.tlog}: no such file")
+    if args.signing_key and not args.forward:
+        raise ValueError("--signing-key is for --forward (an analysis sends nothing)")
     if args.forward:
-        return replay.forward(args.tlog, args.forward, args.speed)
+        return replay.forward(args.tlog, args.forward, args.speed,
+                              key=read_key(args.signing_key) if args.signing_key else None)
     rep, paths = replay.analyse(args.tlog, PAPER, args.avoidance)
     if args.json:
         print(replay.write_json(rep))

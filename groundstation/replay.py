@@ -337,13 +337,16 @@ def plot(rep: Report, paths: dict, path: str) -> None:
     plt.close(fig)
 
 
-def forward(path: str, url: str, speed: float, out=print) -> int:
-    """Send the log onto a MAVLink link at ``speed`` times its own pace."""
+def forward(path: str, url: str, speed: float, out=print, key: bytes | None = None) -> int:
+    """Send the log onto a MAVLink link at ``speed`` times its own pace; with ``key``, every
+    frame signed anew with it (signing.Resigner: fresh timestamps, never the recorded ones)."""
     from .links import parse_url
+    from .signing import Resigner
     lr = read_tlog(path)
     link = parse_url(0, url)
     link.open()
-    sent = 0
+    resigner = Resigner(key) if key is not None else None
+    sent = unsignable = 0
     start = time.monotonic()
     t0 = lr.records[0][0] if lr.records else 0.0
     try:
@@ -352,11 +355,20 @@ def forward(path: str, url: str, speed: float, out=print) -> int:
             delay = due - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            link.send(m.get_msgbuf(), None)
+            if resigner is None:
+                frame = m.get_msgbuf()
+            else:
+                frame = resigner.frame(m, time.time())
+                if frame is None:
+                    unsignable += 1            # a message the dialect lacks: cannot be packed again
+                    continue
+            link.send(frame, None)
             sent += 1
     finally:
         link.close()
-    out(f"forwarded {sent} messages to {url} at {speed:g}x" + (f"; {lr.stopped}" if lr.stopped else ""))
+    out(f"forwarded {sent} messages to {url} at {speed:g}x" + (", signed" if resigner else "")
+        + (f" ({unsignable} of unknown message types left out: they cannot be signed again)" if unsignable else "")
+        + (f"; {lr.stopped}" if lr.stopped else ""))
     return 0
 
 

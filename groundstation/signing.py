@@ -22,6 +22,8 @@ import hashlib
 import struct
 from pathlib import Path
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 IFLAG_SIGNED = 0x01
 SIGNATURE_LEN = 13
 EPOCH_2015 = 1420070400          # 2015-01-01T00:00:00Z, Unix seconds
@@ -99,6 +101,32 @@ class Verifier:
             return Verdict.BAD                 # a new stream from more than a minute ago
         self.streams[key] = ts
         return Verdict.GOOD
+
+
+class Resigner:
+    """Recorded messages signed anew (``groundstation replay --forward --signing-key``): each is
+    packed again as from its own system, component and sequence number, signed with ``key`` and
+    a timestamp of now. A recorded signature cannot be kept: a receiver that saw the frame
+    rejects it as a replay, and one that did not rejects a stream from more than a minute ago;
+    an unsigned frame has none. One timestamp counter serves every stream, so each stream's
+    timestamps increase strictly, and it never lags the clock (a stream first heard late in a
+    long log is still fresh)."""
+
+    def __init__(self, key: bytes, link_id: int = 0):
+        if len(key) != 32:
+            raise ValueError("a MAVLink signing key is 32 bytes")
+        self.mav = mavlink.MAVLink(None)
+        sign_outgoing(self.mav, key, link_id, 0.0)
+
+    def frame(self, msg, now_unix: float) -> bytes | None:
+        """The message as a frame signed now; None for one the dialect does not know (its
+        CRC_EXTRA is needed to pack it again)."""
+        if isinstance(msg, mavlink.MAVLink_unknown) or type(msg).pack is mavlink.MAVLink_message.pack:
+            return None
+        mav = self.mav
+        mav.srcSystem, mav.srcComponent, mav.seq = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()
+        mav.signing.timestamp = max(int(mav.signing.timestamp), timestamp_at(now_unix))
+        return bytes(msg.pack(mav))
 
 
 def sign_outgoing(mav, key: bytes, link_id: int, now_unix: float) -> None:
