@@ -459,6 +459,9 @@ class Fleet:
                                unsupported=s["unsupported"], commands=s["commands"],
                                guided_targets=s["guided_targets"], uploads=s["uploads"], bad_data=ep.bad_data,
                                send_errors=ep.send_errors, skipped_telemetry=s["skipped_telemetry"],
+                               # signing (GCS_Signing): frames not acted on for want of a good signature
+                               unsigned_rejected=s.get("unsigned_rejected", 0), badsig_rejected=s.get("badsig_rejected", 0),
+                               signed=ep.ap.key is not None,
                                uplink=ep.up.stats.as_dict(), downlink=ep.down.stats.as_dict()))
         return dict(
             planes=len(planes), sim_time_s=round(self.sim_time, 3), wall_time_s=round(wall, 3),
