@@ -119,14 +119,18 @@ def test_signing_setup_and_clear_on_arduplane_sitl(tmp_path):
         serial1 = f"tcp:127.0.0.1:{ac.ports['tcp'][1]}"
         r = signing("setup", serial1, 1, "--signing-key", key, timeout=60)
         assert r.returncode == 0 and "sysid 1: key installed" in r.stdout, r.stdout + r.stderr
-        # on SERIAL0 too, everything now comes signed with it (load_signing_key on every link)
+        # on SERIAL0 too, everything now comes signed with it (load_signing_key on every link):
+        # from its first signed frame on (what was queued before the key took comes first)
         v = Verifier(k)
         ac.logging, ac.log = True, []
         fleet.sleep(2.0)
         frames = [bytes(m.get_msgbuf()) for _, m in ac.log if m.get_srcSystem() == 1]
-        assert frames and all(v.check(f, time.time()) is Verdict.GOOD for f in frames)
+        after = frames[next(i for i, f in enumerate(frames) if frame_is_signed(f)):]
+        assert len(after) >= 20 and all(v.check(f, time.time()) is Verdict.GOOD for f in after)
         r = signing("clear", serial1, 1, "--signing-key", key, timeout=60)
         assert r.returncode == 0 and "signing cleared" in r.stdout, r.stdout + r.stderr
         ac.log = []
         fleet.sleep(2.0)
-        assert ac.log and not any(frame_is_signed(bytes(m.get_msgbuf())) for _, m in ac.log if m.get_srcSystem() == 1)
+        frames = [bytes(m.get_msgbuf()) for _, m in ac.log if m.get_srcSystem() == 1]
+        after = frames[next(i for i, f in enumerate(frames) if not frame_is_signed(f)):]
+        assert len(after) >= 20 and not any(frame_is_signed(f) for f in after)

@@ -1,0 +1,38 @@
+"""A flood at the live service's udpin port does not starve the aircraft (issue 14, part 4): the
+short version of tests/flood_demo.py, asserting on the telemetry the service measures per
+aircraft (never on CPU).
+
+Three aircraft fly a generated course for 12 s under ``groundstation run`` while one socket
+sends 50,000 frames a second (half random bytes, half valid frames of a rogue sysid 99) to
+the same port. Every process binds 127.0.0.1 and is stopped at the end, even on failure.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from .conftest import write_course
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/, for flood_demo
+import flood_demo                                                      # noqa: E402
+
+
+@pytest.mark.e2e
+def test_every_aircraft_keeps_its_telemetry_rate_through_a_50k_frames_per_second_flood(tmp_path):
+    course = write_course(tmp_path / "three.course", 3, 500, seed=11)
+    r = flood_demo.run_once(course, 12.0, 50_000.0, 0.5, tmp_path / "run", warmup_s=7.0, say=lambda s: None)
+    print(f"\nflood {r['flood_rate_achieved']:,} frames/s achieved ({r['flood']['sent']:,} sent); link dropped "
+          f"{r['link']['dropped']:,}, bad {r['link']['bad']:,}; per aircraft (end Hz, min Hz, worst age s, loss): "
+          + ", ".join(f"{a['sysid']}: {a['telemetry_hz_end']}, {a['telemetry_hz_min']}, {a['worst_fix_age_s']}, "
+                      f"{a['packet_loss']}" for a in r["aircraft"]))
+    assert r["flood_rate_achieved"] > 20_000, "the flood was too thin to show anything"
+    assert r["rogue_tracked"] and r["link"]["bad"] > 0           # the flood reached the core, and was counted
+    assert [a["sysid"] for a in r["aircraft"]] == [1, 2, 3]
+    for a in r["aircraft"]:
+        # 4 Hz asked; TelemetryPolicy.accept takes 0.7 of it as granted
+        assert a["telemetry_hz_end"] is not None and a["telemetry_hz_end"] >= 3.5, a
+        assert a["telemetry_hz_min"] is not None and a["telemetry_hz_min"] >= 2.8, a
+        assert a["worst_fix_age_s"] < 1.0 and a["packet_loss"] == 0.0, a
