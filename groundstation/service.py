@@ -255,7 +255,7 @@ class Service:
             log.info("stopping: %d aircraft held; each handed back when clear (at most %g s; Ctrl-C again: now)",
                      len(self.core.holding()), self.cfg.exit_grace_s)
             self._loop(self.clock() + self.cfg.exit_grace_s,
-                       lambda: not self.core.holding() or self.stop_signals >= 2)
+                       lambda: not self.core.holding(self.clock()) or self.stop_signals >= 2)
         held = self.core.holding()
         self.exit_report.update(released_when_clear=held_at_stop - len(held), released_at_once=len(held),
                                 wait_s=round(self.clock() - t0, 2))

@@ -965,9 +965,13 @@ class GroundStation:
                 self._log_events(v, now)
         return out
 
-    def holding(self) -> list[Vehicle]:
-        """The aircraft still ours: held, or on their way back to AUTO."""
-        return [v for v in self.vehicles.values() if v.guided.holding] if self.commanding else []
+    def holding(self, now: float | None = None) -> list[Vehicle]:
+        """The aircraft still ours: held, or on their way back to AUTO (given ``now``: only those
+        still heard, the ones a stop's wait for clear air can still steer)."""
+        if not self.commanding:
+            return []
+        return [v for v in self.vehicles.values() if v.guided.holding
+                and (now is None or not v.track.is_lost(now, self.cfg.lost_timeout))]
 
     # -- reports --------------------------------------------------------------------------------
     def vehicle_status(self, v: Vehicle, now: float) -> dict:
