@@ -25,6 +25,14 @@ EPILOG = """examples:
       two links, and QGroundControl/MAVProxy on 14560 keep their picture
   groundstation run --connect /dev/ttyUSB0,57600 --policy steer --command reposition
   groundstation run --connect udpin:127.0.0.1:14550 --duration 120 --json --tlog flight.tlog
+  groundstation run --connect udpin:127.0.0.1:14550 --summary run.json --status status.json
+      the summary rewritten atomically every tick: a kill -9 leaves the last whole one
+  mavproxy.py --master=udpin:0.0.0.0:14550 --out=udpout:127.0.0.1:14551 --out=udpout:127.0.0.1:14552
+  groundstation run --connect udpin:127.0.0.1:14551 --state /srv/apf/held.json
+  groundstation run --connect udpin:127.0.0.1:14552 --state /srv/apf/held.json
+      two services behind MAVProxy: the second stands by (it hears the first through the
+      aircraft's answers to its TIMESYNC requests) and takes over 3 s after the first falls
+      silent, from the journal they share
 
 The service discovers each aircraft by the HEARTBEAT of its component 1, keyed by (link,
 sysid), downloads its mission (or takes it from --course), and each tick runs the APF over every
@@ -90,8 +98,11 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="with --signing-key: ignore (and count) every unsigned frame from the aircraft")
     r.add_argument("--standby", action="store_true",
                    help="start as the standby: track, predict and log, command nothing, and take over when "
-                        "the active service's heartbeat has been gone 3 s (without it, a service that hears "
-                        "an active one within its first 2 s stands by on its own)")
+                        "an active service it has heard has been silent 3 s (until it hears one it only "
+                        "monitors). Without it, a service that hears an active one within 2 s of hearing "
+                        "the first aircraft stands by on its own. Services hear each other by HEARTBEAT "
+                        "through a router that forwards between endpoints (mavlink-router) and, behind "
+                        "MAVProxy, by the aircraft's answers to each one's TIMESYNC requests")
     r.add_argument("--state", metavar="FILE", default=None,
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
@@ -108,7 +119,12 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--compid", type=int, default=190, help="our component id (default 190, MAV_COMP_ID_MISSIONPLANNER)")
     r.add_argument("--forward", metavar="URL", help="forward all traffic both ways to a GCS")
     r.add_argument("--tlog", metavar="FILE", help="record everything in and out as a .tlog")
-    r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
+    r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file "
+                                                    "(rewritten atomically every tick)")
+    r.add_argument("--summary", metavar="FILE",
+                   help="keep the --json summary in this file, rewritten atomically (temporary file, fsync, "
+                        "rename) every tick and at exit, so that a kill -9 or a power cut leaves the last "
+                        "whole one; its \"final\" is true only when the run ended normally")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
     r.add_argument("--no-compensation", action="store_true", help="no prediction and no uncertainty widening")
     r.add_argument("--redundancy", type=_copies, metavar="N",
@@ -175,7 +191,7 @@ def cmd_run(args) -> int:
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
-                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
+                 forward=args.forward, tlog=args.tlog, status=args.status, summary=args.summary, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)
     from .clock import parse as parse_clock

@@ -16,6 +16,7 @@ States::
       └──────────────────────────────── AUTO seen ◀──────────────────────────────────┘
     HOLDING, SETTING_CURRENT, RETURNING ──someone else's mode──▶ OVERRIDDEN ──AUTO/GUIDED──▶ FREE
     FREE ──adopt (our journal)──▶ HOLDING        FREE ──found in GUIDED──▶ HELD_ELSEWHERE ──AUTO──▶ FREE
+    HOLDING, SETTING_CURRENT, RETURNING ──let go (another service commands now)──▶ FREE
 
 * HOLDING: the vehicle is ours, in GUIDED (or on its way there) flying ``want_target``.
 * SETTING_CURRENT: hand-back, step one: MISSION_SET_CURRENT(seq) while still in GUIDED.
@@ -33,6 +34,9 @@ States::
   pilot's GCS, another service): never taken over silently; nothing is sent until it is seen
   back in AUTO. A journal entry instead *adopts* it: HOLDING on its last target, so that the
   service hands it back (or keeps it, if it is still repelled) as if it had never stopped.
+* let go: two services were active at once and this one yields (groundstation.peers): every
+  pending command is dropped and nothing more is sent; the service that stays adopts the
+  aircraft.
 
 Mode changes are COMMAND_LONG MAV_CMD_DO_SET_MODE; on MAV_RESULT_UNSUPPORTED the machine falls
 back, for good, to the legacy SET_MODE message, which ArduPilot acknowledges with a COMMAND_ACK
@@ -80,6 +84,7 @@ class Event(enum.Enum):
     ADOPT = "adopt"                        # our journal says a previous run of ours holds it
     FOUND_HELD = "found-held"              # first heard in GUIDED, and no journal of ours says why
     IN_AUTO = "in-auto"                    # a heartbeat in AUTO, whatever we asked
+    LET_GO = "let-go"                      # another service commands it now (groundstation.peers)
 
 
 HELD = (State.HOLDING, State.SETTING_CURRENT, State.RETURNING)
@@ -108,6 +113,9 @@ TRANSITIONS: dict[tuple[State, Event], tuple[State, str]] = {
     (State.HELD_ELSEWHERE, Event.ADOPT): (State.HOLDING, "_adopted"),
     (State.FREE, Event.FOUND_HELD): (State.HELD_ELSEWHERE, "_note_held_elsewhere"),
     (State.HELD_ELSEWHERE, Event.IN_AUTO): (State.FREE, "_allowed_again"),
+    (State.HOLDING, Event.LET_GO): (State.FREE, "_let_go"),
+    (State.SETTING_CURRENT, Event.LET_GO): (State.FREE, "_let_go"),
+    (State.RETURNING, Event.LET_GO): (State.FREE, "_let_go"),
 }
 
 
@@ -216,6 +224,10 @@ class Handover:
     def found_held(self, now: float) -> list:
         """First heard in GUIDED with nothing of ours to explain it: someone else holds it."""
         return self._fire(Event.FOUND_HELD, now)
+
+    def let_go(self, now: float) -> list:
+        """Another service commands the vehicle now: drop everything pending, send nothing more."""
+        return self._fire(Event.LET_GO, now)
 
     def release(self, mission_seq: int, now: float) -> list:
         """Hand the vehicle back to AUTO at mission item ``mission_seq``."""
@@ -387,6 +399,14 @@ class Handover:
         self.modes.forget_assumed()
         self._event(f"mode changed to {self.modes.name()} by someone else "
                     f"(was {self.profile.name_of(previous)}): no longer commanding")
+        return []
+
+    # any held state -> FREE: another service has it
+    def _let_go(self, before: State, now: float) -> list:
+        for kind in list(self.channel.pending):
+            self.channel.cancel(kind)
+        self.want_target = self.flying_target = None
+        self._event(f"let go in {self.modes.name()} (was {before.value}): another service commands it now")
         return []
 
     # FREE -> HOLDING, from the journal

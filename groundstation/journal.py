@@ -57,10 +57,16 @@ def default_path(connect: list[str]) -> Path:
 
 
 def write(path: str | Path, held: list[Held], meta: dict | None = None) -> None:
+    write_atomic(path, json.dumps({"version": VERSION, "meta": meta or {}, "held": [h.as_dict() for h in held]},
+                                  indent=1, sort_keys=True))
+
+
+def write_atomic(path: str | Path, body: str) -> None:
+    """``body`` to ``path`` so that a crash leaves the old file or the new one, never a torn
+    one: a temporary file beside it, flushed and fsynced, renamed over it, the folder fsynced.
+    The journal, the status file and the summary are all written by this one function."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    body = json.dumps({"version": VERSION, "meta": meta or {}, "held": [h.as_dict() for h in held]},
-                      indent=1, sort_keys=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w") as fh:
         fh.write(body)

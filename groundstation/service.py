@@ -137,21 +137,30 @@ class Service:
 
     def tick(self, now: float) -> None:
         self.deliver(self.core.tick(now))
-        if self.core.took_over:
-            self.core.took_over = False
-            held = []
-            if self.journal_path is not None:
-                try:
-                    held = journal.read(self.journal_path)      # the service we replace kept it
-                except journal.JournalError as exc:
-                    log.error("%s; taking over from the aircraft's modes alone", exc)
-            self.core.take_over(held, now)
+        self._read_shared_journal(now)
         self.write_journal(now)
         if self.tlog:
             self.tlog.flush()               # a kill -9 loses at most one tick of the log
+        if self.cfg.summary:
+            self.write_summary(now, final=False)
+
+    def _read_shared_journal(self, now: float) -> None:
+        """The core took over from another service: add what that one's journal (shared through
+        --state) says it held to what the aircraft's modes showed."""
+        if not self.core.took_over:
+            return
+        self.core.took_over = False
+        held = []
+        if self.journal_path is not None:
+            try:
+                held = journal.read(self.journal_path)      # the service we replace kept it
+            except journal.JournalError as exc:
+                log.error("%s; taking over from the aircraft's modes alone", exc)
+        self.core.take_over(held, now)
 
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
+        self._read_shared_journal(now)
         self.write_journal(now)
 
     def write_journal(self, now: float) -> None:
@@ -237,6 +246,8 @@ class Service:
         summary = self.summary(self.clock())
         if cfg.status:
             self.write_status(self.clock())
+        if cfg.summary:
+            journal.write_atomic(cfg.summary, json.dumps({**summary, "final": True}, default=str))
         self.close()
         return summary
 
@@ -256,10 +267,12 @@ class Service:
     # -- reports --------------------------------------------------------------------------------
     def write_status(self, now: float) -> None:
         data = {"time": time.time(), **self.core.status(now), "links": [self._link_status(l) for l in self.links]}
-        tmp = self.cfg.status + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=1, default=str)
-        os.replace(tmp, self.cfg.status)
+        journal.write_atomic(self.cfg.status, json.dumps(data, indent=1, default=str))
+
+    def write_summary(self, now: float, final: bool) -> None:
+        """The --json summary as it stands, atomically (journal.write_atomic): a kill -9 or a
+        power cut leaves the last whole one, its "final" false."""
+        journal.write_atomic(self.cfg.summary, json.dumps({**self.summary(now), "final": final}, default=str))
 
     def _link_status(self, l: Link) -> dict:
         return {"index": l.index, "url": l.url, "up": l.up, "messages": l.messages, "bad": l.bad,
@@ -277,6 +290,7 @@ class Service:
             "compensation": self.cfg.compensate,
             "sized": {"cpa_horizon": round(core.sized_params.cpa_horizon, 2),
                       "dtheta_max": round(core.sized_params.dtheta_max, 2)},
+            "role": core.role.value, "nonce": core.nonce, "role_changes": core.role_changes,
             "aircraft": core.aircraft_summary(), "traffic": len(core.traffic),
             "interventions": core.interventions,
             "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,

@@ -28,7 +28,6 @@ leave an aircraft circling a point 11 m ahead of it.
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 import random
@@ -49,6 +48,7 @@ from .handover import Handover, State
 from .journal import Held
 from .mission import MissionClient
 from .params import PAPER, Params
+from .peers import Action, Beacon, Presence, Role, heartbeat_message, heartbeat_sign, is_peer_heartbeat
 from .percentiles import Percentiles
 from .performance import ParamReader, sized
 from .rtt import RttEstimator
@@ -75,6 +75,7 @@ class Config:
     forward: str | None = None
     tlog: str | None = None
     status: str | None = None
+    summary: str | None = None      # the --json summary, rewritten atomically every tick (service.py)
     duration: float | None = None
     compensate: bool = True
     hold_s: float = 3.0             # intervene: stay in GUIDED this long after the last repulsion
@@ -90,8 +91,9 @@ class Config:
     journal: bool = True            # False: keep no journal (tests that do not want one)
     size_to_aircraft: bool = True   # size the APF's horizon and turn to each aircraft's performance
     standby: bool = False           # start as the standby: track and log, command nothing
-    peer_listen_s: float = 2.0      # at start, listen this long for an active peer before commanding
+    peer_listen_s: float = 2.0      # listen this long (from the first aircraft heard) for an active peer before commanding
     peer_timeout_s: float = 3.0     # an active peer silent this long is gone: the standby takes over
+    beacon_hz: float = 2.0          # TIMESYNC requests a second: the round trip, and behind MAVProxy our sign of life (peers.py)
     nonce: int | None = None        # tie-break between two services started together (random if None)
     route_quiet_s: float = 2.0      # a sysid's route moves to a continuing stream only after this silence
     route_doubt_s: float = 5.0      # an aircraft two sources claim is not commanded until this long after
@@ -109,21 +111,6 @@ class Config:
             raise ValueError("give at least one --connect URL")
         if self.require_signing and not self.signing_key:
             raise ValueError("--require-signing needs --signing-key")
-
-
-class Role(enum.Enum):
-    """One active service per airspace (issue 18). Every service's HEARTBEAT says which it is
-    (system_status ACTIVE or STANDBY) and carries APF_MARK and a nonce in custom_mode, which a
-    GCS heartbeat leaves unused, so that services sharing the aircraft through a router that
-    forwards between its endpoints (mavlink-router does; MAVProxy forwards a GCS's messages
-    only to the aircraft, mavproxy.py process_mavlink) see each other."""
-
-    LISTENING = "listening"     # just started: commands nothing until it knows there is no active peer
-    ACTIVE = "active"
-    STANDBY = "standby"
-
-
-APF_MARK = 0x4150 << 16        # "AP" in the high half of a GCS HEARTBEAT's custom_mode
 
 
 @dataclass(frozen=True)
@@ -356,11 +343,12 @@ class GroundStation:
         # a service restarting on a journal of its own was the active one when it died: it takes
         # its aircraft back at once rather than listening first (if a standby took over meanwhile,
         # both are active for a moment and the nonce decides)
-        self.role = Role.STANDBY if cfg.standby else (Role.ACTIVE if self.inherited else Role.LISTENING)
+        role = Role.STANDBY if cfg.standby else (Role.ACTIVE if self.inherited else Role.LISTENING)
         self.nonce = cfg.nonce if cfg.nonce is not None else random.SystemRandom().randrange(1, 0xFFFF)
-        self.peer_active_at = -math.inf          # last ACTIVE heartbeat of another service
-        self.took_over = False                   # set when a standby becomes active (the shell re-reads the journal)
-        self.role_changes: list[tuple[float, str]] = []
+        self.presence = Presence(self.nonce, role, cfg.peer_listen_s, cfg.peer_timeout_s)
+        self.took_over = False      # set when we take over from another service (the shell re-reads the journal)
+        self.aircraft_since: float | None = None     # the first aircraft heartbeat (peers.py: the listening window)
+        self.next_beacon = -math.inf
         self.verifier = Verifier(cfg.signing_key) if cfg.signing_key else None
         self.unix_offset = 0.0          # now + this = Unix time, for signing timestamps (the shell sets it)
         self.rejected = {"unsigned": 0, "bad": 0, "unsigned_from_signed": 0}
@@ -382,7 +370,9 @@ class GroundStation:
         if not admitted:
             return []
         if kind == "HEARTBEAT" and is_peer_heartbeat(msg):
-            self._on_peer(msg, now)
+            sign = heartbeat_sign(msg)
+            if sign is not None:
+                self._apply(self.presence.heard(*sign, "heartbeat", now), now)
             return []
         v = self.vehicles.get((link, sysid))
         if v is None:
@@ -437,6 +427,8 @@ class GroundStation:
             v.track.on_heartbeat(msg, now)
             if not v.seen:
                 out += [Send(link, sysid, m) for m in v.params.start(now)]     # reading is not commanding
+                if self.aircraft_since is None:
+                    self.aircraft_since = now
             v.seen = True
         elif kind == "GLOBAL_POSITION_INT":
             self._on_position(v, msg, now)
@@ -487,34 +479,41 @@ class GroundStation:
             v.place.items = [(k + 1, lat, lon, alt) for k, (lat, lon, alt) in enumerate(c.routes[sysid - 1].waypoints)]
         return v
 
-    # -- one active service per airspace ---------------------------------------------------
-    def _on_peer(self, msg, now: float) -> None:
-        nonce = msg.custom_mode & 0xFFFF
-        if nonce == self.nonce or msg.system_status != mavlink.MAV_STATE_ACTIVE:
-            return                       # our own heartbeat looped back, or a standby
-        self.peer_active_at = now
-        if self.role is Role.LISTENING:
-            self._become(Role.STANDBY, now, f"another service (nonce {nonce}) is active: standing by")
-        elif self.role is Role.ACTIVE and nonce < self.nonce:
-            # two started together and both went active: the higher nonce yields
-            self._become(Role.STANDBY, now, f"another active service (nonce {nonce} < ours {self.nonce}): "
-                                            "standing by")
+    # -- one active service per airspace (groundstation.peers) ------------------------------
+    @property
+    def role(self) -> Role:
+        return self.presence.role
+
+    @property
+    def role_changes(self) -> list[tuple[float, str]]:
+        return self.presence.changes
 
     def _update_role(self, now: float) -> None:
-        if self.started is None:
-            return
-        if self.role is Role.LISTENING and now - self.started >= self.cfg.peer_listen_s:
-            self._become(Role.ACTIVE, now, "no other active service heard: active")
-        elif self.role is Role.STANDBY and not self.cfg.standby and now - self.peer_active_at >= self.cfg.peer_timeout_s:
-            gone = "never heard" if math.isinf(self.peer_active_at) else f"silent {now - self.peer_active_at:.1f} s"
-            self._become(Role.ACTIVE, now, f"the active service is {gone}: taking over")
-            self.take_over([], now)           # by the aircraft's modes; the shell adds the journal's targets
-            self.took_over = True
+        """Called at every poll, not only at ticks: a standby takes over within a poll of the
+        active one's timeout, and its first command follows at once (tick_now)."""
+        if self.started is not None:
+            self._apply(self.presence.update(now, self.started, self.aircraft_since), now)
 
-    def _become(self, role: Role, now: float, why: str) -> None:
-        self.role = role
-        self.role_changes.append((round(now, 3), role.value))
-        (log.warning if role is Role.STANDBY else log.info)("%s", why)
+    def _apply(self, changes, now: float) -> None:
+        for c in changes:
+            (log.warning if c.after is Role.STANDBY else log.info)("%s", c.why)
+            if c.action is Action.TAKE_OVER or c.action is Action.ADOPT:
+                self.take_over([], now)           # by the aircraft's modes; the shell adds the journal's targets
+                self.took_over = True
+            elif c.action is Action.LET_GO:
+                for v in self.vehicles.values():
+                    if v.guided.holding:
+                        v.guided.let_go(now)      # the other service commands it now: never fight it
+                        self._log_events(v)
+
+    def _beacon(self, now: float) -> list[Send]:
+        """TIMESYNC requests, ``beacon_hz`` a second, to every aircraft on every link: their
+        answers give our round trip and, behind MAVProxy, tell the other services we are here."""
+        if self.cfg.beacon_hz <= 0 or now < self.next_beacon:
+            return []
+        self.next_beacon = now + 1.0 / self.cfg.beacon_hz
+        ts1 = Beacon.at(self.nonce, self.role, now).ts1()
+        return [Send(i, None, mavlink.MAVLink_timesync_message(0, ts1)) for i in range(self.links)]
 
     def take_over(self, inherited: list, now: float) -> None:
         """A standby became active: every aircraft held by the service it replaces (the shared
@@ -605,10 +604,18 @@ class GroundStation:
         return out
 
     def _on_timesync(self, v: Vehicle, msg, now: float) -> list[Send]:
-        # TIMESYNC: our request carries tc1=0, ts1=our clock in ns; the answer echoes ts1 in
-        # ts1 with the peer's clock in tc1. An answer gives the round trip.
-        if msg.tc1 != 0 and msg.ts1 and abs(msg.ts1 / 1e9 - now) < 60:
-            v.track.clock.on_rtt(max(0.0, now - msg.ts1 / 1e9))
+        # TIMESYNC: our request carries tc1=0 and a Beacon in ts1; the answer echoes ts1 with
+        # the aircraft's clock in tc1 (GCS_MAVLINK::handle_timesync). An answer to our own
+        # request gives the round trip; an answer to another service's is its sign of life.
+        if msg.tc1 != 0:
+            b = Beacon.decode(msg.ts1)
+            if b is None:
+                return []                         # an answer to someone else's (MAVProxy's, the aircraft's)
+            if b.nonce == self.nonce:
+                if b.age(now) < 60:
+                    v.track.clock.on_rtt(b.age(now))
+            else:
+                self._apply(self.presence.heard(b.nonce, b.role, "timesync", now), now)
             return []
         if msg.tc1 == 0:
             # the aircraft asks: answer with our clock, echoing its ts1 (ArduPilot does ask)
@@ -629,7 +636,8 @@ class GroundStation:
 
     # -- protocol timers ------------------------------------------------------------------------
     def poll(self, now: float) -> list[Send]:
-        out: list[Send] = []
+        self._update_role(now)
+        out: list[Send] = self._beacon(now)
         for v in self.vehicles.values():
             msgs = []
             if self.cfg.download_missions and v.place.items is None and v.seen:
@@ -665,8 +673,7 @@ class GroundStation:
         for v in self.vehicles.values():
             v.guided.copies = cfg.redundancy or copies_for_loss(v.track.loss.fraction)
         self._update_role(now)
-        out = [Send(i, None, m) for i in range(self.links)
-               for m in (heartbeat_message(self.role, self.nonce), mavlink.MAVLink_timesync_message(0, int(now * 1e9)))]
+        out = [Send(i, None, heartbeat_message(self.role, self.nonce)) for i in range(self.links)]
         tracks = self.live(now)
         if not tracks:
             return out
@@ -787,6 +794,7 @@ class GroundStation:
     def status(self, now: float) -> dict:
         return {"uptime_s": round(now - (self.started if self.started is not None else now), 2),
                 "ticks": self.ticks, "interventions": self.interventions, "role": self.role.value,
+                "nonce": self.nonce, "peers": self.presence.status(now), "role_changes": self.role_changes,
                 "signing_rejected": dict(self.rejected), "route_alerts": self.route_alerts,
                 "sized": {"cpa_horizon": round(self.sized_params.cpa_horizon, 2),
                           "dtheta_max": round(self.sized_params.dtheta_max, 2)},
@@ -825,20 +833,6 @@ def _known_goal(v: Vehicle | None, waypoint):
         t = v.guided.flying_target
         return None if t is None else (t.lat, t.lon)
     return waypoint
-
-
-def heartbeat_message(role: Role = Role.ACTIVE, nonce: int = 0):
-    """Ours: a GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID), as heartbeat.md asks of a GCS; its
-    system_status says whether it commands (ACTIVE) or stands by (STANDBY), and custom_mode
-    carries APF_MARK and our nonce."""
-    status = mavlink.MAV_STATE_ACTIVE if role is Role.ACTIVE else mavlink.MAV_STATE_STANDBY
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0,
-                                             APF_MARK | (int(nonce) & 0xFFFF), status, 3)
-
-
-def is_peer_heartbeat(msg) -> bool:
-    return (msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS
-            and msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID and (msg.custom_mode & 0xFFFF0000) == APF_MARK)
 
 
 def statustext(text: str):

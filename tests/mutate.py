@@ -40,6 +40,7 @@ MODULES = {
     "commands": ["tests/test_commands.py"],
     "handover": ["tests/test_handover.py"],
     "channel": ["tests/test_handover.py"],
+    "peers": ["tests/test_peers.py", "tests/test_station.py"],
 }
 COPY = ["groundstation", "simlink", "tests", "missions", "pyproject.toml"]
 

@@ -126,7 +126,8 @@ def test_the_transition_table_is_the_one_these_tests_cover():
         (State.RETURNING, Event.AUTO_SEEN), (State.HOLDING, Event.FOREIGN_MODE),
         (State.SETTING_CURRENT, Event.FOREIGN_MODE), (State.RETURNING, Event.FOREIGN_MODE),
         (State.OVERRIDDEN, Event.OURS_MODE), (State.FREE, Event.ADOPT), (State.FREE, Event.FOUND_HELD),
-        (State.HELD_ELSEWHERE, Event.IN_AUTO), (State.HELD_ELSEWHERE, Event.ADOPT)}
+        (State.HELD_ELSEWHERE, Event.IN_AUTO), (State.HELD_ELSEWHERE, Event.ADOPT),
+        (State.HOLDING, Event.LET_GO), (State.SETTING_CURRENT, Event.LET_GO), (State.RETURNING, Event.LET_GO)}
     assert set(TRANSITIONS) == covered       # a new row needs a new test below
     for (state, event), (nxt, action) in TRANSITIONS.items():
         assert hasattr(Handover, action), action
@@ -685,3 +686,28 @@ def test_an_ack_sooner_than_most_of_the_minimum_round_trip_is_the_superseded_one
     assert a.late and a.cmd.target == T1 and c.stats.late_acks == 1
     b = c.on_mission_ack(mack, 0.9 + 0.81)                 # past 0.8 x rtt_min: T2's
     assert not b.late and b.cmd.target == T2
+
+
+@pytest.mark.parametrize("state", [State.HOLDING, State.SETTING_CURRENT, State.RETURNING])
+def test_letting_go_drops_every_pending_command_and_sends_nothing_more(state):
+    """Two services were active at once and this one yields (groundstation.peers): in whatever
+    held state, with a retry pending, nothing more goes up."""
+    ap = plane(cls=NoEcho if state is State.SETTING_CURRENT else Autopilot)
+    deaf = {"kinds": set()}
+    c = controller()
+    h = started(c, ap, drop=lambda direction, m, k: direction == "up" and m.get_type() in deaf["kinds"])
+    if state is State.HOLDING:
+        deaf["kinds"] = {"MISSION_ITEM_INT"}            # the target never lands: it is retried
+        h.steer(T1, then=0.5)
+    else:
+        h.steer(T1, then=1.5)
+        if state is State.RETURNING:
+            deaf["kinds"] = {"COMMAND_LONG"}            # AUTO is never heard: it is asked again
+        h.release(2, then=0.5)
+    assert c.state is state and c.channel.pending
+    n = len(h.log)
+    assert c.let_go(h.now) == []
+    assert c.state is State.FREE and took(c, state, Event.LET_GO, State.FREE) and not c.channel.pending
+    h.advance(10.0)
+    assert [x[2].get_type() for x in h.log[n:] if x[1] == "up"] == []
+    assert c.want_target is None and c.flying_target is None

@@ -18,6 +18,7 @@ from groundstation.commands import copies_for_loss
 from groundstation.handover import State
 from groundstation.links import pack_frame
 from groundstation.service import Config, Service
+from groundstation.peers import Beacon
 from groundstation.station import GroundStation, MissionPlace, heartbeat_message
 from simlink.autopilot import Autopilot, Mode, Packer
 from simlink.impair import Impairment, Link
@@ -464,7 +465,8 @@ def test_four_22_mps_arduplanes_crossing_are_kept_apart_only_when_sized(size):
 # ------------------------------------------------------------------------------------------
 class Router:
     """Aircraft and several cores behind a router that forwards everything to everyone but the
-    sender, as mavlink-router does between its endpoints."""
+    sender, as mavlink-router does between its endpoints. Each core ticks once a second, and
+    at once when it asks (tick_now), as the shell does."""
 
     COMMANDS = ("COMMAND_LONG", "COMMAND_INT", "MISSION_ITEM_INT", "MISSION_SET_CURRENT", "SET_MODE",
                 "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM")
@@ -479,6 +481,8 @@ class Router:
         self.parse = mavlink.MAVLink(None)
         self.now, self.next_tick = 0.0, [s + 1.0 for s in self.starts]
         self.commands = []                         # (time, core, sysid, type)
+        self.echoes = []                           # (time, nonce): the aircraft's answers to a core's TIMESYNC
+        self.appear = 0.0                          # the aircraft are silent and deaf until then
 
     def up(self, k):
         return self.starts[k] <= self.now < self.dead[k]
@@ -499,6 +503,8 @@ class Router:
 
     def _from_plane(self, sysid, msg):
         m = self.parse.parse_buffer(self.pack[sysid].pack(msg))[0]
+        if m.get_type() == "TIMESYNC" and m.tc1 != 0 and Beacon.decode(m.ts1) is not None:
+            self.echoes.append((self.now, Beacon.decode(m.ts1).nonce))
         for k, gs in enumerate(self.cores):
             if self.up(k):
                 self._from_core(k, gs.on_message(0, m, self.now))
@@ -509,13 +515,16 @@ class Router:
             self.now = round(self.now + 0.05, 6)
             for sysid, ap in self.planes.items():
                 for r in ap.tick(self.now):
-                    self._from_plane(sysid, r)
+                    if self.now >= self.appear:
+                        self._from_plane(sysid, r)
             for k, gs in enumerate(self.cores):
                 if not self.up(k):
                     continue
                 self._from_core(k, gs.poll(self.now))
                 if self.now >= self.next_tick[k] - 1e-9:
                     self.next_tick[k] += 1.0
+                    self._from_core(k, gs.tick(self.now))
+                elif gs.tick_now:
                     self._from_core(k, gs.tick(self.now))
 
 
@@ -556,6 +565,96 @@ def test_two_services_started_together_settle_on_one_active():
     assert sorted(gs.role.value for gs in r.cores) == ["active", "standby"]
     assert r.cores[0].role.value == "active"                         # the lower nonce stays
     assert {k for t, k, _, _ in r.commands if t > 3.0} <= {0}
+
+
+class MavProxy(Router):
+    """The same cores behind MAVProxy: a GCS's message goes only to the master, which is every
+    aircraft on its udpin (mavproxy.py process_mavlink; pymavlink's udpin writes to every client,
+    each aircraft acts only on what is addressed to it); what the aircraft send goes to every
+    --out (mavproxy_link.py master_callback). One service never hears another's HEARTBEAT."""
+
+    def _from_core(self, k, sends):
+        for s in sends:
+            m = self.parse.parse_buffer(pack_frame(self.mav[k], s.msg))[0]
+            if m.get_type() in self.COMMANDS:
+                self.commands.append((self.now, k, s.sysid, m.get_type()))
+            for sysid, ap in self.planes.items():
+                if self.now >= self.appear:
+                    for r in ap.handle(m, self.now):
+                        self._from_plane(sysid, r)
+
+
+def commanded(r, k, after=-math.inf, before=math.inf):
+    return {(math.floor(t), s) for t, c, s, _ in r.commands if c == k and after <= t < before}
+
+
+def test_behind_mavproxy_the_later_service_stands_by_hearing_the_first_through_the_aircraft():
+    a, b = head_on(gap=700.0)
+    r = MavProxy([a, b], [Config(connect=["sim"], nonce=500), Config(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
+    r.run(60.0)
+    first, second = r.cores
+    # the later one stands by though its nonce is the lower: it heard an active service first
+    assert first.role.value == "active" and second.role.value == "standby", (first.role_changes, second.role_changes)
+    assert second.role_changes == [(pytest.approx(5.05, abs=0.6), "standby")]
+    assert [p["via"] for p in second.presence.status(r.now)] == ["timesync"]
+    assert first.interventions >= 2 and second.interventions == 0 and second.vehicles
+    assert commanded(r, 1) == set() and commanded(r, 0) & commanded(r, 1) == set()
+
+
+def test_behind_mavproxy_the_standby_commands_within_3_5_s_of_the_active_ones_last_sign_of_life():
+    a, b = head_on(gap=700.0)
+    r = MavProxy([a, b], [Config(connect=["sim"], nonce=500, policy="steer"), Config(connect=["sim"], nonce=100)],
+                 starts=[0.0, 3.0])
+    r.run(20.3)                       # between two of the standby's ticks: it must not wait for the next
+    assert a.mode is Mode.GUIDED and b.mode is Mode.GUIDED          # the active one holds both
+    assert r.cores[1].role.value == "standby" and commanded(r, 1) == set()
+    r.dead[0] = r.now                                                # kill -9
+    r.run(15.0)
+    standby = r.cores[1]
+    last_sign = max(t for t, nonce in r.echoes if nonce == 500)
+    first = min(t for t, k, _, _ in r.commands if k == 1)
+    assert standby.role.value == "active"
+    assert 3.0 <= first - last_sign <= 3.5, first - last_sign
+    assert commanded(r, 0) & commanded(r, 1) == set()
+    # it adopted both (nothing repels them now under its intervene policy) and handed them back
+    assert all(v.adopted for v in standby.vehicles.values())
+    assert a.mode is Mode.AUTO and b.mode is Mode.AUTO
+
+
+def test_behind_mavproxy_two_services_started_together_never_both_command():
+    a, b = head_on(gap=700.0)
+    r = MavProxy([a, b], [Config(connect=["sim"], nonce=9), Config(connect=["sim"], nonce=7)], starts=[0.0, 0.0])
+    r.run(40.0)
+    # both listening when the aircraft are first heard: the lower nonce goes active, the other
+    # stands by before either commands anything
+    assert [gs.role.value for gs in r.cores] == ["standby", "active"]
+    (t, role), = r.cores[0].role_changes
+    assert role == "standby" and t < r.cores[0].cfg.peer_listen_s
+    assert commanded(r, 0) == set() and r.cores[1].interventions >= 1
+
+
+def test_behind_mavproxy_services_up_before_any_aircraft_never_both_command():
+    """Without aircraft nothing carries one's TIMESYNC to the other: both listen until aircraft
+    are heard, and settle then, before either commands."""
+    a, b = head_on(gap=700.0)
+    r = MavProxy([a, b], [Config(connect=["sim"], nonce=9), Config(connect=["sim"], nonce=7)], starts=[0.0, 4.0])
+    r.appear = 10.0
+    r.run(40.0)
+    assert [gs.role.value for gs in r.cores] == ["standby", "active"], [gs.role_changes for gs in r.cores]
+    assert commanded(r, 0) == set() and commanded(r, 1)
+
+
+def test_a_forced_standby_alone_only_monitors_and_takes_over_only_from_an_active_one_it_heard():
+    a, b = head_on(gap=700.0)
+    r = MavProxy([a, b], [Config(connect=["sim"], standby=True), Config(connect=["sim"], nonce=100)],
+                 starts=[0.0, 20.0])
+    r.run(15.0)
+    assert r.cores[0].role.value == "standby" and commanded(r, 0) == set()    # nobody to replace
+    r.run(15.0)                                              # the other starts at 20 s: it is active
+    assert r.cores[1].role.value == "active" and commanded(r, 0) == set()
+    r.dead[1] = r.now
+    r.run(5.0)
+    assert r.cores[0].role.value == "active" and commanded(r, 0)
 
 
 # ------------------------------------------------------------------------------------------
