@@ -88,3 +88,30 @@ def test_the_service_sets_a_bad_journal_aside_and_starts_holding_nothing(tmp_pat
     svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
     assert list(svc.core.inherited) == [(0, 1)]
     svc.close()
+
+
+def test_a_kill_9_at_any_moment_of_a_rewrite_loop_leaves_a_whole_file(tmp_path):
+    """write_atomic (the journal's, the status file's and the summary's writer) in a tight loop
+    in a child process, killed by SIGKILL at ten different moments: each time the file is the
+    whole of one of the versions written, never empty, torn or mixed."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+    p = tmp_path / "s.json"
+    loop = ("import json, sys\nfrom groundstation.journal import write_atomic\ni = 0\n"
+            "while True:\n    i += 1\n    write_atomic(sys.argv[1], json.dumps({'i': i, 'pad': [i] * 5000}))\n")
+    rnd = random.Random(3)
+    for trial in range(10):
+        child = subprocess.Popen([sys.executable, "-c", loop, str(p)])
+        try:
+            end = time.monotonic() + 5.0
+            while not p.exists() and time.monotonic() < end:
+                time.sleep(0.005)
+            time.sleep(rnd.uniform(0.0, 0.15))
+        finally:
+            child.send_signal(signal.SIGKILL)
+            child.wait(5)
+        data = json.loads(p.read_text())
+        assert data["pad"] == [data["i"]] * 5000, trial

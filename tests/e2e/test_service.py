@@ -446,6 +446,43 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
 
 
 @pytest.mark.e2e
+def test_kill_9_leaves_the_last_summary_whole_and_current(tmp_path, start_fleet, start_service):
+    """--summary is rewritten atomically every tick: after a kill -9 mid-intervention it is a
+    complete JSON object, not final, at most a tick old, and says the aircraft were held."""
+    course = write_course(tmp_path / "two.course", 2, 500, seed=11)
+    port = free_udp_port()
+    summary = tmp_path / "summary.json"
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer", "--summary", summary,
+                        "--state", tmp_path / "held.json")
+    svc.wait_listening()
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 30)
+    end = time.monotonic() + 20
+    s = {}
+    while time.monotonic() < end:
+        try:
+            s = json.loads(summary.read_text())
+        except (FileNotFoundError, json.JSONDecodeError) as exc:
+            assert not isinstance(exc, json.JSONDecodeError), "a torn summary"
+            s = {}
+        if s.get("ticks", 0) >= 5 and sum(a["held_at_exit"] for a in s.get("aircraft", [])) == 2:
+            break
+        time.sleep(0.1)
+    assert s.get("ticks", 0) >= 5 and len(s["aircraft"]) == 2, s
+    time.sleep(0.37)                                      # somewhere between two ticks
+    killed_at = time.time()
+    svc.proc.kill()
+    svc.proc.wait(5)
+    last = json.loads(summary.read_text())
+    age = killed_at - summary.stat().st_mtime
+    fp.stop()
+    print(f"summary after kill -9: {last['ticks']} ticks, written {age:.2f} s before the kill")
+    assert last["final"] is False and last["role"] == "active"
+    assert last["ticks"] >= s["ticks"] and all(a["held_at_exit"] for a in last["aircraft"])
+    assert {a["sysid"] for a in last["aircraft"]} == {1, 2}
+    assert age <= 1.0 + 0.25                              # rewritten every tick (1 Hz)
+
+
+@pytest.mark.e2e
 @pytest.mark.parametrize("signed", [False, True])
 def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_fleet, start_service, signed):
     """The attack of issue 14: a second socket sends HEARTBEATs as sysid 1, 5 a second. It must
