@@ -413,7 +413,7 @@ class Handover:
     def _adopted(self, before: State, now: float, target: Target | None) -> list:
         self.want_target = target
         self._flying(target, now)
-        self._event("held by this service's previous run (journal): adopted")
+        self._event("adopted: held by a previous run of ours (journal) or by the service we replace")
         return []
 
     # FREE -> HELD_ELSEWHERE

@@ -14,6 +14,12 @@ flies, the mission item it should resume at), rewritten whenever that changes:
 
 The default file is per link set (the same ``--connect`` URLs give the same file), under
 ``$XDG_STATE_HOME/groundstation`` (``~/.local/state/groundstation``).
+
+Two services may share one file (``--state``), an active one and its standby: only the active
+one writes it, and its ``meta`` names the writer (host, pid, and the process's start time, which
+a reused pid does not share). A service starting on a journal whose writer is still running
+(:func:`writer_running`) has found a live colleague's record, not its own crashed run's: it
+listens instead of taking those aircraft back.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import hashlib
 import json
 import math
 import os
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,6 +88,45 @@ def write_atomic(path: str | Path, body: str) -> None:
         os.fsync(fd)                      # the rename itself, on the folder
     finally:
         os.close(fd)
+
+
+def writer_meta(**extra) -> dict:
+    """The ``meta`` a writer puts in its journal: who it is, so that a reader can tell whether
+    it is still running."""
+    return {"host": socket.gethostname(), "pid": os.getpid(), "started": process_started(os.getpid()), **extra}
+
+
+def process_started(pid: int) -> str | None:
+    """The start time of process ``pid`` in clock ticks since boot (/proc/PID/stat, field 22),
+    or None if there is no such process (or no /proc)."""
+    try:
+        stat = Path(f"/proc/{int(pid)}/stat").read_text()
+    except (OSError, ValueError):
+        return None
+    fields = stat[stat.rfind(")") + 2:].split()     # after "pid (comm) ": field 3 onward
+    return fields[19] if len(fields) > 19 else None
+
+
+def writer_running(meta: dict) -> bool:
+    """Whether the process that wrote a journal with ``meta`` is still running (and is not us):
+    same host, and a live process with its pid and its start time."""
+    if not isinstance(meta, dict) or meta.get("host") != socket.gethostname():
+        return False
+    pid = meta.get("pid")
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid == os.getpid() or pid <= 0:
+        return False
+    started = process_started(pid)
+    return started is not None and started == meta.get("started")
+
+
+def read_meta(path: str | Path) -> dict:
+    """The journal's ``meta`` (who wrote it), or {} if there is none or it is unreadable."""
+    try:
+        data = json.loads(Path(path).read_bytes())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    meta = data.get("meta") if isinstance(data, dict) else None
+    return meta if isinstance(meta, dict) else {}
 
 
 def read(path: str | Path) -> list[Held]:

@@ -70,12 +70,15 @@ class Action(enum.Enum):
     TAKE_OVER = "take-over"        # adopt what the service we replace held (journal, modes)
     LET_GO = "let-go"              # stop commanding what we hold: the other service has it now
     ADOPT = "adopt"                # a peer stopped being active: adopt what it left held
+    ADOPT_JOURNAL = "adopt-journal"   # active after listening: take back what a gone writer's journal says
 
 
 # (role, event) -> (next role, action). A pair not here changes nothing (a standby hearing an
 # active peer only notes the time; an active one hearing a higher nonce stays, the other yields).
 TRANSITIONS: dict[tuple[Role, Event], tuple[Role, Action]] = {
-    (Role.LISTENING, Event.QUIET): (Role.ACTIVE, Action.NONE),
+    # a shared journal found at start whose writer was running (journal.py) is re-read: if that
+    # writer has gone since, what it held is ours to hand back
+    (Role.LISTENING, Event.QUIET): (Role.ACTIVE, Action.ADOPT_JOURNAL),
     (Role.LISTENING, Event.ACTIVE_PEER): (Role.STANDBY, Action.NONE),
     (Role.LISTENING, Event.SENIOR_ACTIVE): (Role.STANDBY, Action.NONE),
     (Role.LISTENING, Event.SENIOR_LISTENER): (Role.STANDBY, Action.NONE),

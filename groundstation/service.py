@@ -47,6 +47,13 @@ class Service:
             log.info("journal of held aircraft: %s%s", self.journal_path,
                      f" (the previous run held {len(inherited)}: "
                      + ", ".join(f"sysid {h.sysid} on link {h.link}" for h in inherited) + ")" if inherited else "")
+            meta = journal.read_meta(self.journal_path)
+            if inherited and journal.writer_running(meta):
+                # a journal shared (--state) with a service that is running: its aircraft are its
+                # own, not a crashed run's of ours; listen for it (and re-read the file if we take over)
+                log.warning("the journal is kept by a running service (pid %s): its %d aircraft are its own; "
+                            "listening for it", meta.get("pid"), len(inherited))
+                inherited = []
         self._journaled: list | None = None
         self.core = GroundStation(cfg, len(self.links), inherited=inherited)
         self.core.unix_offset = self.clock.unix() - self.clock()
@@ -145,18 +152,25 @@ class Service:
             self.write_summary(now, final=False)
 
     def _read_shared_journal(self, now: float) -> None:
-        """The core took over from another service: add what that one's journal (shared through
-        --state) says it held to what the aircraft's modes showed."""
-        if not self.core.took_over:
+        """The core asks for the journal (core.journal_request): it took over from another
+        service, and adds what that one's journal (shared through --state) says it held to what
+        the aircraft's modes showed; or it became active after listening, and takes back what a
+        journal whose writer is no longer running says is held, and nothing else."""
+        request, self.core.journal_request = self.core.journal_request, None
+        if request is None:
             return
-        self.core.took_over = False
         held = []
         if self.journal_path is not None:
             try:
                 held = journal.read(self.journal_path)      # the service we replace kept it
             except journal.JournalError as exc:
                 log.error("%s; taking over from the aircraft's modes alone", exc)
-        self.core.take_over(held, now)
+            meta = journal.read_meta(self.journal_path)
+            if request == "journal" and held and journal.writer_running(meta):
+                log.warning("the journal's writer (pid %s) is running but not heard: its %d aircraft are left to it",
+                            meta.get("pid"), len(held))
+                held = []
+        self.core.take_over(held, now, by_modes=request == "take-over")
 
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
@@ -172,7 +186,7 @@ class Service:
         key = [(h.link, h.sysid, h.state, h.target, h.resume_seq) for h in held]
         if key == self._journaled:
             return
-        journal.write(self.journal_path, held, {"pid": os.getpid(), "connect": self.cfg.connect})
+        journal.write(self.journal_path, held, journal.writer_meta(connect=self.cfg.connect, nonce=self.core.nonce))
         self._journaled = key
 
     def open_links(self) -> None:

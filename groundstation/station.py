@@ -346,7 +346,9 @@ class GroundStation:
         role = Role.STANDBY if cfg.standby else (Role.ACTIVE if self.inherited else Role.LISTENING)
         self.nonce = cfg.nonce if cfg.nonce is not None else random.SystemRandom().randrange(1, 0xFFFF)
         self.presence = Presence(self.nonce, role, cfg.peer_listen_s, cfg.peer_timeout_s)
-        self.took_over = False      # set when we take over from another service (the shell re-reads the journal)
+        # the shell reads the journal and calls take_over: "take-over" (another service's aircraft,
+        # by their modes and its journal) or "journal" (only what a gone writer's journal says)
+        self.journal_request: str | None = None
         self.aircraft_since: float | None = None     # the first aircraft heartbeat (peers.py: the listening window)
         self.next_beacon = -math.inf
         self.verifier = Verifier(cfg.signing_key) if cfg.signing_key else None
@@ -499,7 +501,9 @@ class GroundStation:
             (log.warning if c.after is Role.STANDBY else log.info)("%s", c.why)
             if c.action is Action.TAKE_OVER or c.action is Action.ADOPT:
                 self.take_over([], now)           # by the aircraft's modes; the shell adds the journal's targets
-                self.took_over = True
+                self.journal_request = "take-over"
+            elif c.action is Action.ADOPT_JOURNAL:
+                self.journal_request = "journal"
             elif c.action is Action.LET_GO:
                 for v in self.vehicles.values():
                     if v.guided.holding:
@@ -515,13 +519,16 @@ class GroundStation:
         ts1 = Beacon.at(self.nonce, self.role, now).ts1()
         return [Send(i, None, mavlink.MAVLink_timesync_message(0, ts1)) for i in range(self.links)]
 
-    def take_over(self, inherited: list, now: float) -> None:
+    def take_over(self, inherited: list, now: float, by_modes: bool = True) -> None:
         """A standby became active: every aircraft held by the service it replaces (the shared
         journal's, or, without one, any found in its hold mode) is adopted, so the next tick hands
-        it back or keeps it held."""
+        it back or keeps it held. ``by_modes`` False: only the journal's (a service that became
+        active after listening never takes an aircraft someone else holds on its mode alone)."""
         journaled = {(h.link, h.sysid): h for h in inherited}
         for key, v in self.vehicles.items():
             h = journaled.pop(key, None)
+            if h is None and not by_modes:
+                continue
             target = Target(*h.target) if h is not None and h.target else v.guided.flying_target
             if v.adopted and v.guided.state is State.HOLDING:
                 if target is not None and v.guided.flying_target is None:
@@ -535,7 +542,8 @@ class GroundStation:
             v.adopted, v.last_repelled = True, -math.inf
             if h is not None and v.place.expected is None:
                 v.place.expected = h.resume_seq
-            log.warning("%s: held by the service we replace; adopted", v.track.name)
+            log.warning("%s: held by the service we replace (%s); adopted", v.track.name,
+                        "its journal says so" if h is not None else f"found in {v.guided.modes.name()}")
         self.inherited.update(journaled)
         self.tick_now = True
 

@@ -115,3 +115,31 @@ def test_a_kill_9_at_any_moment_of_a_rewrite_loop_leaves_a_whole_file(tmp_path):
             child.wait(5)
         data = json.loads(p.read_text())
         assert data["pad"] == [data["i"]] * 5000, trial
+
+
+def test_a_journal_kept_by_a_running_service_is_its_own_and_a_dead_one_s_is_ours(tmp_path):
+    """A shared --state: started beside a live writer, a service listens and inherits nothing;
+    after the writer is gone (a crash), the same file is a restart's, taken back at once."""
+    import subprocess
+    import sys
+    from groundstation.service import Config, Service
+    p = tmp_path / "j.json"
+    writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        meta = {**journal.writer_meta(), "pid": writer.pid, "started": journal.process_started(writer.pid)}
+        assert journal.writer_running(meta)
+        assert not journal.writer_running(journal.writer_meta())                 # ourselves
+        assert not journal.writer_running({**meta, "started": "1"})              # the pid, reused
+        assert not journal.writer_running({**meta, "host": "elsewhere"})
+        journal.write(p, [H1], meta)
+        svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
+        assert svc.core.inherited == {} and svc.core.role.value == "listening"
+        svc.close()
+    finally:
+        writer.kill()
+        writer.wait(5)
+    assert not journal.writer_running(meta)
+    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert list(svc.core.inherited) == [(0, 1)] and svc.core.role.value == "active"
+    svc.close()
+    assert journal.read_meta(tmp_path / "none.json") == {} and journal.read_meta(tmp_path / "j.json")["pid"] == writer.pid

@@ -34,7 +34,7 @@ def test_listening_goes_active_only_listen_s_after_the_first_aircraft():
     p = Presence(50, Role.LISTENING, listen_s=2.0, timeout_s=3.0)
     assert p.update(10.0, started=0.0, aircraft_since=None) == []      # 10 s, no aircraft: nobody to hear
     assert p.update(11.9, started=0.0, aircraft_since=10.0) == []
-    assert fired(p.update(12.0, 0.0, 10.0)) == [(Role.LISTENING, Event.QUIET, Role.ACTIVE, Action.NONE)]
+    assert fired(p.update(12.0, 0.0, 10.0)) == [(Role.LISTENING, Event.QUIET, Role.ACTIVE, Action.ADOPT_JOURNAL)]
     assert p.changes == [(12.0, "active")]
 
 
@@ -52,7 +52,7 @@ def test_listening_stands_by_for_an_active_peer_or_an_older_listener(nonce, role
 def test_listening_ignores_younger_listeners_standbys_and_itself(nonce, role):
     p = Presence(50, Role.LISTENING, 2.0, 3.0)
     assert p.heard(nonce, role, "heartbeat", 1.0) == [] and p.role is Role.LISTENING
-    assert fired(p.update(3.0, 0.0, 0.5)) == [(Role.LISTENING, Event.QUIET, Role.ACTIVE, Action.NONE)]
+    assert fired(p.update(3.0, 0.0, 0.5)) == [(Role.LISTENING, Event.QUIET, Role.ACTIVE, Action.ADOPT_JOURNAL)]
 
 
 def test_a_standby_takes_over_timeout_s_after_the_last_claimant_and_not_before():
@@ -173,3 +173,19 @@ def test_a_peer_s_timesync_answers_are_its_sign_of_life_never_our_round_trip():
     answer(Beacon.at(100, Role.ACTIVE, w.now - 0.3).ts1())   # ours, 0.3 s ago
     assert v.rtt.samples == n + 1 and v.rtt.last == pytest.approx(0.3, abs=1e-3)
     assert not math.isinf(w.gs.presence.claimant_at)
+
+
+def test_active_after_listening_it_takes_back_only_what_the_journal_says_never_by_mode_alone():
+    from groundstation.journal import Held
+    a, b = head_on(gap=3000.0)
+    a.set_mode(Mode.GUIDED, 0.0)
+    b.set_mode(Mode.GUIDED, 0.0)
+    w = World([a, b], Config(connect=["sim"]))
+    w.run(4.0)
+    assert w.gs.role is Role.ACTIVE and w.gs.journal_request == "journal"   # the shell reads the journal now
+    assert {v.guided.state.value for v in w.gs.vehicles.values()} == {"held-elsewhere"}
+    # the journal (its writer gone) has aircraft 1 only
+    w.gs.take_over([Held(0, 1, "holding", None, 1, 0.0)], w.now, by_modes=False)
+    w.run(5.0)
+    assert w.vehicle(1).adopted and a.mode is Mode.AUTO
+    assert not w.vehicle(2).adopted and b.mode is Mode.GUIDED and w.vehicle(2).guided.state.value == "held-elsewhere"
