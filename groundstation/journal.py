@@ -74,7 +74,9 @@ def write_atomic(path: str | Path, body: str) -> None:
     The journal, the status file and the summary are all written by this one function."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    # one temporary name per writer: two services sharing a journal (both active for a moment)
+    # must not rename each other's half-written file away
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     with open(tmp, "w") as fh:
         fh.write(body)
         fh.flush()

@@ -159,6 +159,7 @@ class Service:
         request, self.core.journal_request = self.core.journal_request, None
         if request is None:
             return
+        self._journaled = None          # rewrite it as ours now, whoever wrote it last
         held = []
         if self.journal_path is not None:
             try:

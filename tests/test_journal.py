@@ -18,7 +18,7 @@ def test_what_is_written_is_read_back(tmp_path):
     p = tmp_path / "j.json"
     journal.write(p, [H1, H2], {"pid": 1})
     assert journal.read(p) == [H1, H2]
-    assert not (tmp_path / "j.json.tmp").exists()
+    assert [f.name for f in tmp_path.iterdir()] == ["j.json"]               # no temporary left behind
     assert journal.read(tmp_path / "none.json") == []
 
 
@@ -143,3 +143,19 @@ def test_a_journal_kept_by_a_running_service_is_its_own_and_a_dead_one_s_is_ours
     assert list(svc.core.inherited) == [(0, 1)] and svc.core.role.value == "active"
     svc.close()
     assert journal.read_meta(tmp_path / "none.json") == {} and journal.read_meta(tmp_path / "j.json")["pid"] == writer.pid
+
+
+def test_two_writers_sharing_one_file_never_rename_each_other_s_temporary_away(tmp_path):
+    """Two services on one --state, both active for a moment: each rewrites the file in a loop
+    for a second and a half; neither fails, and the file is always one of theirs, whole."""
+    import subprocess
+    import sys
+    p = tmp_path / "shared.json"
+    loop = ("import json, sys, time\nfrom groundstation.journal import write_atomic\nend = time.monotonic() + 1.5\n"
+            "while time.monotonic() < end:\n    write_atomic(sys.argv[1], json.dumps({'who': sys.argv[2], 'pad': [1] * 2000}))\n")
+    writers = [subprocess.Popen([sys.executable, "-c", loop, str(p), who], stderr=subprocess.PIPE, text=True)
+               for who in ("a", "b")]
+    errors = [w.communicate(timeout=30)[1] for w in writers]
+    assert [w.returncode for w in writers] == [0, 0], errors
+    assert json.loads(p.read_text())["who"] in ("a", "b")
+    assert [f.name for f in tmp_path.iterdir()] == ["shared.json"]
