@@ -17,7 +17,9 @@ What it does, and where the behaviour comes from:
   changes a stream's rate, REQUEST_MESSAGE sends one on demand (HOME_POSITION, AUTOPILOT_VERSION);
   time_boot_ms is the aircraft's own clock (its boot offset plus time since it came up);
 * TIMESYNC: a request (tc1 = 0) is answered with tc1 = the aircraft's time since boot in ns and
-  ts1 echoed, as GCS_MAVLINK::handle_timesync does;
+  ts1 copied back unchanged, whatever it holds, with no target (ArduPlane 4.7's TIMESYNC has only
+  tc1 and ts1), as GCS_MAVLINK::handle_timesync does: behind MAVProxy every GCS hears the answer
+  to every GCS's request, which is how two services there hear each other (groundstation.peers);
 * commands: every COMMAND_LONG and COMMAND_INT gets a COMMAND_ACK; what is not implemented gets
   MAV_RESULT_UNSUPPORTED;
 * addressing: a message whose target_system is neither 0 nor ours, or whose target_component is

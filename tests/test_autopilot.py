@@ -169,6 +169,18 @@ def test_timesync_reply_uses_the_aircraft_clock():
     assert of_type(ap.handle(gcs(mavlink.MAVLink_timesync_message(5, 6)), 101.6), "TIMESYNC") == []
 
 
+def test_timesync_reply_copies_any_ts1_back_to_everyone_as_arduplane_does():
+    """GCS_MAVLINK::handle_timesync: rsync.ts1 = tsync.ts1, sent on the channel with no target
+    (ArduPlane 4.7's TIMESYNC has only tc1 and ts1): a service's beacon in ts1 comes back whole,
+    to whoever shares the channel (behind MAVProxy: every --out)."""
+    from groundstation.peers import Beacon, Role
+    ap = make()
+    ts1 = Beacon.at(0xABCD, Role.ACTIVE, 12.25).ts1()
+    reply = only(ap.handle(gcs(mavlink.MAVLink_timesync_message(0, ts1)), 101.5), "TIMESYNC")
+    assert reply.ts1 == ts1 and Beacon.decode(reply.ts1) == Beacon.at(0xABCD, Role.ACTIVE, 12.25)
+    assert reply.fieldnames == ["tc1", "ts1"]                  # no target_system: for the whole channel
+
+
 # --- commands, modes, addressing ----------------------------------------------------------
 
 def test_every_command_is_acknowledged_unsupported_ones_so():
