@@ -1,7 +1,8 @@
 """Issue 18's must-show behind MAVProxy: two services on two of its --outs, and a kill -9.
 
     .venv/bin/python tests/standby_mavproxy.py [--course FILE] [--seconds S] [--speed X]
-                                               [--kill-holding N] [--baseline] [--json] [--keep DIR]
+                                               [--kill-holding N] [--kill-after S] [--baseline]
+                                               [--json] [--keep DIR]
     flock /tmp/heavy.lock .venv/bin/python tests/standby_mavproxy.py --seconds 120 --baseline
 
 What runs, all on 127.0.0.1 with ports picked free just before use, each process in its own
@@ -18,7 +19,8 @@ session and stopped (SIGTERM, then SIGKILL) whatever happens:
   course's own conflicts and collisions.
 
 Service 1 is killed with SIGKILL as soon as it holds ``--kill-holding`` aircraft (and service 2
-has stood by for 2 s), or at 60 % of the run if it never does. Service 2 runs on, and stops by
+has stood by for 2 s, and ``--kill-after`` seconds of the shared clock have passed), or at 60 %
+of the run if it never does. Service 2 runs on, and stops by
 --duration 8 s before the fleet does, handing back what it holds while the fleet still flies.
 
 Figures, every one from a record of the run, not from a service's word about itself:
@@ -156,7 +158,7 @@ def answers_to(tlog: Path, nonce: int, to_sim) -> list[float]:
 
 
 def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_holding: int = 1,
-        baseline: bool = False, workdir: Path | None = None) -> dict:
+        baseline: bool = False, workdir: Path | None = None, kill_after: float = 0.0) -> dict:
     mavproxy = find_mavproxy()
     if mavproxy is None:
         raise RuntimeError("MAVProxy not found: ./run test installs it (the peers extra), or set MAVPROXY")
@@ -218,8 +220,9 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
 
         def held1():
             return [t["sysid"] for t in status(1).get("tracks", []) if (t.get("guided") or {}).get("state") == "holding"]
-        give_up = 0.6 * seconds
-        while sim_now() < give_up and not (sim_now() > standby_at + 2.0 and len(held1()) >= kill_holding):
+        give_up = max(0.6 * seconds, kill_after + 10.0)
+        earliest = max(standby_at + 2.0, kill_after)
+        while sim_now() < give_up and not (sim_now() > earliest and len(held1()) >= kill_holding):
             if gs1.poll() is not None or gs2.poll() is not None:
                 raise RuntimeError("a service exited early:\n" + procs.text("gs1")[-2000:] + procs.text("gs2")[-2000:])
             time.sleep(0.05)
@@ -327,13 +330,17 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per real second (default 1)")
     ap.add_argument("--kill-holding", type=int, default=1, metavar="N",
                     help="kill service 1 once it holds N aircraft (default 1)")
+    ap.add_argument("--kill-after", type=float, default=0.0, metavar="S",
+                    help="and not before S seconds of the shared clock (default 0: the first hold)")
     ap.add_argument("--baseline", action="store_true", help="also fly the course with no service, for its collisions")
     ap.add_argument("--keep", type=Path, metavar="DIR", help="keep every log, tlog and truth file in DIR")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = ap.parse_args(argv)
     if args.seconds < 30:
         ap.error("--seconds: at least 30 (service 2 must stand by, service 1 must hold, service 2 must take over)")
-    r = run(args.course, args.seconds, args.speed, args.kill_holding, args.baseline, args.keep)
+    if not 0 <= args.kill_after < args.seconds - 20:
+        ap.error("--kill-after: from 0 to 20 s before the end of the run (the standby must take over in it)")
+    r = run(args.course, args.seconds, args.speed, args.kill_holding, args.baseline, args.keep, args.kill_after)
     print(json.dumps(r) if args.json else report(r))
     return 0
 
