@@ -31,6 +31,14 @@ EPILOG = """examples:
       decision (intervention, new target, hand-back, lost track, refused or failed command) logged
   groundstation run --connect udpin:0.0.0.0:14550 --web 0.0.0.0:8080 --tiles 'http://tiles.local/{z}/{x}/{y}.png'
       the page over map tiles from a tile server of your own (the page itself needs no network)
+  groundstation run --connect udpin:127.0.0.1:14550 --summary run.json --status status.json
+      the summary rewritten atomically every tick: a kill -9 leaves the last whole one
+  mavproxy.py --master=udpin:0.0.0.0:14550 --out=udpout:127.0.0.1:14551 --out=udpout:127.0.0.1:14552
+  groundstation run --connect udpin:127.0.0.1:14551 --state /srv/apf/held.json
+  groundstation run --connect udpin:127.0.0.1:14552 --state /srv/apf/held.json
+      two services behind MAVProxy: the second stands by (it hears the first through the
+      aircraft's answers to its TIMESYNC requests) and takes over 3 s after the first falls
+      silent, from the journal they share
 
 The service discovers each aircraft by the HEARTBEAT of its component 1, keyed by (link,
 sysid), downloads its mission (or takes it from --course), and each tick runs the APF over every
@@ -132,8 +140,11 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="with --signing-key: ignore (and count) every unsigned frame from the aircraft")
     r.add_argument("--standby", action="store_true",
                    help="start as the standby: track, predict and log, command nothing, and take over when "
-                        "the active service's heartbeat has been gone 3 s (without it, a service that hears "
-                        "an active one within its first 2 s stands by on its own)")
+                        "an active service it has heard has been silent 3 s (until it hears one it only "
+                        "monitors). Without it, a service that hears an active one within 2 s of hearing "
+                        "the first aircraft stands by on its own. Services hear each other by HEARTBEAT "
+                        "through a router that forwards between endpoints (mavlink-router) and, behind "
+                        "MAVProxy, by the aircraft's answers to each one's TIMESYNC requests")
     r.add_argument("--state", metavar="FILE", default=None,
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
@@ -150,7 +161,12 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--compid", type=int, default=190, help="our component id (default 190, MAV_COMP_ID_MISSIONPLANNER)")
     r.add_argument("--forward", metavar="URL", help="forward all traffic both ways to a GCS")
     r.add_argument("--tlog", metavar="FILE", help="record everything in and out as a .tlog")
-    r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
+    r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file "
+                                                    "(rewritten atomically every tick)")
+    r.add_argument("--summary", metavar="FILE",
+                   help="keep the --json summary in this file, rewritten atomically (temporary file, fsync, "
+                        "rename) every tick and at exit, so that a kill -9 or a power cut leaves the last "
+                        "whole one; its \"final\" is true only when the run ended normally")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
     r.add_argument("--exit-grace", type=float, default=30.0, metavar="S",
                    help="on stop (--duration, Ctrl-C, SIGTERM), keep steering each held aircraft until its "
@@ -270,8 +286,8 @@ def cmd_run(args) -> int:
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
-                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration, exit_grace_s=args.exit_grace,
-                 web=args.web, tiles=args.tiles, decisions=args.decisions,
+                 forward=args.forward, tlog=args.tlog, status=args.status, summary=args.summary, duration=args.duration,
+                 exit_grace_s=args.exit_grace, web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy)
     from .clock import parse as parse_clock

@@ -18,7 +18,7 @@ def test_what_is_written_is_read_back(tmp_path):
     p = tmp_path / "j.json"
     journal.write(p, [H1, H2], {"pid": 1})
     assert journal.read(p) == [H1, H2]
-    assert not (tmp_path / "j.json.tmp").exists()
+    assert [f.name for f in tmp_path.iterdir()] == ["j.json"]               # no temporary left behind
     assert journal.read(tmp_path / "none.json") == []
 
 
@@ -88,3 +88,74 @@ def test_the_service_sets_a_bad_journal_aside_and_starts_holding_nothing(tmp_pat
     svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
     assert list(svc.core.inherited) == [(0, 1)]
     svc.close()
+
+
+def test_a_kill_9_at_any_moment_of_a_rewrite_loop_leaves_a_whole_file(tmp_path):
+    """write_atomic (the journal's, the status file's and the summary's writer) in a tight loop
+    in a child process, killed by SIGKILL at ten different moments: each time the file is the
+    whole of one of the versions written, never empty, torn or mixed."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+    p = tmp_path / "s.json"
+    loop = ("import json, sys\nfrom groundstation.journal import write_atomic\ni = 0\n"
+            "while True:\n    i += 1\n    write_atomic(sys.argv[1], json.dumps({'i': i, 'pad': [i] * 5000}))\n")
+    rnd = random.Random(3)
+    for trial in range(10):
+        child = subprocess.Popen([sys.executable, "-c", loop, str(p)])
+        try:
+            end = time.monotonic() + 5.0
+            while not p.exists() and time.monotonic() < end:
+                time.sleep(0.005)
+            time.sleep(rnd.uniform(0.0, 0.15))
+        finally:
+            child.send_signal(signal.SIGKILL)
+            child.wait(5)
+        data = json.loads(p.read_text())
+        assert data["pad"] == [data["i"]] * 5000, trial
+
+
+def test_a_journal_kept_by_a_running_service_is_its_own_and_a_dead_one_s_is_ours(tmp_path):
+    """A shared --state: started beside a live writer, a service listens and inherits nothing;
+    after the writer is gone (a crash), the same file is a restart's, taken back at once."""
+    import subprocess
+    import sys
+    from groundstation.service import Config, Service
+    p = tmp_path / "j.json"
+    writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        meta = {**journal.writer_meta(), "pid": writer.pid, "started": journal.process_started(writer.pid)}
+        assert journal.writer_running(meta)
+        assert not journal.writer_running(journal.writer_meta())                 # ourselves
+        assert not journal.writer_running({**meta, "started": "1"})              # the pid, reused
+        assert not journal.writer_running({**meta, "host": "elsewhere"})
+        journal.write(p, [H1], meta)
+        svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
+        assert svc.core.inherited == {} and svc.core.role.value == "listening"
+        svc.close()
+    finally:
+        writer.kill()
+        writer.wait(5)
+    assert not journal.writer_running(meta)
+    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert list(svc.core.inherited) == [(0, 1)] and svc.core.role.value == "active"
+    svc.close()
+    assert journal.read_meta(tmp_path / "none.json") == {} and journal.read_meta(tmp_path / "j.json")["pid"] == writer.pid
+
+
+def test_two_writers_sharing_one_file_never_rename_each_other_s_temporary_away(tmp_path):
+    """Two services on one --state, both active for a moment: each rewrites the file in a loop
+    for a second and a half; neither fails, and the file is always one of theirs, whole."""
+    import subprocess
+    import sys
+    p = tmp_path / "shared.json"
+    loop = ("import json, sys, time\nfrom groundstation.journal import write_atomic\nend = time.monotonic() + 1.5\n"
+            "while time.monotonic() < end:\n    write_atomic(sys.argv[1], json.dumps({'who': sys.argv[2], 'pad': [1] * 2000}))\n")
+    writers = [subprocess.Popen([sys.executable, "-c", loop, str(p), who], stderr=subprocess.PIPE, text=True)
+               for who in ("a", "b")]
+    errors = [w.communicate(timeout=30)[1] for w in writers]
+    assert [w.returncode for w in writers] == [0, 0], errors
+    assert json.loads(p.read_text())["who"] in ("a", "b")
+    assert [f.name for f in tmp_path.iterdir()] == ["shared.json"]
