@@ -117,10 +117,6 @@ class Provisioner:
     def done(self) -> bool:
         return self.state in (State.DONE, State.FAILED)
 
-    @property
-    def what(self) -> str:
-        return "clear the signing key of" if self.clear else "key"
-
     # -- input ----------------------------------------------------------------------------
     def on_message(self, msg, now: float) -> list:
         """Every message from the link, with its frame (``msg.get_msgbuf()``)."""
