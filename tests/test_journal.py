@@ -1,4 +1,5 @@
-"""The journal of held aircraft: atomic, strict, and a crash never leaves a torn record."""
+"""The journal of held aircraft: atomic, strict, and a crash never leaves a torn record; and the
+other outputs that must survive a kill -9 (one atomic writer for all, the tlog flushed every tick)."""
 
 from __future__ import annotations
 
@@ -159,3 +160,27 @@ def test_two_writers_sharing_one_file_never_rename_each_other_s_temporary_away(t
     assert [w.returncode for w in writers] == [0, 0], errors
     assert json.loads(p.read_text())["who"] in ("a", "b")
     assert [f.name for f in tmp_path.iterdir()] == ["shared.json"]
+
+
+def test_after_every_tick_the_tlog_on_disk_holds_every_frame_so_far(tmp_path):
+    """The tlog is flushed at every tick: a kill -9 loses at most what came after the last one
+    (the e2e kill test counts that against the fleet's own log; this one cannot miss a writer
+    that relies on its buffer, whatever the traffic)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+    from groundstation import replay
+    from groundstation.links import pack_frame
+    from groundstation.service import Config, Service
+    tlog = tmp_path / "run.tlog"
+    svc = Service(Config(connect=["udpin:127.0.0.1:0"], tlog=str(tlog), journal=False))
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parse = mavlink.MAVLink(None)
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 10, 4, 3)
+    svc.started = svc.core.started = 0.0
+    for k in range(1, 6):
+        for _ in range(3):
+            svc.on_message(svc.links[0], parse.parse_buffer(pack_frame(ap, hb))[0], float(k))
+        svc.tick(float(k))
+        on_disk = replay.read_tlog(str(tlog))
+        assert on_disk.stopped is None and len(on_disk.records) == svc.tlog.frames >= 3 * k, k
+    svc.close()

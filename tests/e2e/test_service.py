@@ -400,9 +400,9 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer", "--state", state,
                         "--status", status, "--tlog", tmp_path / "a.tlog", *clock)
     svc.wait_listening()
-    truth = tmp_path / "truth.json"
+    truth, fleet_tlog = tmp_path / "truth.json", tmp_path / "fleet.tlog"
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 30, "--truth", truth,
-                     "--clock-origin", origin, "--speed", speed)
+                     "--clock-origin", origin, "--speed", speed, "--tlog", fleet_tlog)
     end = time.monotonic() + 15
     held = []
     while time.monotonic() < end and len(held) < 3:
@@ -443,6 +443,17 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     lost_s = killed_unix - last
     print(f"tlog: {len(rec.records)} frames, stopped={rec.stopped!r}, last frame {lost_s:.2f} s before the kill")
     assert lost_s <= 1.0 + 0.25
+    # and counted against what the fleet sent (its own log, the same clock): the aircraft's
+    # frames up to the kill that the killed run's log does not hold, at most one tick's worth
+    aircraft = {1, 2, 3}
+    sent = [t for t, m in replay.read_tlog(str(fleet_tlog)).records
+            if m.get_srcSystem() in aircraft and m.get_srcComponent() == 1]
+    before_kill = [t for t in sent if t <= killed_unix]
+    got = sum(1 for _, m in rec.records if m.get_srcSystem() in aircraft and m.get_srcComponent() == 1)
+    per_second = len(before_kill) / (before_kill[-1] - before_kill[0])
+    print(f"tlog: the fleet sent {len(before_kill)} frames before the kill, the killed run's log holds {got}: "
+          f"{len(before_kill) - got} lost ({per_second:.0f} a second: one tick's worth)")
+    assert 0 <= len(before_kill) - got <= per_second * 1.0 * 1.25
 
 
 @pytest.mark.e2e
