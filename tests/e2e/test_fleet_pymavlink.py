@@ -27,8 +27,9 @@ def shared(tmp_path_factory):
     d = tmp_path_factory.mktemp("shared")
     course = write_course(d / "four.course", 4, 500.0, seed=2)
     gcs = Gcs()
-    # an explicit --rate 4 (unasked, ArduPlane's default is SRn_POSITION 1 Hz)
-    fp = FleetProcess([str(course), "--gcs", gcs.url, "--bind", "127.0.0.1", "--rate", "4"], d)
+    # an explicit --rate 4 (unasked, ArduPlane's default is SRn_POSITION 1 Hz); the paper's
+    # kinematic Easystar, whose speed and turn the units and the box below are checked against
+    fp = FleetProcess([str(course), "--gcs", gcs.url, "--bind", "127.0.0.1", "--rate", "4", "--airframe", "easystar"], d)
     try:
         gcs.wait_for_systems({1, 2, 3, 4}, timeout=15)
         yield gcs, course_mod.load(course)
