@@ -146,6 +146,9 @@ def read(path: str | Path) -> list[Held]:
         data = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise JournalError(f"{path}: not a journal (torn or garbage: {exc})") from None
+    except RecursionError:
+        # json nests on the C stack: a file of "[[[[..." is garbage, not a crash (found by fuzzing)
+        raise JournalError(f"{path}: not a journal (garbage: nested too deep)") from None
     if not isinstance(data, dict) or data.get("version") != VERSION or not isinstance(data.get("held"), list):
         raise JournalError(f"{path}: not a version {VERSION} journal")
     out, seen = [], set()
