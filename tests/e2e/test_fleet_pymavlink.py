@@ -240,8 +240,10 @@ def head_on_course(path):
 def test_ground_truth_counts_conflicts_and_collisions(tmp_path, gcs, start_fleet, delete):
     truth_path = tmp_path / "truth.json"
     extra = ["--delete-on-collision"] if delete else []
+    # the paper's kinematic Easystar: the head-on pair closes at exactly 2 x 11.176 m/s, so the
+    # second it crosses 24 m is the second it crosses 12 m (the counting rules are what is tested)
     fp = start_fleet(head_on_course(tmp_path / "head_on.course"), gcs.url, "--speed", "20", "--duration", "40",
-                     "--truth", truth_path, "--quiet", *extra)
+                     "--truth", truth_path, "--quiet", "--airframe", "easystar", *extra)
     assert fp.wait(20) == 0
     truth = json.loads(truth_path.read_text())
     assert truth["duration_s"] == 40 and len(truth["positions"]) == 41
