@@ -18,6 +18,7 @@ from groundstation.course import CourseError
 from groundstation.params import PAPER
 
 from . import experiment, published, sim
+from .runs import RunsFailed
 
 EPILOG = """examples:
   simlink score ../shared/courses/au2011/final_8_500m_1.course --avoidance none
@@ -44,6 +45,16 @@ EXPERIMENT_EPILOG = """examples:
   simlink experiment --mavlink --out results/links
       latency x loss over UDP, the service against simlink fleet
   simlink experiment --mavlink --latencies 0,500 --losses 0.1 --duration 120 --jobs 1
+  simlink experiment --courses ../shared/courses/au2011 --dask local:2 --out results/au2011
+      the same runs as Dask tasks on a LocalCluster of two single-threaded worker processes
+  simlink experiment --mavlink --dask tcp://10.0.0.5:8786 --out results/links
+      on a cluster started with `dask scheduler` and `dask worker ... --resources MAVLINK=2`
+  simlink experiment --modes paper,tuned --sweep alpha=4,6,8 --sweep gamma=0.5,1 --out results/sweep
+      the cross product (6 points), one results folder and table per point: results/sweep/alpha=4,gamma=0.5/ ...
+
+Each finished run is kept in its folder's runs.jsonl: running the same command again (here or on
+any cluster) resumes, flying only the runs not yet kept. After a change of settings or of the
+package's source, the old runs are set aside and every run flies again.
 """
 
 COURSE_EPILOG = """examples:
@@ -98,7 +109,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--losses", default="0,0.1,0.3", help="--mavlink: packet loss (default 0,0.1,0.3)")
     e.add_argument("--speed", type=float, default=10.0, help="--mavlink: simulated seconds per real second (default 10)")
     e.add_argument("--duration", type=float, default=600.0, help="--mavlink: simulated seconds per run (default 600)")
-    e.add_argument("--jobs", type=int, default=2, help="--mavlink: runs side by side (default 2)")
+    e.add_argument("--jobs", type=int, default=None,
+                   help="without --dask: runs side by side on this machine (default 2: in-process, processes; "
+                        "--mavlink, runs of two processes each)")
+    e.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run every run as a task on a Dask cluster: a scheduler's address (tcp://HOST:8786), "
+                        "or local / local:N for a LocalCluster of N single-threaded worker processes on this "
+                        "machine (N: its cores); every worker must run this package from the same source")
+    e.add_argument("--sweep", action="append", metavar="NAME=V1,V2,...", default=[],
+                   help="run the matrix once per value of an APF constant (a --param NAME), repeatable: the "
+                        "cross product; one results folder and table per point under --out")
     e.add_argument("--no-plots", action="store_true")
     e.add_argument("--no-progress", action="store_true")
     _param_args(e)
@@ -147,8 +167,32 @@ def cmd_score(args) -> int:
     return 0
 
 
+def _where(args):
+    """Where the runs go: a Dask cluster's pool (--dask), else None (this machine, as before)."""
+    from contextlib import nullcontext
+    if args.dask is None:
+        return nullcontext(None)
+    if args.jobs is not None:
+        raise ValueError("--jobs is for runs on this machine; on Dask each worker's MAVLINK resource "
+                         "(dask worker --resources MAVLINK=K) says how many MAVLink runs it takes at once")
+    from . import cluster
+    return cluster.connect(args.dask)
+
+
+def _points(args) -> list[list[str]]:
+    """The sweep's points as NAME=VALUE lists (one empty point without --sweep)."""
+    from .runs import parse_sweeps, sweep_points
+    base = PAPER.with_overrides(args.param)        # a bad --param fails here, before anything flies
+    return sweep_points(parse_sweeps(args.sweep, base))
+
+
+def _point_header(point: list[str]) -> str:
+    return f"\n== {', '.join(point)} ==" if point else ""
+
+
 def cmd_mavlink_experiment(args) -> int:
     from . import link_experiment
+    from .runs import point_folder
     if args.courses:
         paths = experiment.course_files(args.courses)
     else:
@@ -161,39 +205,51 @@ def cmd_mavlink_experiment(args) -> int:
         courses.append((p, len(c), experiment.field_size(c)))
     lat = [int(v) for v in args.latencies.split(",")]
     loss = [float(v) for v in args.losses.split(",")]
-    PAPER.with_overrides(args.param)        # a bad NAME=VALUE fails here, not in every run
-    # --param reaches the service: the APF runs there, not here
-    extra = [a for kv in args.param for a in ("--param", kv)]
-    rows = link_experiment.matrix(courses, lat, loss, args.out, args.speed, args.duration,
-                                  progress=not args.no_progress, jobs_at_once=args.jobs,
-                                  extra_service_args=extra)
-    text = link_experiment.table(rows)
-    print(text)
-    (args.out / "link_table.md").write_text(text)
-    if not args.no_plots:
-        link_experiment.plot(rows, args.out / "link_collisions.png")
-    print(f"wrote {args.out}/link_results.csv, link_table.md, runs.jsonl" + ("" if args.no_plots else ", link_collisions.png"))
+    points = _points(args)
+    # --param and the sweep's values reach the service: the APF runs there, not here
+    service = [(point_folder(args.out, pt), [a for kv in args.param + pt for a in ("--param", kv)])
+               for pt in points]
+    with _where(args) as where:
+        results = link_experiment.sweep(courses, lat, loss, service, args.speed, args.duration,
+                                        progress=not args.no_progress, jobs_at_once=args.jobs or 2, where=where)
+    for pt, (folder, _), rows in zip(points, service, results):
+        text = link_experiment.table(rows)
+        if pt:
+            print(_point_header(pt))
+        print(text)
+        (folder / "link_table.md").write_text(text)
+        if not args.no_plots:
+            link_experiment.plot(rows, folder / "link_collisions.png")
+        print(f"wrote {folder}/link_results.csv, link_table.md, runs.jsonl" + ("" if args.no_plots else ", link_collisions.png"))
     return 0
 
 
 def cmd_experiment(args) -> int:
     if args.mavlink:
         return cmd_mavlink_experiment(args)
-    params = PAPER.with_overrides(args.param)
+    from .runs import point_folder
+    points = _points(args)
     folder = args.courses or experiment.default_courses()
     paths = experiment.course_files(folder)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     for m in modes:
         if m not in apf.MODES:
             raise ValueError(f"--modes: unknown mode {m!r}; choose from {', '.join(apf.MODES)}")
-    rows = experiment.run_matrix(paths, modes, params, progress=not args.no_progress, ghost_bound=args.ghost_bound)
-    compare = all(r.course.startswith("final_") for r in rows)
-    print(f"{len(paths)} courses from {folder}: waypoints / conflicts / collisions, summed per cell")
-    print(experiment.table(rows, with_published=compare))
-    written = experiment.write_results(rows, args.out)
-    if not args.no_plots:
-        written += experiment.plot(rows, args.out)
-    print("wrote " + ", ".join(str(p) for p in written))
+    sweep = [(point_folder(args.out, pt), PAPER.with_overrides(args.param + pt)) for pt in points]
+    with _where(args) as where:
+        results = experiment.run_sweep(paths, modes, sweep, progress=not args.no_progress,
+                                       ghost_bound=args.ghost_bound, workers=args.jobs, where=where)
+    for pt, (out, _), rows in zip(points, sweep, results):
+        compare = all(r.course.startswith("final_") for r in rows)
+        if pt:
+            print(_point_header(pt))
+        print(f"{len(paths)} courses from {folder}: waypoints / conflicts / collisions, summed per cell"
+              + (f" ({', '.join(pt)})" if pt else ""))
+        print(experiment.table(rows, with_published=compare))
+        written = experiment.write_results(rows, out)
+        if not args.no_plots:
+            written += experiment.plot(rows, out)
+        print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
 
@@ -236,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
                 print("simlink fleet: not available in this build", file=sys.stderr)
                 return 2
             return args.fleet_cli.run(args)
-    except (CourseError, ValueError, FileNotFoundError) as exc:
+    except (CourseError, ValueError, FileNotFoundError, RunsFailed) as exc:
         print(f"simlink {args.command}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

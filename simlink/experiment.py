@@ -52,9 +52,13 @@ class Row:
 
 
 def _fly(job) -> Row:
-    """One (course file, mode, ghost) run; module-level so a process pool can call it."""
-    path, mode, ghost, params = job
-    c = course_mod.load(path)
+    """One (course, mode, ghost) run; module-level so a process pool or a Dask worker can call it.
+
+    The course travels as its file's name and text, not a path: a worker on another machine
+    has the package, not the course folder.
+    """
+    name, text, mode, ghost, params = job
+    c = course_mod.parse(text, name)
     r = sim.score(c, mode, params, ghost=ghost)
     return Row(c.name, r.planes, field_size(c), r.avoidance, r.waypoints, r.conflicts, r.collisions,
                r.dead, r.path_ratio, sum(p.distance for p in r.per_plane),
@@ -66,43 +70,60 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
+def row_key(r: Row) -> tuple:
+    """A run's identity in its results folder (runs.jsonl): the course and the mode flown."""
+    return (r.course, r.avoidance)
+
+
+def settings(params: Params) -> dict:
+    """What an in-process run's result depends on besides its course and mode (experiment.json)."""
+    from .cluster import identity
+    return {"experiment": "in-process", "duration_s": sim.DURATION_S, "params": params.as_dict(),
+            "source": identity()["source"]}
+
+
 def run_matrix(paths: list[Path], modes: list[str], params: Params = PAPER, progress: bool = True,
-               ghost_bound: bool = False, workers: int | None = None) -> list[Row]:
+               ghost_bound: bool = False, workers: int | None = None, where=None,
+               out: Path | None = None) -> list[Row]:
     """Every course under every mode (and, with ``ghost_bound``, "none" with collisions ignored).
 
-    Rows come back in job order whatever the number of workers, so results are identical with
-    one process or two.
+    Rows come back in job order whatever the number of workers or where they ran, so results
+    are identical with one process, two, or a Dask cluster. ``where``: a runs.Local or a
+    cluster.DaskPool (default: ``workers`` local processes). ``out``: keep each run in
+    out/runs.jsonl as it finishes and resume from it.
     """
+    return run_sweep(paths, modes, [(out, params)], progress, ghost_bound, workers, where)[0]
+
+
+def run_sweep(paths: list[Path], modes: list[str], points: list[tuple[Path | None, Params]],
+              progress: bool = True, ghost_bound: bool = False, workers: int | None = None,
+              where=None) -> list[list[Row]]:
+    """The matrix once per (results folder, parameter object), every run of every point one task
+    in one pool; the rows of each point in job order."""
+    from .runs import Local, Run, RunLog, carry_out
+    texts = {}
     for p in paths:                                  # every file checked before anything flies
         course_mod.load(p)
-    jobs = [(p, m, False, params) for p in paths for m in modes]
-    if ghost_bound:
-        jobs += [(p, "none", True, params) for p in paths]
-    workers = default_workers() if workers is None else max(1, int(workers))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), unit="run", desc="courses", leave=False)
-    rows: list[Row] = []
-    if workers == 1:
-        results = map(_fly, jobs)
-        pool = None
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-        pool = ProcessPoolExecutor(workers)
-        results = pool.map(_fly, jobs, chunksize=1)
-    try:
-        for row in results:
-            rows.append(row)
-            if bar:
-                bar.set_postfix_str(f"{row.course} {row.avoidance}")
-                bar.update()
-    finally:
-        if pool is not None:
-            pool.shutdown()
-        if bar:
-            bar.close()
-    return rows
+        texts[p] = Path(p).read_text(encoding="utf-8")
+    if where is None:
+        where = Local(default_workers() if workers is None else workers)
+    logs, runs, order = {}, [], []
+    for folder, params in points:
+        logs[folder] = RunLog(folder, lambda d: Row(**d), row_key, settings(params))
+        jobs = [(p, m, False) for p in paths for m in modes]
+        if ghost_bound:
+            jobs += [(p, "none", True) for p in paths]
+        keys = []
+        for p, m, ghost in jobs:
+            name = Path(p).name
+            planes = len(course_mod.parse(texts[p], name))
+            key = (Path(p).stem, m + ("-ghost" if ghost else ""))
+            keys.append(key)
+            runs.append(Run(key, folder, _fly, ((name, texts[p], m, ghost, params),), label=f"{key[0]} {key[1]}",
+                            prefix="fly", priority=planes))
+        order.append((folder, keys))
+    rows = carry_out(runs, logs, where, progress=progress, desc="courses")
+    return [[rows[(folder, k)] for k in keys] for folder, keys in order]
 
 
 def cells(rows: list[Row]) -> dict[tuple[str, int, int], dict]:

@@ -58,11 +58,15 @@ def service_summary(run_dir: Path) -> dict | None:
     return last_json((run_dir / "service.out").read_text())
 
 
+def run_tag(course_stem: str, latency_ms: int, loss: float, compensation: bool) -> str:
+    """A run's folder under out/runs/."""
+    return f"{course_stem}_lat{latency_ms}_loss{int(loss * 100)}_{'comp' if compensation else 'nocomp'}"
+
+
 def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float, compensation: bool,
             out: Path, speed: float = 20.0, duration: float = 600.0, seed: int = 1,
             avoidance: str = "tuned", policy: str = "intervene", extra_service_args=()) -> LinkRun:
-    tag = f"{course.stem}_lat{latency_ms}_loss{int(loss * 100)}_{'comp' if compensation else 'nocomp'}"
-    d = out / "runs" / tag
+    d = out / "runs" / run_tag(course.stem, latency_ms, loss, compensation)
     d.mkdir(parents=True, exist_ok=True)
     port = _free_port()
     origin = time.monotonic()
@@ -103,50 +107,105 @@ def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float,
                    round(wall, 1), speed)
 
 
+# a run's own files shipped back from a Dask worker: the service's and fleet's output and the truth
+RUN_FILES = ("service.out", "service.err", "fleet.out", "fleet.err", "truth.json")
+
+
+def run_shipped(course_name: str, course_text: str, planes: int, field: int, latency_ms: int, loss: float,
+                compensation: bool, speed: float, duration: float, kw: dict) -> tuple[LinkRun, dict]:
+    """run_one on a Dask worker: the course arrives as text, the run's folder is the worker's
+    own temporary one, and its files go back with the result (the client keeps them under
+    out/runs/ as a local run would). Ports are chosen here, on the worker's loopback."""
+    import shutil
+    import tempfile
+    tmp = Path(tempfile.mkdtemp(prefix="simlink-run-"))
+    try:
+        course = tmp / course_name
+        course.write_text(course_text, encoding="utf-8")
+        row = run_one(course, planes, field, latency_ms, loss, compensation, tmp, speed, duration, **kw)
+        d = tmp / "runs" / run_tag(course.stem, latency_ms, loss, compensation)
+        files = {n: (d / n).read_bytes() for n in RUN_FILES if (d / n).exists()}
+        return row, files
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _keep_files(folder: Path, tag: str, result: tuple[LinkRun, dict]) -> LinkRun:
+    """On the client: a shipped run's files into folder/runs/TAG; its row."""
+    row, files = result
+    d = folder / "runs" / tag
+    d.mkdir(parents=True, exist_ok=True)
+    for name, data in files.items():
+        (d / name).write_bytes(data)
+    return row
+
+
+def row_key(r: LinkRun) -> tuple:
+    """A run's identity in its results folder (runs.jsonl)."""
+    return (r.course, r.latency_ms, r.loss, r.compensation)
+
+
+def settings(speed: float, duration: float, kw: dict) -> dict:
+    """What a MAVLink run's result depends on besides its key (experiment.json)."""
+    from .cluster import identity
+    return {"experiment": "mavlink", "speed": speed, "duration_s": duration, "seed": kw.get("seed", 1),
+            "avoidance": kw.get("avoidance", "tuned"), "policy": kw.get("policy", "intervene"),
+            "service_args": list(kw.get("extra_service_args", ())), "source": identity()["source"]}
+
+
 def matrix(courses: list[tuple[Path, int, int]], latencies, losses, out: Path, speed: float, duration: float,
-           progress: bool = True, compensation=(True, False), jobs_at_once: int = 1, **kw) -> list[LinkRun]:
-    jobs = list(itertools.product(latencies, losses, compensation, courses))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), unit="run", desc="mavlink runs")
-    rows: list[LinkRun] = []
-    out.mkdir(parents=True, exist_ok=True)
-    done_path = out / "runs.jsonl"
-    done = {}
-    if done_path.exists():             # resumable: a long matrix survives an interruption
-        for line in done_path.read_text().splitlines():
-            r = LinkRun(**json.loads(line))
-            done[(r.course, r.latency_ms, r.loss, r.compensation)] = r
-    import threading
-    from concurrent.futures import ThreadPoolExecutor
-    lock = threading.Lock()
+           progress: bool = True, compensation=(True, False), jobs_at_once: int = 1, where=None,
+           **kw) -> list[LinkRun]:
+    """Every (latency, loss, compensation, course) run, kept in out/runs.jsonl as each
+    finishes (an interrupted matrix resumes), the rows in run order; link_results.csv."""
+    return sweep(courses, latencies, losses, [(out, list(kw.pop("extra_service_args", ())))], speed, duration,
+                 progress, compensation, jobs_at_once, where, **kw)[0]
 
-    def one(job):
-        lat, loss, comp, (course, planes, field) = job
-        key = (course.name, lat, loss, comp)
-        r = done.get(key)
-        if r is None:
-            r = run_one(course, planes, field, lat, loss, comp, out, speed, duration, **kw)
-            with lock, open(done_path, "a") as fh:
-                fh.write(json.dumps(asdict(r)) + "\n")
-        if bar:
-            with lock:
-                bar.set_postfix_str(f"{course.stem} {lat} ms {loss:.0%} {'comp' if comp else 'nocomp'}: {r.collisions} coll")
-                bar.update()
-        return r
 
+def sweep(courses: list[tuple[Path, int, int]], latencies, losses, points: list[tuple[Path, list[str]]],
+          speed: float, duration: float, progress: bool = True, compensation=(True, False),
+          jobs_at_once: int = 1, where=None, **kw) -> list[list[LinkRun]]:
+    """The matrix once per (results folder, service arguments): a sweep's points, every run of
+    every point one task in one pool. ``where``: runs.Local threads (``jobs_at_once`` runs side
+    by side, the default) or a cluster.DaskPool (each run holds one MAVLINK resource)."""
+    from functools import partial
+
+    from .cluster import MAVLINK_RESOURCE
+    from .runs import Local, Run, RunLog, carry_out
     # each run is two processes at well under a core each: `jobs` runs side by side
-    with ThreadPoolExecutor(max(1, jobs_at_once)) as ex:
-        rows = list(ex.map(one, jobs))
-    if bar:
-        bar.close()
-    with open(out / "link_results.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(LinkRun.__dataclass_fields__))
-        w.writeheader()
-        for r in rows:
-            w.writerow(asdict(r))
-    return rows
+    where = Local(jobs_at_once, threads=True) if where is None else where
+    jobs = list(itertools.product(latencies, losses, compensation, courses))
+    logs, runs, order = {}, [], []
+    for folder, service_args in points:
+        folder.mkdir(parents=True, exist_ok=True)
+        run_kw = dict(kw, extra_service_args=list(service_args))
+        logs[folder] = RunLog(folder, lambda d: LinkRun(**d), row_key, settings(speed, duration, run_kw))
+        keys = []
+        for lat, loss, comp, (course, planes, field) in jobs:
+            key = (course.name, lat, loss, comp)
+            keys.append(key)
+            label = f"{course.stem} {lat} ms {loss:.0%} {'comp' if comp else 'nocomp'}"
+            if where.remote:
+                runs.append(Run(key, folder, run_shipped,
+                                (course.name, course.read_text(encoding="utf-8"), planes, field, lat, loss, comp,
+                                 speed, duration, run_kw),
+                                label=label, prefix="mavlink", resources={MAVLINK_RESOURCE: 1},
+                                finish=partial(_keep_files, folder, run_tag(course.stem, lat, loss, comp))))
+            else:
+                runs.append(Run(key, folder, partial(run_one, **run_kw),
+                                (course, planes, field, lat, loss, comp, folder, speed, duration), label=label))
+        order.append((folder, keys))
+    done = carry_out(runs, logs, where, progress=progress, desc="mavlink runs")
+    out = []
+    for folder, keys in order:
+        rows = [done[(folder, k)] for k in keys]
+        with open(folder / "link_results.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(LinkRun.__dataclass_fields__))
+            w.writeheader()
+            for r in rows:
+                w.writerow(asdict(r))
+        out.append(rows)
+    return out
 
 
 def table(rows: list[LinkRun]) -> str:
