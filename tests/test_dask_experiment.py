@@ -11,6 +11,7 @@ from the worker and that it held the MAVLINK resource.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,7 @@ pytest.importorskip("distributed", reason="the dask extra is not installed (pip 
 
 from groundstation.params import PAPER                      # noqa: E402
 from simlink import cli, cluster, experiment, link_experiment  # noqa: E402
-from simlink.runs import Local, Run, RunLog, RunsFailed, parse_sweeps, sweep_points  # noqa: E402
+from simlink.runs import Local, Run, RunLog, RunsFailed, carry_out, parse_sweeps, sweep_points  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MATRIX = REPO / "missions" / "matrix"
@@ -144,3 +145,53 @@ def test_a_mavlink_run_on_dask_holds_a_slot_and_brings_its_files_back(pool, tmp_
     assert all(p["distance_m"] > 0 for p in truth["per_plane"])        # the fleet flew
     assert r.rtt_s is not None and r.commands_sent > 0, (d / "service.out").read_text()[-2000:]
     assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 1
+
+
+@dataclass
+class Done:
+    x: int
+    pid: int
+
+
+def _held(x: int, flags: str) -> Done:
+    """A run that says it started (its worker's pid) and waits for the test's go."""
+    import os
+    import time
+    Path(flags, f"started-{x}-{os.getpid()}").touch()
+    while not Path(flags, "go").exists():
+        time.sleep(0.05)
+    return Done(x, os.getpid())
+
+
+def test_a_worker_killed_mid_run_loses_no_run_and_counts_none_twice(tmp_path):
+    import os
+    import signal
+    import time
+    flags = tmp_path / "flags"
+    flags.mkdir()
+    runs = [Run((x,), tmp_path, _held, (x, str(flags)), label=f"run {x}") for x in range(4)]
+    log = RunLog(tmp_path, lambda d: Done(**d), lambda r: (r.x,), {"test": "kill"})
+    with cluster.connect("local:2", quiet=True) as pool:
+        def kill_one_then_go():
+            deadline = time.monotonic() + 30
+            while not list(flags.glob("started-*")) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            victim = int(sorted(flags.glob("started-*"))[0].name.split("-")[2])
+            os.kill(victim, signal.SIGKILL)             # its run is in the middle
+            time.sleep(0.5)
+            (flags / "go").touch()
+            return victim
+
+        import threading
+        killed = []
+        t = threading.Thread(target=lambda: killed.append(kill_one_then_go()))
+        t.start()
+        rows = carry_out(runs, {tmp_path: log}, pool, progress=False)
+        t.join()
+    (victim,) = killed
+    assert sorted(r.x for r in rows.values()) == [0, 1, 2, 3]
+    assert victim not in {r.pid for r in rows.values()}     # the killed run finished elsewhere
+    started = {int(p.name.split("-")[1]) for p in flags.glob("started-*") if p.name.endswith(f"-{victim}")}
+    assert started                                           # and it had started on the victim
+    lines = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
+    assert sorted(d["x"] for d in lines) == [0, 1, 2, 3]     # once each
