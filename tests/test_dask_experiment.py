@@ -38,7 +38,8 @@ def test_a_matrix_through_two_dask_workers_is_the_local_matrix_and_resumes(pool,
     modes = ["none", "tuned"]
     here = experiment.run_matrix(COURSES, modes, PAPER, progress=False, where=Local(1))
     there = experiment.run_matrix(COURSES, modes, PAPER, progress=False, where=pool, out=tmp_path)
-    assert there == here                                   # every field, in run order
+    assert there == here                                   # every field
+    assert [(r.course, r.avoidance) for r in there] == [(c.stem, m) for c in COURSES for m in modes]  # run order
     assert len({w for _, w, _, _ in pool.timings}) == 2, pool.timings   # both workers flew runs
     assert all(free == {"MAVLINK": 1} for *_, free in pool.timings)    # in-process runs hold no slot
     lines = (tmp_path / "runs.jsonl").read_text().splitlines()
