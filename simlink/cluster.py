@@ -22,6 +22,7 @@ for plain ``local``).
 from __future__ import annotations
 
 import functools
+from collections import Counter
 import hashlib
 import os
 import platform
@@ -182,6 +183,10 @@ def connect(address: str, quiet: bool = False) -> Iterator["DaskPool"]:
                       f"{slots:g} {MAVLINK_RESOURCE} slot(s), same source {identity()['source']}; "
                       f"dashboard {client.dashboard_link}", flush=True)
             yield pool
+            if not quiet and pool.timings:
+                per = Counter(w for _, w, _, _ in pool.timings)
+                print(f"dask: {len(pool.timings)} run(s) came back: "
+                      + ", ".join(f"{n} from {w}" for w, n in sorted(per.items())), flush=True)
         finally:
             client.close()
     finally:
@@ -233,12 +238,12 @@ class DaskPool:
             futures[fut] = run
         failures = []
         try:
-            for fut in as_completed(futures):
+            # with_results: results are gathered in batches as they finish, not one round trip each
+            for fut, out in as_completed(futures, with_results=True, raise_errors=False):
                 run = futures[fut]
                 if fut.status != "finished":
                     failures.append((run, fut.exception()))
                     continue
-                out = fut.result()
                 fut.release()
                 if out["source"] != self.source:
                     raise ClusterError(f"{run.label}: came back from {out['host']}, whose source is {out['source']}, "

@@ -122,11 +122,13 @@ def _boom(x):
     return x
 
 
-def test_a_failed_run_is_reported_and_the_others_are_kept():
+@pytest.mark.parametrize("where", ["here", "dask"])
+def test_a_failed_run_is_reported_and_the_others_are_kept(where, request):
+    pool = Local(2) if where == "here" else request.getfixturevalue("pool")
     runs = [Run((x,), None, _boom, (x,), label=f"run {x}") for x in range(4)]
     got = []
     with pytest.raises(RunsFailed, match="run 2: OSError: no port"):
-        for run, result in Local(2).map_unordered(runs):
+        for run, result in pool.map_unordered(runs):
             got.append(result)
     assert sorted(got) == [0, 1, 3]
 
