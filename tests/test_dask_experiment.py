@@ -198,3 +198,19 @@ def test_a_worker_killed_mid_run_loses_no_run_and_counts_none_twice(tmp_path):
     assert started                                           # and it had started on the victim
     lines = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
     assert sorted(d["x"] for d in lines) == [0, 1, 2, 3]     # once each
+
+
+def test_bad_dask_addresses_and_flags_are_clear_errors(tmp_path, capsys):
+    assert cluster.parse_address("local:3") == ("local", 3)
+    assert cluster.parse_address("tcp://10.0.0.5:8786") == ("scheduler", None)
+    for bad in ("local:0", "local:two", "nowhere"):
+        with pytest.raises(cluster.ClusterError, match="--dask"):
+            cluster.parse_address(bad)
+    args = ["experiment", "--courses", str(MATRIX), "--no-plots", "--no-progress", "--out", str(tmp_path)]
+    assert cli.main(args + ["--dask", "local:0"]) == 1
+    assert "expected local:N" in capsys.readouterr().err
+    assert cli.main(args + ["--dask", "local:2", "--jobs", "2"]) == 1
+    assert "MAVLINK resource" in capsys.readouterr().err
+    assert cli.main(args + ["--sweep", "alpha=4,x"]) == 1
+    assert "--sweep 'alpha=x'" in capsys.readouterr().err
+    assert not (tmp_path / "runs.jsonl").exists()                 # nothing flew
