@@ -42,7 +42,7 @@ def _wait(pred, timeout: float, what: str):
 
 
 def _session(pgid: int) -> list[tuple[int, list[str]]]:
-    """(pid, argv) of every process in the session ``pgid``."""
+    """(pid, argv) of every live process in the session ``pgid``."""
     out = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -51,9 +51,11 @@ def _session(pgid: int) -> list[tuple[int, list[str]]]:
             if os.getsid(int(d.name)) != pgid:
                 continue
             argv = (d / "cmdline").read_bytes().split(b"\0")
-        except (OSError, ProcessLookupError):
+            state = (d / "stat").read_text().rpartition(")")[2].split()[0]
+        except (OSError, ProcessLookupError, IndexError):
             continue
-        out.append((int(d.name), [a.decode() for a in argv if a]))
+        if state != "Z":                        # a zombie is dead, waiting only to be reaped
+            out.append((int(d.name), [a.decode() for a in argv if a]))
     return out
 
 
@@ -133,7 +135,7 @@ def main(argv=None) -> int:
               f"run(s) kept, while it flew {in_flight}", flush=True)
         time.sleep(1.0)
         left = _session(victim.pid)
-        print(f"processes left in its session: {len(left)}", flush=True)
+        print(f"live processes left in its session 1 s later: {len(left)} {[a[:3] for _, a in left]}", flush=True)
         text, _ = client.communicate(timeout=1800)
         print(f"client exit code {client.returncode} after {time.monotonic() - t0:.1f} s; its output:")
         print("  " + text.rstrip().replace("\n", "\n  "))
