@@ -16,7 +16,8 @@ its worker) and the no-op cost, and assumes: every worker a core of its own as f
 this machine's (no other load), runs started in submit order (longest first) on the first free
 worker, and the client and scheduler handling one run per no-op cost, one at a time. For one
 matrix that is its makespan (the tail of the longest runs); for a long sweep the steady rate,
-N / (mean run time) capped by 1 / no-op cost.
+N / (mean run time) capped by 1 / no-op cost; and the same on machines like this one, two
+workers each, each worker as fast as the 2-worker run's (ratio / 2).
 """
 
 from __future__ import annotations
@@ -97,11 +98,15 @@ def main(argv=None) -> int:
     order = sorted(one.values(), reverse=True)       # longest first, as the runs are submitted
     mean = sum(order) / len(order)
     print(f"prediction (1-worker run times: mean {mean:.2f} s, longest {order[0]:.2f} s, total {sum(order):.1f} s):")
+    eff = rate[2] / rate[1] / 2
     for n in (1, 2, 10, 100):
         span = makespan(order, n, noop)
         steady = min(n / mean, 1 / noop) * 3600
+        shared = min(n * eff / mean, 1 / noop) * 3600
         print(f"  {n:>3} workers: this matrix in {span:.1f} s = {n_runs / span * 3600:.0f} runs/hour; "
-              f"a long sweep {steady:.0f} runs/hour ({steady / (3600 / mean):.1f} x one worker)")
+              f"a long sweep {steady:.0f} runs/hour ({steady / (3600 / mean):.1f} x one worker), "
+              f"{shared:.0f} runs/hour ({shared / (3600 / mean):.1f} x) on machines like this one "
+              f"(two workers each at the measured {eff:.0%} per worker)")
     return 0
 
 
