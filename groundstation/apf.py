@@ -69,6 +69,31 @@ def candidate_pairs(x: np.ndarray, y: np.ndarray, radius: float) -> tuple[np.nda
     return np.concatenate([a, b]), np.concatenate([b, a])
 
 
+def vertical_threat(fleet: Fleet, recv, emit, p: Params) -> np.ndarray:
+    """Which pairs are close enough vertically to be threats at all (issue 19).
+
+    The vertical separation is predicted over the warning horizon (``cpa_horizon``) at the
+    pair's vertical closure rate: the least ``|dz + dvz t|`` for t in [0, horizon] must be under
+    ``d_vertical`` widened by both aircraft's vertical pads. So the threshold grows with the
+    closure rate (two aircraft 60 m apart closing at 10 m/s are a threat, the same pair holding
+    altitude is not). A held aircraft's planned altitude (``z_plan``: its mission altitude, where
+    the hand-back will return it) is tested too: the separation a vertical resolution gave a
+    pair does not end the encounter while the pair still threatens horizontally. Without
+    altitudes (the paper's flat world) every pair is a vertical threat."""
+    if fleet.z is None:
+        return np.ones(len(recv), bool)
+    z, vz = fleet.z, fleet.vz
+    dz = z[recv] - z[emit]
+    dvz = vz[recv] - vz[emit]
+    end = dz + dvz * p.cpa_horizon
+    crosses = np.sign(dz) != np.sign(end)
+    least = np.where(crosses, 0.0, np.minimum(np.abs(dz), np.abs(end)))
+    limit = p.d_vertical + fleet.pad_z[recv] + fleet.pad_z[emit]
+    zp = np.where(np.isfinite(fleet.z_plan), fleet.z_plan, z)
+    planned = np.abs(zp[recv] - zp[emit])
+    return (least < limit) | (planned < p.d_vertical)
+
+
 def field_extent(theta_deg, p: Params):
     """d_fmax(theta), 4.3.1: longer ahead of the emitter (theta = 0) than behind."""
     half = (p.lambda_scalef - p.lambda_scaleb) / 2.0
@@ -304,6 +329,9 @@ def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper") -
     recv, emit = candidate_pairs(x, y, reach)
     # only aircraft we command need their forces; traffic still emits
     keep = fleet.controlled[recv]
+    recv, emit = recv[keep], emit[keep]
+    # and only pairs that are also close vertically (3-D; every pair in the flat world)
+    keep = vertical_threat(fleet, recv, emit, p)
     recv, emit = recv[keep], emit[keep]
 
     dx, dy = x[recv] - x[emit], y[recv] - y[emit]

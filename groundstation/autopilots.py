@@ -88,10 +88,12 @@ ARDUPLANE = AutopilotProfile(
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
     names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
     # ArduPlane/Parameters.cpp (AIRSPEED_CRUISE m/s, ROLL_LIMIT_DEG, WP_LOITER_RAD m since 4.5;
-    # TRIM_ARSPD_CM and LIM_ROLL_CD before); AP_L1_Control.cpp NAVL1_PERIOD s
+    # TRIM_ARSPD_CM and LIM_ROLL_CD before); AP_L1_Control.cpp NAVL1_PERIOD s; AP_TECS.cpp
+    # TECS_CLMB_MAX, TECS_SINK_MAX m/s (the height demand's rate limits)
     performance_params={"AIRSPEED_CRUISE": "cruise_mps", "ROLL_LIMIT_DEG": "bank_limit_deg",
                         "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
-                        "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s"})
+                        "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
+                        "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps"})
 
 PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_OFFBOARD = px4_mode(4, 3), px4_mode(4, 4), px4_mode(4, 5), px4_mode(6)
 PX4 = AutopilotProfile(
@@ -103,10 +105,12 @@ PX4 = AutopilotProfile(
            PX4_AUTO_LOITER: "AUTO_LOITER", PX4_AUTO_MISSION: "AUTO_MISSION", PX4_AUTO_RTL: "AUTO_RTL",
            PX4_OFFBOARD: "OFFBOARD"},
     home_at_seq0=False, split_mode_params=True, setpoint_hz=4.0,
-    # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s
+    # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s;
+    # FW_T_CLMB_MAX, FW_T_SINK_MAX m/s (its TECS)
     performance_params={"FW_AIRSPD_TRIM": "cruise_mps", "FW_R_LIM": "bank_limit_deg",
                         "NAV_LOITER_RAD": "loiter_radius_m", "NPFG_PERIOD": "nav_period_s",
-                        "NPFG_DAMPING": "nav_damping", "FW_R_TC": "roll_tc_s"})
+                        "NPFG_DAMPING": "nav_damping", "FW_R_TC": "roll_tc_s",
+                        "FW_T_CLMB_MAX": "climb_mps", "FW_T_SINK_MAX": "sink_mps"})
 
 PROFILES = {p.autopilot: p for p in (ARDUPLANE, PX4)}
 

@@ -25,6 +25,13 @@ EPILOG = """examples:
       two links, and QGroundControl/MAVProxy on 14560 keep their picture
   groundstation run --connect /dev/ttyUSB0,57600 --policy steer --command reposition
   groundstation run --connect udpin:127.0.0.1:14550 --duration 120 --json --tlog flight.tlog
+  groundstation run --connect udpin:0.0.0.0:14550 --resolve both --alt-floor 60 --alt-ceiling 150
+      resolve by turning and by climbing or descending (one of a pair climbs, the other
+      descends), never below 60 m nor above 150 m above home
+
+Altitude: a pair is a threat only if it is also within d_vertical (40 m, --param d_vertical=)
+vertically, predicted at its vertical closure rate; aircraft stacked in layers further apart
+are left alone.
 
 The service discovers each aircraft by the HEARTBEAT of its component 1, keyed by (link,
 sysid), downloads its mission (or takes it from --course), and each tick runs the APF over every
@@ -96,6 +103,16 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
                         "(default: one file per --connect set under ~/.local/state/groundstation)")
+    r.add_argument("--resolve", choices=("horizontal", "vertical", "both"), default="horizontal",
+                   help="how a threat is resolved: horizontal turns (the APF's bearing, at the aircraft's "
+                        "altitude), vertical climbs or descends within the aircraft's TECS_CLMB_MAX/"
+                        "TECS_SINK_MAX (PX4 FW_T_CLMB_MAX/FW_T_SINK_MAX) while keeping to its course, both "
+                        "does the two; the higher of a pair climbs and the lower descends (ties by sysid), "
+                        "and each returns to its mission altitude on hand-back (default horizontal)")
+    r.add_argument("--alt-floor", type=float, default=None, metavar="M",
+                   help="with --resolve vertical|both: no target below M metres above home")
+    r.add_argument("--alt-ceiling", type=float, default=None, metavar="M",
+                   help="with --resolve vertical|both: no target above M metres above home")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
     r.add_argument("--tick-hz", type=float, default=1.0, help="decisions per second (default 1, the paper's)")
@@ -177,7 +194,8 @@ def cmd_run(args) -> int:
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
-                 download_missions=course is None, redundancy=args.redundancy)
+                 download_missions=course is None, redundancy=args.redundancy, resolve=args.resolve,
+                 alt_floor=args.alt_floor, alt_ceiling=args.alt_ceiling)
     from .clock import parse as parse_clock
     svc = Service(cfg, parse_clock(args.sim_clock))
     svc.install_signals()

@@ -21,18 +21,37 @@ class Fleet:
     controlled: np.ndarray        # bool: we may command it (False: ADS-B traffic, lost tracks)
     pad: np.ndarray               # metres added to each emitter's field (uncertainty, 0 if fresh)
     speed: np.ndarray | None = None   # m/s; None means every aircraft flies at d_onesec per second
+    # The third dimension (issue 19). None: the paper's flat world, every aircraft at one
+    # altitude, and no pair is ever vertically clear (the 1 Hz simulator's fleet).
+    z: np.ndarray | None = None       # metres above home, predicted like x and y
+    vz: np.ndarray | None = None      # m/s, up
+    pad_z: np.ndarray | None = None   # metres of vertical uncertainty (0 if fresh)
+    # where each aircraft will fly once handed back: its mission altitude while we hold it off
+    # it, nan for one flying its own mission (then z). Separation we gave it does not count
+    z_plan: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.x)
         for name in ("y", "heading", "wx", "wy", "controlled", "pad"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
+        for name in ("speed", "z", "vz", "pad_z", "z_plan"):
+            if getattr(self, name) is not None and len(getattr(self, name)) != n:
+                raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
+        if self.z is not None:
+            z = np.zeros(n)
+            for name in ("vz", "pad_z"):
+                if getattr(self, name) is None:
+                    setattr(self, name, z.copy())
+            if self.z_plan is None:
+                self.z_plan = np.full(n, np.nan)
 
     def __len__(self) -> int:
         return len(self.x)
 
     @classmethod
-    def make(cls, x, y, heading, wx, wy, controlled=None, pad=None, speed=None) -> "Fleet":
+    def make(cls, x, y, heading, wx, wy, controlled=None, pad=None, speed=None, z=None, vz=None,
+             pad_z=None, z_plan=None) -> "Fleet":
         x = np.asarray(x, dtype=float)
         n = len(x)
         return cls(
@@ -44,13 +63,19 @@ class Fleet:
             controlled=np.ones(n, bool) if controlled is None else np.asarray(controlled, bool),
             pad=np.zeros(n) if pad is None else np.asarray(pad, dtype=float),
             speed=None if speed is None else np.asarray(speed, dtype=float),
+            z=None if z is None else np.asarray(z, dtype=float),
+            vz=None if vz is None else np.asarray(vz, dtype=float),
+            pad_z=None if pad_z is None else np.asarray(pad_z, dtype=float),
+            z_plan=None if z_plan is None else np.asarray(z_plan, dtype=float),
         )
 
     def subset(self, rows) -> "Fleet":
         rows = np.asarray(rows)
+        pick = (lambda a: None if a is None else a[rows])
         return Fleet(
             self.x[rows], self.y[rows], self.heading[rows], self.wx[rows], self.wy[rows],
-            self.controlled[rows], self.pad[rows], None if self.speed is None else self.speed[rows],
+            self.controlled[rows], self.pad[rows], pick(self.speed), pick(self.z), pick(self.vz),
+            pick(self.pad_z), pick(self.z_plan),
         )
 
 

@@ -86,6 +86,33 @@ class Params:
     tuned_priority: bool = True       # priority halves lower-priority pushes instead of ignoring
     tuned_loop_straight: bool = True  # loop fix: fly straight instead of a repulsive waypoint
 
+    # --- the third dimension (issue 19; not in the paper, whose world is flat at 400 ft) ------
+    # A pair is a threat only when its vertical separation, predicted over the warning horizon
+    # at the vertical closure rate, also falls under d_vertical (apf.vertical_threat). 40 m: over
+    # the 3-D conflict cylinder's half-height (h_conflict, 24 m) by the altitude-hold error of
+    # two aircraft (ArduPlane SITL holds +-5 m in turns, tests/data/sitl), and well under the
+    # 70 m between the layers of issue 19's fleet. The analogues: ArduPilot AP_Avoidance's
+    # AVD_F_DIST_Z, PX4's NAV_TRAFF_A_VER.
+    d_vertical: float = 40.0
+    # m/s: a track's vertical uncertainty grows at this rate with the age of its fix (the
+    # vertical pad): ArduPlane's default TECS_CLMB_MAX = TECS_SINK_MAX = 5 m/s, the fastest its
+    # height demand may move (AP_TECS::_update_height_demand)
+    vz_max: float = 5.0
+    # The 3-D zones for scoring (separation.close_pairs): the paper's radii as cylinders, a
+    # conflict or collision only when the vertical separation is also under these. Why not
+    # ASTM F3442's ratios (well clear 2000 ft / 250 ft, NMAC 500 ft / 100 ft: 1/8 and 1/5):
+    # scaled to 24 m and 12 m they give 3 m and 2.4 m, under a small UAV's own altimetry error
+    # (GPS/baro, several metres), so two aircraft at one nominal altitude would be scored apart
+    # by noise. The cylinder of the paper's radii contains the paper's sphere: it never scores a
+    # flat-world conflict or collision as none, and an aircraft 70 m above another is neither.
+    h_conflict: float = 24.0
+    h_collision: float = 12.0
+    # vertical resolution (station.plan, --resolve vertical|both): each aircraft of a pair is
+    # sent resolve_dz above (the higher) or below (the lower) its mission altitude, the target
+    # led at most resolve_lead_s of its climb or sink rate ahead of where it is
+    resolve_dz: float = 25.0
+    resolve_lead_s: float = 2.0
+
     # --- latency compensation in the live service (not in the paper) -----------------------
     latency_horizon_gain: float = 1.0 # look this many reaction times further ahead (tuned)
 

@@ -34,6 +34,8 @@ class Performance:
     nav_period_s: float | None = None      # NAVL1_PERIOD / NPFG_PERIOD
     nav_damping: float | None = None       # NAVL1_DAMPING / NPFG_DAMPING
     roll_tc_s: float | None = None         # RLL2SRV_TCONST / FW_R_TC
+    climb_mps: float | None = None         # TECS_CLMB_MAX / FW_T_CLMB_MAX
+    sink_mps: float | None = None          # TECS_SINK_MAX / FW_T_SINK_MAX
     observed_mps: float | None = None      # ground speed, smoothed over its fixes
     read: dict = field(default_factory=dict)   # parameter name -> value, as the aircraft sent it
 
@@ -62,6 +64,23 @@ class Performance:
         tc = self.roll_tc_s if self.roll_tc_s is not None else 0.5              # RLL2SRV_TCONST default
         return damping * self.nav_period_s / math.pi + max(tc, 0.0)
 
+    # ArduPlane's AP_TECS defaults (CLMB_MAX 5, SINK_MAX 5 m/s); PX4's FW_T_CLMB_MAX and
+    # FW_T_SINK_MAX default to 5 m/s too (fw_pos_control params): what an aircraft that does
+    # not say is assumed to manage
+    DEFAULT_CLIMB_MPS = 5.0
+    DEFAULT_SINK_MPS = 5.0
+
+    @property
+    def climb_limit(self) -> float:
+        """The climb rate a target may ask of it, m/s."""
+        v = self.climb_mps
+        return self.DEFAULT_CLIMB_MPS if v is None or not v > 0 else float(v)
+
+    @property
+    def sink_limit(self) -> float:
+        v = self.sink_mps
+        return self.DEFAULT_SINK_MPS if v is None or not v > 0 else float(v)
+
     def observe_speed(self, mps: float) -> None:
         if mps >= 0.0 and math.isfinite(mps):
             self.observed_mps = mps if self.observed_mps is None else 0.9 * self.observed_mps + 0.1 * mps
@@ -71,7 +90,7 @@ class Performance:
         return {"cruise_mps": r(self.cruise_mps), "bank_limit_deg": r(self.bank_limit_deg),
                 "loiter_radius_m": r(self.loiter_radius_m), "nav_period_s": r(self.nav_period_s),
                 "observed_mps": r(self.observed_mps), "turn_rate_dps": r(self.turn_rate_dps),
-                "response_s": r(self.response_s),
+                "response_s": r(self.response_s), "climb_mps": r(self.climb_mps), "sink_mps": r(self.sink_mps),
                 "params": dict(self.read)}
 
 

@@ -59,6 +59,9 @@ from .tracks import ClockOffset, Track
 log = logging.getLogger("groundstation")
 
 POLICIES = ("intervene", "steer")
+# horizontal: turn (the APF's bearing, the target at its mission altitude); vertical: keep to the
+# mission's course and climb or descend; both: turn and climb or descend (issue 19)
+RESOLVE = ("horizontal", "vertical", "both")
 COMMAND_FORMS = tuple(f.value for f in CommandForm)
 
 
@@ -97,6 +100,9 @@ class Config:
     route_doubt_s: float = 5.0      # an aircraft two sources claim is not commanded until this long after
     signing_key: bytes | None = None  # MAVLink 2 signing (groundstation.signing): we sign, and check
     require_signing: bool = False   # with a key: ignore every frame from an aircraft not signed with it
+    resolve: str = "horizontal"     # how a threat is resolved: turn, climb/descend, or both (RESOLVE)
+    alt_floor: float | None = None  # m above home: no guided target below (vertical resolution)
+    alt_ceiling: float | None = None  # m above home: none above
 
     def check(self) -> None:
         if self.avoidance not in apf.MODES:
@@ -109,6 +115,13 @@ class Config:
             raise ValueError("give at least one --connect URL")
         if self.require_signing and not self.signing_key:
             raise ValueError("--require-signing needs --signing-key")
+        if self.resolve not in RESOLVE:
+            raise ValueError(f"--resolve {self.resolve!r}: choose one of {', '.join(RESOLVE)}")
+        for name, v in (("--alt-floor", self.alt_floor), ("--alt-ceiling", self.alt_ceiling)):
+            if v is not None and not math.isfinite(v):
+                raise ValueError(f"{name} {v!r}: give metres above home")
+        if self.alt_floor is not None and self.alt_ceiling is not None and self.alt_floor >= self.alt_ceiling:
+            raise ValueError(f"--alt-floor {self.alt_floor:g} must be below --alt-ceiling {self.alt_ceiling:g}")
 
 
 class Role(enum.Enum):
@@ -162,6 +175,14 @@ class MissionPlace:
     def current_waypoint(self):
         return self.waypoint(self.expected)
 
+    def current_alt(self) -> float | None:
+        """The altitude (above home) of the item it should be on: where the hand-back returns it
+        (in AUTO ArduPlane flies to next_WP_loc's altitude, Plane::set_next_WP)."""
+        for s, _, _, alt in self.items or []:
+            if s == self.expected:
+                return float(alt)
+        return None
+
     def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
         while self.expected is not None:
             wp = self.waypoint(self.expected)
@@ -213,6 +234,7 @@ class Vehicle:
         self.route_doubt_at = -math.inf   # another source claimed its sysid
         self.rival = None
         self.rival_reported_at = -math.inf
+        self.sense = 0                # vertical resolution while held: +1 climbs, -1 descends
 
 
 def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
@@ -235,16 +257,23 @@ class Picture:
     lat: np.ndarray         # the fixes themselves
     lon: np.ndarray
     speed: np.ndarray
+    alt: np.ndarray | None = None   # the fixes' altitudes above home (targets are given in these)
 
 
 def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame: geo.LocalFrame,
-            now: float, p: Params, compensate: bool, avoidance: str, rtt: float, loss: float) -> Picture:
+            now: float, p: Params, compensate: bool, avoidance: str, rtt: float, loss: float,
+            plan_alt: list | None = None) -> Picture:
     """Tracks to the APF's fleet arrays.
 
     ``waypoints[k]``: (lat, lon) each aircraft steers for, or None; ``goals[k]``: (lat, lon)
     it is known to be flying to (its acknowledged guided target when held, its mission
     waypoint in AUTO), or None; ``controlled[k]``: may be commanded; ``rtt``, ``loss``: the
-    fleet's median round trip and loss."""
+    fleet's median round trip and loss; ``plan_alt[k]``: the altitude above home a held
+    aircraft returns to on hand-back (its mission item's), None for one on its own mission.
+
+    Altitudes: every track predicted vertically as horizontally (Track.predicted_alt, MSL); a
+    track without one is given an infinite vertical pad, so that no pair with it is ever
+    judged vertically clear."""
     react = 0.0
     if compensate:
         # A command decided now lands one uplink delay later, and is acknowledged (or found
@@ -275,8 +304,18 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
             x[rows], y[rows], heading[rows] = px, py, ph
     # each aircraft at the speed it is seen flying (the tuned field's closest points of approach
     # need it: a 22 m/s ArduPlane is not the paper's 11.176 m/s Easystar)
-    fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed)
-    return Picture(fleet, p, lat, lon, speed)
+    when = [now + (t.clock.one_way_delay if compensate else 0.0) for t in tracks]
+    vert = np.array([t.predicted_alt(w, p, compensate) for t, w in zip(tracks, when)], float).reshape(-1, 3)
+    z, vz, pad_z = vert[:, 0], vert[:, 1], vert[:, 2]
+    known = np.isfinite(z)
+    pad_z = np.where(known, pad_z, np.inf)
+    alt = np.array([t.fix.alt for t in tracks], float)
+    # the planned altitude in the same MSL frame: mission altitude above home + (MSL - above home)
+    plan = np.array([np.nan if q is None else float(q) for q in (plan_alt or [None] * len(tracks))], float)
+    z_plan = np.where(known, plan + np.array([t.fix.alt_amsl for t in tracks], float) - alt, np.nan)
+    fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
+                       z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan)
+    return Picture(fleet, p, lat, lon, speed, alt)
 
 
 def _local(frame: geo.LocalFrame, points: list):
@@ -300,22 +339,94 @@ class Release:
     seq: int
 
 
+@dataclass
+class Vertical:
+    """What plan needs to resolve vertically (issue 19), one entry per row.
+
+    ``base``: the altitude above home each returns to (its mission item's; the fix's when no
+    mission is known); ``ids``: sysids, the tie-break; ``climb``/``sink``: m/s, the aircraft's
+    TECS_CLMB_MAX / TECS_SINK_MAX (PX4 FW_T_CLMB_MAX / FW_T_SINK_MAX); ``sense``: the sense
+    each held aircraft was given (+1 climb, -1 descend, 0 none), kept while it is held so a
+    pair never swaps; ``attract``: the bearing toward its waypoint with no repulsion (what
+    ``vertical`` flies); ``floor``/``ceiling``: the user's limits above home (None: none)."""
+
+    resolve: str
+    base: np.ndarray
+    ids: np.ndarray
+    climb: np.ndarray
+    sink: np.ndarray
+    sense: np.ndarray
+    attract: np.ndarray
+    floor: float | None = None
+    ceiling: float | None = None
+
+
+def senses(d: apf.Decision, pic: Picture, v: Vertical, steer) -> np.ndarray:
+    """Who climbs and who descends: each steered aircraft against its strongest threat, the
+    higher (predicted MSL altitude, more than 1 m apart) climbing and the lower descending,
+    ties by sysid (the higher climbs). Both ends of a pair compute the same answer from the
+    same arrays, so one climbs and the other descends. A sense once given is kept while held."""
+    z = pic.fleet.z if pic.fleet.z is not None else np.zeros(len(pic.lat))
+    out = np.where(steer, np.asarray(v.sense, int), 0)
+    j = np.asarray(d.threat, int)
+    new = steer & (out == 0) & (j >= 0)
+    jj = np.where(j >= 0, j, 0)
+    dz = z - z[jj]
+    up = np.where(np.abs(dz) > 1.0, dz > 0, np.asarray(v.ids) > np.asarray(v.ids)[jj])
+    return np.where(new, np.where(up, 1, -1), out)
+
+
+def target_alt(pic: Picture, v: Vertical, sense, lookahead_s: float) -> np.ndarray:
+    """Each row's target altitude above home: its base altitude, moved resolve_dz by its sense,
+    led at most resolve_lead_s of its climb or sink rate from where it is (a GUIDED descent to
+    a point more than ALT_SLOPE_MIN, 15 m, below is flown as a glide slope over the whole leg,
+    Plane::setup_alt_slope, which a target re-sent every tick would never finish; a climb
+    target beyond reach only saturates TECS), within the floor and ceiling."""
+    p = pic.p
+    base = np.asarray(v.base, float)
+    goal = base + np.asarray(sense, float) * p.resolve_dz
+    alt = pic.alt if pic.alt is not None else base
+    lead = p.resolve_lead_s
+    moving = np.asarray(sense) != 0
+    want = np.clip(goal, alt - np.asarray(v.sink) * lead, alt + np.asarray(v.climb) * lead)
+    want = np.where(moving, want, base)
+    if v.floor is not None:
+        want = np.maximum(want, v.floor)
+    if v.ceiling is not None:
+        want = np.minimum(want, v.ceiling)
+    return want
+
+
 def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_seq, alt,
-         now: float, policy: str, hold_s: float, lookahead_s: float) -> tuple[np.ndarray, list]:
+         now: float, policy: str, hold_s: float, lookahead_s: float,
+         vertical: Vertical | None = None) -> tuple[np.ndarray, list]:
     """The APF's decision to actions: returns the new last-repelled times and the actions.
 
     A repelled aircraft is steered ``lookahead_s`` of flight ahead on the APF's bearing. The
     hold is hysteretic: a repulsion that flickers off for a tick is no reason to hand back;
     the aircraft stays in GUIDED until ``hold_s`` has passed with nothing acting on it, then is
-    released at ``resume_seq``. Under ``steer`` every controlled aircraft is steered."""
+    released at ``resume_seq``. Under ``steer`` every controlled aircraft is steered.
+
+    ``vertical`` (its ``resolve`` vertical or both): the target's altitude climbs or descends
+    (``senses``, ``target_alt``); under ``vertical`` its bearing is the one to the waypoint,
+    not the APF's. Its ``sense`` is updated in place (the caller keeps it per aircraft).
+    Without it, or under horizontal, the target is at ``alt``."""
     last = np.where(d.repelled & controlled, now, np.asarray(last_repelled, float))
     steer = (now - last < hold_s) | (policy == "steer")
     dist = np.maximum(pic.speed, pic.p.d_onesec) * lookahead_s
+    alts = np.asarray(alt, float)
+    bearing = d.bearing
+    if vertical is not None and vertical.resolve in ("vertical", "both"):
+        sense = senses(d, pic, vertical, steer & controlled)
+        vertical.sense[:] = sense
+        alts = target_alt(pic, vertical, sense, lookahead_s)
+        if vertical.resolve == "vertical":
+            bearing = vertical.attract
     actions: list = []
     for k in np.flatnonzero(controlled):
         if steer[k]:
-            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], d.bearing[k], dist[k])
-            actions.append(Steer(int(k), Target(float(tlat), float(tlon), float(alt[k]))))
+            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], bearing[k], dist[k])
+            actions.append(Steer(int(k), Target(float(tlat), float(tlon), float(alts[k]))))
         elif held[k]:
             actions.append(Release(int(k), int(resume_seq[k])))
     return last, actions
@@ -685,9 +796,10 @@ class GroundStation:
         p = sized(self.p, [v.params.perf for k, v in enumerate(vehicles) if v is not None and controlled[k]]) \
             if cfg.size_to_aircraft else self.p
         self.sized_params = p
+        plan_alt = [v.place.current_alt() if v is not None and v.guided.holding else None for v in vehicles]
         pic = picture(tracks, waypoints, goals, controlled, self.frame, now, p, cfg.compensate,
                       cfg.avoidance, float(np.median(rtts)) if rtts else 0.0,
-                      float(np.median(losses)) if losses else 0.0)
+                      float(np.median(losses)) if losses else 0.0, plan_alt)
         state = APFState(looping=np.array([self.apf_state.get(t.key, False) for t in tracks], bool))
         d = apf.step(pic.fleet, state, pic.p, cfg.avoidance)
         for k, t in enumerate(tracks):
@@ -708,10 +820,24 @@ class GroundStation:
         last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
         resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
         alt = [t.fix.alt if t.fix is not None else 100.0 for t in tracks]
-        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, cfg.policy, cfg.hold_s, cfg.lookahead_s)
+        vertical = None
+        if cfg.resolve != "horizontal":
+            mission_alt = [v.place.current_alt() if v is not None else None for v in vehicles]
+            perf = [v.params.perf if v is not None else None for v in vehicles]
+            vertical = Vertical(
+                cfg.resolve, np.array([a if m is None else m for a, m in zip(alt, mission_alt)], float),
+                np.array([t.sysid for t in tracks]),
+                np.array([f.climb_limit if f is not None else 0.0 for f in perf], float),
+                np.array([f.sink_limit if f is not None else 0.0 for f in perf], float),
+                np.array([v.sense if v is not None else 0 for v in vehicles], int),
+                apf.step(pic.fleet, None, pic.p, "none").bearing, cfg.alt_floor, cfg.alt_ceiling)
+        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, cfg.policy, cfg.hold_s,
+                             cfg.lookahead_s, vertical)
         for k in range(n):
             if vehicles[k] is not None:
                 vehicles[k].last_repelled = float(last[k])
+                if vertical is not None:
+                    vehicles[k].sense = int(vertical.sense[k])
         out: list[Send] = []
         for a in actions:
             v = vehicles[a.row]

@@ -2,8 +2,13 @@
 
 Pure bookkeeping: messages and the receive time in, states out; no sockets and no clock.
 
-* Position comes from GLOBAL_POSITION_INT (lat/lon 1e-7 deg, relative_alt mm, vx north / vy
-  east cm/s, hdg cdeg). Non-cooperative traffic comes from ADSB_VEHICLE.
+* Position comes from GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt and relative_alt mm, vx north /
+  vy east / vz down cm/s, hdg cdeg). Non-cooperative traffic comes from ADSB_VEHICLE.
+* Altitude: separation is judged on ``alt_amsl`` (GLOBAL_POSITION_INT ``alt``, MSL), which two
+  aircraft with different homes share; ``alt`` (``relative_alt``, above home) is what targets
+  are given in (the RELATIVE_ALT frames). Vertical speed is ``vz`` (up, from the message's
+  down-positive ``vz``); the vertical prediction is straight at it, its uncertainty growing at
+  ``vz_max`` with the fix's age.
 * The time a fix was taken is estimated from the sender's ``time_boot_ms``: the receive time
   minus boot time, minimum-filtered, is the clock offset plus the smallest delay seen; a
   TIMESYNC round trip (when the aircraft answers) supplies the one-way delay on top.
@@ -36,6 +41,8 @@ class Fix:
     vn: float           # m/s north
     ve: float           # m/s east
     heading: float      # compass deg of the ground track (or hdg if not moving)
+    alt_amsl: float = float("nan")   # m above mean sea level (nan: not known)
+    vz: float = 0.0     # m/s up
 
 
 class SeqLoss:
@@ -150,7 +157,7 @@ class Track:
         t = self.clock.local_time(pos.time_boot_s, now)
         # not moving and hdg unknown (UINT16_MAX): keep the last known direction of flight
         heading = pos.course(self.fix.heading if self.fix else 0.0)
-        fix = Fix(t, now, pos.lat, pos.lon, pos.alt_rel, pos.vn, pos.ve, heading)
+        fix = Fix(t, now, pos.lat, pos.lon, pos.alt_rel, pos.vn, pos.ve, heading, pos.alt_amsl, -pos.vd)
         if self.fix is not None and fix.t <= self.fix.t:
             return True                 # late duplicate or reordered: keep the newer fix
         self._set_fix(fix)
@@ -170,7 +177,10 @@ class Track:
         heading = (msg.heading / 100.0) % 360.0
         t = now - min(float(msg.tslc), 10.0)        # time since last communication, s
         vn, ve = speed * math.cos(math.radians(heading)), speed * math.sin(math.radians(heading))
-        self._set_fix(Fix(t, now, lat, lon, msg.altitude / 1000.0, vn, ve, heading))
+        # ADSB_VEHICLE.altitude mm (pressure QNH or geometric, both above MSL), ver_velocity
+        # cm/s positive up
+        self._set_fix(Fix(t, now, lat, lon, msg.altitude / 1000.0, vn, ve, heading, msg.altitude / 1000.0,
+                          msg.ver_velocity / 100.0))
         self.label = self.label or f"ADS-B {msg.ICAO_address:06X} {msg.callsign}".strip()
         return True
 
@@ -221,11 +231,22 @@ class Track:
         pad = min(speed * dt, 0.5 * speed * turn * dt * dt)
         return f.lat, f.lon, de, dn, heading, speed, pad
 
+    def predicted_alt(self, now: float, p: Params, compensate: bool = True):
+        """(altitude MSL, vertical speed up, vertical pad) at ``now``: straight at the reported
+        vertical speed, uncertain by ``vz_max`` per second of the fix's age (an aircraft may
+        begin a climb or descent at its TECS limit at any moment). nan altitude: not known."""
+        f = self.fix
+        if not compensate:
+            return f.alt_amsl, f.vz, 0.0
+        dt = self.age(now)
+        return f.alt_amsl + f.vz * dt, f.vz, p.vz_max * dt
+
     def status(self, now: float, lost_timeout: float) -> dict:
         f = self.fix
         return {
             "link": self.link, "sysid": self.sysid, "name": self.name, "cooperative": self.cooperative,
             "lat": f.lat if f else None, "lon": f.lon if f else None,
+            "alt_rel_m": round(f.alt, 1) if f else None, "vz_mps": round(f.vz, 2) if f else None,
             "heading": round(f.heading, 1) if f else None,
             "age_s": round(self.age(now), 3) if f else None,
             "lost": self.is_lost(now, lost_timeout) if f else True,

@@ -156,6 +156,10 @@ class Easystar:
             return (outward - 90.0 - correction) % 360.0
         return (outward + 90.0 + correction) % 360.0
 
+    def climb(self, alt: float, target_alt: float, dt: float) -> tuple[float, float]:
+        """The paper's Easystar flies level at its altitude (the 1 Hz world is flat): (alt, 0)."""
+        return alt, 0.0
+
     def step(self, lat, lon, heading, nav, dt, geod):
         commanded = self.commanded_heading(lat, lon, heading, nav, geod)
         lat2, lon2, hdg, dist = step(lat, lon, heading, commanded, dt, self.p, geod)
@@ -178,6 +182,10 @@ class Easystar:
 # ``easystar``: our choice for a small 12 m/s trainer like the paper's Easystar: stock ArduPlane
 # with the paper's loiter radius (r_turn, 28.5 m: its 22.5 deg/s turn) and its waypoint
 # radius (d_thres, 12 m).
+# Vertical (issue 19), AP_TECS.cpp's defaults, which plane.parm leaves alone: TECS_CLMB_MAX 5,
+# TECS_SINK_MAX 5 m/s (the height demand's rate limits), TECS_HDEM_TCONST 3 s (its first-order
+# lag), TECS_TIME_CONST 5 s (the energy loop's); ArduPlane/Parameters.cpp ALT_SLOPE_MIN 15 m (a
+# smaller height change is flown at once, a larger one as a slope over the leg).
 # SIM_TURN_EFF is not ArduPlane's but the simulated airframe's (as SITL's SIM_* are): the turn
 # rate it achieves as a fraction of a coordinated level turn's g tan(roll) / v. 1 is an ideal
 # coordinated airframe; SITL's plane model turns at about 0.74 of it for the roll its ATTITUDE
@@ -185,12 +193,14 @@ class Easystar:
 # steady circles 0.73-0.79; 0.74 holds every recording closest, tests/test_calibration.py).
 ARDUPLANE_PRESETS = {
     "stock": dict(AIRSPEED_CRUISE=12.0, ROLL_LIMIT_DEG=45.0, WP_LOITER_RAD=60.0, NAVL1_PERIOD=17.0,
-                  NAVL1_DAMPING=0.75, WP_RADIUS=90.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0, SIM_TURN_EFF=1.0),
+                  NAVL1_DAMPING=0.75, WP_RADIUS=90.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0, SIM_TURN_EFF=1.0,
+                  TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0,),
     "sitl": dict(AIRSPEED_CRUISE=22.0, ROLL_LIMIT_DEG=65.0, WP_LOITER_RAD=80.0, NAVL1_PERIOD=15.0,
-                 NAVL1_DAMPING=0.75, WP_RADIUS=50.0, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90.0, SIM_TURN_EFF=0.74),
+                 NAVL1_DAMPING=0.75, WP_RADIUS=50.0, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90.0, SIM_TURN_EFF=0.74,
+                 TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0,),
     "easystar": dict(AIRSPEED_CRUISE=12.0, ROLL_LIMIT_DEG=45.0, WP_LOITER_RAD=28.5, NAVL1_PERIOD=17.0,
                      NAVL1_DAMPING=0.75, WP_RADIUS=12.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0,
-                     SIM_TURN_EFF=1.0),
+                     SIM_TURN_EFF=1.0, TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0,),
 }
 ARDUPLANE_PARAM_NAMES = tuple(ARDUPLANE_PRESETS["stock"])
 
@@ -228,6 +238,7 @@ class ArduPlane:
         self.lat_acc = 0.0               # m/s/s, the last demand (AP_L1_Control::_latAccDem)
         self.l1_dist = 0.0               # m (AP_L1_Control::_L1_dist)
         self._last_nu = 0.0              # AP_L1_Control::_last_Nu
+        self._hgt = None                 # AP_TECS height demand state (see climb), set at first use
 
     @property
     def speed(self) -> float:
@@ -335,6 +346,37 @@ class ArduPlane:
         if xtrack_err_circ > 0.0 and direction * lat_acc_cap < direction * lat_acc_circ:
             return lat_acc_cap
         return lat_acc_circ
+
+    # -- AP_TECS: the height channel -------------------------------------------------------------
+    def climb(self, alt: float, target_alt: float, dt: float) -> tuple[float, float]:
+        """One step of height toward ``target_alt`` (the altitude target the mode sets, see the
+        fake's Autopilot._alt_target): (new altitude, climb rate m/s).
+
+        AP_TECS::_update_height_demand: the demand is averaged over two samples, its rate of
+        change limited to TECS_CLMB_MAX up and TECS_SINK_MAX down, then lagged by a first-order
+        filter of TECS_HDEM_TCONST, which also gives the height-rate demand; the energy balance
+        loop (AP_TECS::_update_pitch: SEBdot_dem = hgt_rate_dem g + SEB_error / TECS_TIME_CONST,
+        clipped at -TECS_SINK_MAX g and TECS_CLMB_MAX g) is taken as achieved: the aircraft
+        climbs at hgt_rate_dem + (hgt_dem - height) / TECS_TIME_CONST within those limits. Left
+        out: the speed/height weighting (TECS_SPDWEIGHT: height only here, at constant
+        airspeed), the pitch and throttle loops' own lags and limits, and the climb and sink
+        scalers that shrink the limits when pitch or throttle saturate."""
+        P = self.params
+        climb_max, sink_max = abs(P["TECS_CLMB_MAX"]), abs(P["TECS_SINK_MAX"])
+        tconst = max(P["TECS_HDEM_TCONST"], dt)
+        if self._hgt is None:
+            # AP_TECS::_initialise_states: every height state at the present height
+            self._hgt = dict(prev_in=target_alt, rate_ltd=alt, lpf=alt)
+        h = self._hgt
+        dem = 0.5 * (target_alt + h["prev_in"])
+        h["prev_in"] = target_alt
+        h["rate_ltd"] = min(max(dem, h["rate_ltd"] - sink_max * dt), h["rate_ltd"] + climb_max * dt)
+        coef = min(dt / (dt + tconst), 1.0)
+        rate_dem = (h["rate_ltd"] - h["lpf"]) / tconst
+        h["lpf"] = h["rate_ltd"] * coef + (1.0 - coef) * h["lpf"]
+        vz = rate_dem + (h["lpf"] - alt) / max(P["TECS_TIME_CONST"], 0.1)
+        vz = min(max(vz, -sink_max), climb_max)
+        return alt + vz * dt, vz
 
     # -- the airframe -----------------------------------------------------------------------------
     def step(self, lat, lon, heading, nav, dt, geod):

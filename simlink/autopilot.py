@@ -44,7 +44,14 @@ What it does, and where the behaviour comes from:
   MAV_RESULT_FAILED, as GCS_MAVLINK_Plane::handle_command_int_do_reposition), and PX4's
   SET_POSITION_TARGET_GLOBAL_INT position targets in OFFBOARD. ArduPlane 4.7
   (GCS_MAVLINK_Plane::handle_set_position_target_global_int) never flies its lat/lon: in GUIDED
-  it takes the altitude only (``guided_alt_rel``; the fake flies level);
+  it takes the altitude only (``guided_alt_rel``, next_WP_loc's altitude);
+* altitude (issue 19): the mode sets an altitude target as ArduPlane's does (``_alt_target``:
+  AUTO the item's altitude, on a slope over the leg when the change is ALT_SLOPE_MIN or more,
+  Plane::setup_alt_slope and Plane::set_target_altitude_proportion; GUIDED the target's
+  altitude, at once when climbing and on a slope only when descending by ALT_SLOPE_MIN or
+  more; RTL RTL_ALTITUDE, ALT_HOLD_HOME 100 m), and the airframe climbs or descends to it
+  (``arduplane``: AP_TECS's height demand, airframe.ArduPlane.climb; ``easystar`` flies level);
+  GLOBAL_POSITION_INT carries the altitude and ``vz``;
 * ground truth, for the fleet's scoring: ``truth_reached`` counts the course's waypoints reached
   within 12 m by the original evaluator's rule, whoever was steering.
 """
@@ -198,7 +205,9 @@ PX4 = Personality(
     # constant FW_R_TC, roll rate limit FW_R_RMAX. The model under them is still ArduPlane's.
     param_names={"AIRSPEED_CRUISE": "FW_AIRSPD_TRIM", "ROLL_LIMIT_DEG": "FW_R_LIM", "WP_LOITER_RAD": "NAV_LOITER_RAD",
                  "NAVL1_PERIOD": "NPFG_PERIOD", "NAVL1_DAMPING": "NPFG_DAMPING", "WP_RADIUS": "NAV_ACC_RAD",
-                 "RLL2SRV_TCONST": "FW_R_TC", "RLL2SRV_RMAX": "FW_R_RMAX"},
+                 "RLL2SRV_TCONST": "FW_R_TC", "RLL2SRV_RMAX": "FW_R_RMAX",
+                 # its TECS: FW_T_CLMB_MAX, FW_T_SINK_MAX (fw_pos_control)
+                 "TECS_CLMB_MAX": "FW_T_CLMB_MAX", "TECS_SINK_MAX": "FW_T_SINK_MAX"},
     param_error_replies=False,
     stream_periods_ms={_M.MAVLINK_MSG_ID_HEARTBEAT: 1000, _M.MAVLINK_MSG_ID_SYS_STATUS: 1000,
                        _M.MAVLINK_MSG_ID_MISSION_CURRENT: 1000, _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 250,
@@ -241,6 +250,11 @@ class Target:
     lon: float
     radius: float | None = None         # None: the airframe's loiter radius
     ccw: bool | None = None             # None: the airframe's default direction
+    alt: float | None = None            # m above home; None: hold the altitude it had
+    # the altitude slope (Plane::set_offset_altitude_location from prev_WP_loc = where it was
+    # given): start point and offset, 0 when flown at once
+    start: tuple | None = None
+    offset: float = 0.0
 
     def circle(self) -> airframe.Circle:
         return airframe.Circle(self.lat, self.lon, self.radius, self.ccw)
@@ -291,7 +305,10 @@ class Autopilot:
         # the AUTO leg's start (Plane::set_next_WP): prev_WP_loc and auto_state.crosstrack
         self._leg_start: tuple = (self.lat, self.lon, False)
         self._turn_angle_key, self._turn_angle = None, 90.0
-        self.guided_alt_rel: float | None = None        # a GUIDED altitude target (we fly level)
+        self.guided_alt_rel: float | None = None        # the last GUIDED altitude-only target
+        self.vz = 0.0                                   # m/s up over the last sub-step
+        self.alt_target = self.alt_rel                  # what the mode asks, m above home
+        self._leg_start_alt = self.alt_rel              # prev_WP_loc's altitude
         self._last_setpoint: tuple[float, float, float] | None = None   # (now, lat, lon) for OFFBOARD
         self._events: list = []                         # messages raised by flight events, not yet returned
         self.stats = dict(received=0, ignored=0, commands=0, unsupported=0, guided_targets=0,
@@ -410,6 +427,8 @@ class Autopilot:
         dt = STEP_MS / 1000.0
         lat, lon, hdg, dist = self.flight.step(self.lat, self.lon, self.heading, self._nav(), dt, self.geod)
         self.turn_rate = self.flight.turn_rate
+        self.alt_target = self._alt_target()
+        self.alt_rel, self.vz = self.flight.climb(self.alt_rel, self.alt_target, dt)
         self.lat, self.lon, self.heading = lat, lon, hdg
         self.odometer += dist
         self.t_ms += STEP_MS
@@ -453,6 +472,43 @@ class Autopilot:
         # update_waypoint branch); PX4's hold and OFFBOARD circle their point the same way here
         return self.target.circle()
 
+    def _sloped(self, start: tuple, start_alt: float, lat: float, lon: float, alt: float, offset: float) -> float:
+        """Plane::set_target_altitude_proportion(loc, 1 - wp_proportion): the target moves from
+        the start's altitude to ``alt`` in proportion to the way flown (line_path_proportion)."""
+        if offset == 0.0:
+            return alt
+        prop = min(max(airframe.line_path_proportion(start, (lat, lon), (self.lat, self.lon), self.geod), 0.0), 1.0)
+        return alt - offset * (1.0 - prop)
+
+    def _slope_min(self) -> float:
+        return float(self.flight.params.get("ALT_SLOPE_MIN", 15.0))
+
+    def _alt_target(self) -> float:
+        """The altitude (above home) the mode asks for now (Mode::update_target_altitude)."""
+        if self.mode == Mode.AUTO and not self.mission_complete:
+            item = self._current_item()
+            if item is None or not item.is_nav_position:
+                return self.alt_target
+            alt = self._item_alt(item)
+            plat, plon, _ = self._leg_start
+            # Plane::setup_alt_slope, AUTO: a slope over the leg from prev_WP_loc's altitude,
+            # unless the change is under ALT_SLOPE_MIN (set_offset_altitude_location); a climb
+            # below CLIMB_SLOPE_HGT (25 m) is flown at once (set_target_altitude_proportion)
+            offset = alt - self._leg_start_alt
+            if abs(offset) < self._slope_min() or (offset > 0 and self.alt_rel < 25.0):
+                offset = 0.0
+            return self._sloped((plat, plon), self._leg_start_alt, item.lat, item.lon, alt, offset)
+        t = self.target
+        if t is None or t.alt is None:
+            return self.alt_target
+        if t.start is None:
+            return t.alt
+        return self._sloped(t.start, t.alt - t.offset, t.lat, t.lon, t.alt, t.offset)
+
+    def _item_alt(self, item) -> float:
+        """An item's altitude above home (an absolute-frame item less home's altitude)."""
+        return float(item.z) - (self.home[2] if item.frame in _AMSL_FRAMES else 0.0)
+
     def _leg(self, item) -> airframe.Leg:
         plat, plon, crosstrack = self._leg_start
         key = (item.seq, item.lat, item.lon, plat, plon, len(self.mission.items))
@@ -472,6 +528,7 @@ class Autopilot:
         # Plane::set_next_WP without auto_state.next_wp_crosstrack (starting a mission, a jump
         # or MISSION_SET_CURRENT: handle_mission_set_current clears it): prev_WP_loc = current_loc
         self._leg_start = (self.lat, self.lon, False)
+        self._leg_start_alt = self.alt_rel
 
     # -- mission progress ------------------------------------------------------------------
     def _home_item(self) -> Item:
@@ -516,10 +573,12 @@ class Autopilot:
             # Plane::set_next_WP with next_wp_crosstrack: the reached waypoint becomes prev_WP_loc,
             # unless we are already past the new leg's finish line (then current_loc)
             self._leg_start = (item.lat, item.lon, True)
+            self._leg_start_alt = self._item_alt(item) if item.is_nav_position else self.alt_rel
             after = self.mission.items[nxt]
             if after.is_nav_position and airframe.line_path_proportion(
                     (item.lat, item.lon), (after.lat, after.lon), (self.lat, self.lon), self.geod) >= 1.0:
                 self._leg_start = (self.lat, self.lon, True)
+                self._leg_start_alt = self.alt_rel
             self._events.append(self._mission_current())
 
     def _mission_end(self) -> None:
@@ -562,7 +621,8 @@ class Autopilot:
 
     # -- modes -------------------------------------------------------------------------------
     def _enter(self, mode: Mode) -> None:
-        here = Target(self.lat, self.lon)
+        # ModeGuided/ModeLoiter::_enter: set_guided_WP(current_loc), altitude included
+        here = Target(self.lat, self.lon, alt=self.alt_rel)
         if mode == Mode.AUTO:
             if self.mission_complete or self.current_seq is None:
                 # AP_Mission::resume restarts a completed mission from its first item.
@@ -579,8 +639,9 @@ class Autopilot:
             # location"; LOITER circles where it was entered.
             self.target = here
         elif mode == Mode.RTL:
-            # Plane::do_RTL: home (no rally points), circled at RTL_RADIUS (0: WP_LOITER_RAD)
-            self.target = Target(self.home[0], self.home[1])
+            # Plane::do_RTL: home (no rally points), circled at RTL_RADIUS (0: WP_LOITER_RAD), at
+            # RTL_ALTITUDE (default ALT_HOLD_HOME, 100 m above home)
+            self.target = Target(self.home[0], self.home[1], alt=100.0)
         else:
             self.target = None
         if mode == Mode.OFFBOARD and self._last_setpoint is not None:
@@ -610,10 +671,19 @@ class Autopilot:
             return mavlink.MAV_RESULT_FAILED
         return mavlink.MAV_RESULT_ACCEPTED
 
-    def _guide_to(self, lat: float, lon: float, radius: float | None = None, ccw: bool | None = None) -> None:
+    def _guide_to(self, lat: float, lon: float, radius: float | None = None, ccw: bool | None = None,
+                  alt: float | None = None) -> None:
         # radius and direction are the airframe's to resolve (airframe.*.resolve)
         self.stats["guided_targets"] += 1
-        self.target = Target(lat, lon, radius, ccw)
+        if alt is None:
+            alt = self.target.alt if self.target is not None and self.target.alt is not None else self.alt_rel
+        # Plane::set_guided_WP: prev_WP_loc = current_loc; setup_alt_slope, GUIDED: "glide down
+        # slowly if above target altitude, but ascend more rapidly if below it"; a change under
+        # ALT_SLOPE_MIN is flown at once (set_offset_altitude_location)
+        offset = alt - self.alt_rel
+        if offset >= 0 or abs(offset) < self._slope_min():
+            offset = 0.0
+        self.target = Target(lat, lon, radius, ccw, alt, (self.lat, self.lon), offset)
 
     # ======================================================================================
     # messages out
@@ -646,7 +716,7 @@ class Autopilot:
         return mavlink.MAVLink_global_position_int_message(
             self.time_boot_ms(), int(round(self.lat * 1e7)), int(round(self.lon * 1e7)),
             int(round((self.home[2] + self.alt_rel) * 1000)), int(round(self.alt_rel * 1000)),
-            int(round(v * math.cos(h) * 100)), int(round(v * math.sin(h) * 100)), 0,
+            int(round(v * math.cos(h) * 100)), int(round(v * math.sin(h) * 100)), int(round(-self.vz * 100)),
             int(round(self.heading * 100)) % 36000)
 
     def _attitude(self):
@@ -874,7 +944,11 @@ class Autopilot:
         radius = msg.param3 if (not math.isnan(msg.param3) and msg.param3 > 0) else None
         # yaw param: non-zero loiters CCW (loiter_ccw), else the default direction (set_guided_WP)
         ccw = None if (math.isnan(msg.param4) or msg.param4 == 0) else True
-        self._guide_to(lat, lon, radius, ccw)
+        # the point's altitude in its frame (COMMAND_INT z, COMMAND_LONG param7), above home
+        z = float(msg.z if is_int else msg.param7)
+        frame = msg.frame if is_int else mavlink.MAV_FRAME_GLOBAL
+        alt = None if math.isnan(z) else z - (self.home[2] if frame in _AMSL_FRAMES else 0.0)
+        self._guide_to(lat, lon, radius, ccw, alt)
         return M.MAV_RESULT_ACCEPTED
 
     def _on_mission(self, msg, now):
@@ -914,7 +988,7 @@ class Autopilot:
             return [mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]   # altitude change: we fly level
         if self.mode != Mode.GUIDED or item.frame not in GLOBAL_FRAMES:
             return [mission_ack(msg, mavlink.MAV_MISSION_ERROR)]
-        self._guide_to(item.lat, item.lon)
+        self._guide_to(item.lat, item.lon, alt=self._item_alt(item))
         return [mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
 
     def _on_position_target(self, msg, now):
@@ -939,12 +1013,16 @@ class Autopilot:
             self.stats["rejected_setpoints"] += 1
             return []
         if "latlon" in pers.position_target_fields:
-            self._guide_to(lat, lon)
+            self._guide_to(lat, lon, alt=None if mask & _POS_Z else
+                           float(msg.alt) - (self.home[2] if msg.coordinate_frame in _AMSL_FRAMES else 0.0))
         if "alt" in pers.position_target_fields and not mask & _POS_Z:
             # handle_change_alt_request: next_WP_loc's altitude, from the message's frame
             amsl = msg.coordinate_frame in _AMSL_FRAMES
             self.guided_alt_rel = float(msg.alt) - (self.home[2] if amsl else 0.0)
             self.stats["altitude_targets"] += 1
+            if self.target is not None and "latlon" not in pers.position_target_fields:
+                self.target = Target(self.target.lat, self.target.lon, self.target.radius, self.target.ccw,
+                                     self.guided_alt_rel)
         return []
 
     _HANDLERS = {

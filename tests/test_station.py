@@ -229,10 +229,11 @@ def test_adsb_traffic_is_avoided_and_never_commanded():
     icao = 0xABCDEF
 
     def traffic(w):
-        # a non-cooperative aircraft flying west at 11 m/s along A's line, 600 m out at t=0
+        # a non-cooperative aircraft flying west at 11 m/s along A's line, 600 m out at t=0, at
+        # A's own altitude (300 m MSL: the fake's home is 200 m MSL, A flies 100 m above it)
         lat, lon = east(600.0 - 11.0 * w.now)
         msg = mavlink.MAVLink_adsb_vehicle_message(
-            icao, int(lat * 1e7), int(lon * 1e7), mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC, 200000,
+            icao, int(lat * 1e7), int(lon * 1e7), mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC, 300000,
             27000, 1100, 0, b"INTRUDR", mavlink.ADSB_EMITTER_TYPE_LIGHT, 0, 0x1F, 0)
         parsed = mavlink.MAVLink(None).parse_buffer(msg.pack(mavlink.MAVLink(None, srcSystem=200, srcComponent=1)))[0]
         w._to_planes(w.gs.on_message(0, parsed, w.now))
@@ -343,11 +344,16 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     assert pa.done and pa.missing == [] and pb.done and pb.missing == [] and pc.done
     # plane.parm's values, read back under ArduPlane's names
     assert pa.perf.read == {"AIRSPEED_CRUISE": 22.0, "ROLL_LIMIT_DEG": 65.0, "WP_LOITER_RAD": 80.0,
-                            "NAVL1_PERIOD": 15.0, "NAVL1_DAMPING": 0.75, "RLL2SRV_TCONST": 0.25}
-    assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD", "NPFG_DAMPING", "FW_R_TC"}
+                            "NAVL1_PERIOD": 15.0, "NAVL1_DAMPING": 0.75, "RLL2SRV_TCONST": 0.25,
+                            "TECS_CLMB_MAX": 5.0, "TECS_SINK_MAX": 5.0}
+    assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD", "NPFG_DAMPING", "FW_R_TC",
+                                 "FW_T_CLMB_MAX", "FW_T_SINK_MAX"}
+    assert pa.perf.climb_limit == 5.0 and pb.perf.sink_limit == 5.0
     assert pb.perf.cruise_mps == 12.0 and pb.perf.nav_period_s == 17.0
-    # the Easystar has no guidance period or roll lag to report: PARAM_ERROR, given up at once
-    assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_TCONST"] and pc.perf.response_s is None
+    # the Easystar has no guidance period, roll lag or climb limits to report (it flies level):
+    # PARAM_ERROR, given up at once
+    assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_TCONST", "TECS_CLMB_MAX", "TECS_SINK_MAX"]
+    assert pc.perf.response_s is None
     assert pc.perf.observed_mps == pytest.approx(11.176, abs=0.05)
     assert pc.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)        # its bank limit says so back
     assert pa.perf.response_s == pytest.approx(0.75 * 15.0 / math.pi + 0.25)
@@ -364,7 +370,7 @@ def test_a_parameter_nobody_answers_is_retried_then_given_up():
     w = World([b])
     w.run(10.0)
     r = w.vehicle(2).params
-    assert r.done and sorted(r.missing) == ["FW_R_TC", "NPFG_DAMPING", "NPFG_PERIOD"]
+    assert r.done and sorted(r.missing) == ["FW_R_TC", "FW_T_CLMB_MAX", "FW_T_SINK_MAX", "NPFG_DAMPING", "NPFG_PERIOD"]
     asked = [m.param_id for _, m in w.sent_to(2, "PARAM_REQUEST_READ")]
     assert asked.count("NPFG_PERIOD") == 3 and asked.count("FW_AIRSPD_TRIM") == 1    # 3 attempts, then given up
 
