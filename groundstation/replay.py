@@ -9,7 +9,9 @@ Each aircraft's track is rebuilt by the log's own time, never the wall clock: po
 GLOBAL_POSITION_INT, interpolated to every whole second of the log (the original evaluator's
 1 Hz step). Conflicts (< 24 m) and potential collisions (< 12 m) are counted per second by the
 original rules; an encounter is a run of seconds a pair spends inside the conflict zone, with
-its closest approach. At each second the APF is run over the reconstructed fleet, and the
+its closest approach. Beside them, the 3-D counts (issue 19): the same, only when the pair is
+also within ``h_conflict`` / ``h_collision`` vertically (GLOBAL_POSITION_INT ``alt``, MSL,
+interpolated like the position); a flat log's 3-D counts are its 2-D ones. At each second the APF is run over the reconstructed fleet, and the
 advisories the service would have issued are listed.
 """
 
@@ -115,6 +117,7 @@ class Aircraft:
     lat: list = field(default_factory=list)
     lon: list = field(default_factory=list)
     heading: list = field(default_factory=list)
+    alt: list = field(default_factory=list)                 # m MSL (GLOBAL_POSITION_INT alt)
     components: set = field(default_factory=set)
     boot: list = field(default_factory=list)                # time_boot_ms of each fix, s
     rx: list = field(default_factory=list)                  # the log's timestamp of each fix
@@ -147,6 +150,7 @@ def tracks(records, gcs_sysids=(255,)) -> dict[int, Aircraft]:
             a.lat.append(pos.lat)
             a.lon.append(pos.lon)
             a.heading.append(pos.course(a.heading[-1] if a.heading else 0.0))
+            a.alt.append(pos.alt_amsl)
         elif kind == "MISSION_CURRENT":
             a.mission_current.append((t, m.seq))
     out = {}
@@ -171,6 +175,7 @@ def tracks(records, gcs_sysids=(255,)) -> dict[int, Aircraft]:
         a.lat = [a.lat[k] for k in keep]
         a.lon = [a.lon[k] for k in keep]
         a.heading = [a.heading[k] for k in keep]
+        a.alt = [a.alt[k] for k in keep]
         if len(a.t) >= 2:
             out[s] = a
     return out
@@ -191,10 +196,13 @@ class Report:
     advisories: list
     log: dict
     min_separation_m: float | None
+    conflicts_3d: int = 0
+    collisions_3d: int = 0
 
     def to_dict(self) -> dict:
         return {"aircraft": self.aircraft, "duration_s": self.duration_s, "conflicts": self.conflicts,
-                "collisions": self.collisions, "encounters": self.encounters, "advisories": self.advisories,
+                "collisions": self.collisions, "conflicts_3d": self.conflicts_3d,
+                "collisions_3d": self.collisions_3d, "encounters": self.encounters, "advisories": self.advisories,
                 "min_separation_m": self.min_separation_m, "log": self.log}
 
 
@@ -213,7 +221,7 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
     # clock is then sampled on those very seconds
     times = t0 + np.arange(0.0, t1 - t0 + 1e-3, step_s)   # 1 ms: timestamps are whole microseconds
     frame = geo.LocalFrame.around(np.concatenate([craft[s].lat for s in ids]), np.concatenate([craft[s].lon for s in ids]))
-    conflicts = collisions = 0
+    conflicts = collisions = conflicts3 = collisions3 = 0
     open_enc: dict = {}
     encounters = []
     advisories = []
@@ -223,7 +231,7 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
     # every track interpolated to the whole grid at once (np.interp does the same arithmetic
     # for one time or many), and which aircraft are live at each second
     LAT = np.empty((len(ids), len(times)))
-    LON, HDG = np.empty_like(LAT), np.empty_like(LAT)
+    LON, HDG, ALT = np.empty_like(LAT), np.empty_like(LAT), np.empty_like(LAT)
     alive = np.empty(LAT.shape, dtype=bool)
     for k, s in enumerate(ids):
         a = craft[s]
@@ -231,6 +239,7 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
         LAT[k] = np.interp(times, ts, a.lat)
         LON[k] = np.interp(times, ts, a.lon)
         HDG[k] = _interp_heading(times, ts, a.heading)
+        ALT[k] = np.interp(times, ts, a.alt)
         alive[k] = (a.t[0] <= times) & (times <= a.t[-1] + 2.0)
     for m, t in enumerate(times):
         idx = np.flatnonzero(alive[:, m])
@@ -241,26 +250,33 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
         x, y = frame.to_local(lat, lon)
         for k, s in enumerate(live):
             paths[s][0].append(x[k]), paths[s][1].append(y[k])
-        enc = separation.close_pairs(lat, lon, x, y, p.d_conflict, p.d_collision)
+        enc = separation.close_pairs(lat, lon, x, y, p.d_conflict, p.d_collision, alt=ALT[idx, m],
+                                     h_conflict=p.h_conflict, h_collision=p.h_collision)
         conflicts += enc.n_conflicts
         collisions += enc.n_collisions
+        conflicts3 += enc.n_conflicts_3d
+        collisions3 += enc.n_collisions_3d
         if len(live) > 1:
             min_sep = min(min_sep, float(np.min(separation.min_separation(x, y))))
         now_pairs = set()
-        for i, j, d in zip(enc.i, enc.j, enc.dist):
+        for i, j, d, dz in zip(enc.i, enc.j, enc.dist, enc.dz):
             key = (live[i], live[j])
             now_pairs.add(key)
             e = open_enc.get(key)
             if e is None:
                 e = open_enc[key] = {"sysids": list(key), "start_s": round(t - t0, 1), "end_s": round(t - t0, 1),
                                      "closest_m": float(d), "closest_at_s": round(t - t0, 1), "seconds": 0,
-                                     "collision": False, "profile": []}
+                                     "collision": False, "collision_3d": False, "seconds_3d": 0,
+                                     "vertical_at_closest_m": float(dz), "profile": []}
             e["profile"].append([round(float(t - t0), 1), round(float(d), 2)])
             e["end_s"] = round(t - t0, 1)
             e["seconds"] += 1
             if d < e["closest_m"]:
                 e["closest_m"], e["closest_at_s"] = float(d), round(t - t0, 1)
+                e["vertical_at_closest_m"] = float(dz)
             e["collision"] = e["collision"] or bool(d < p.d_collision)
+            e["seconds_3d"] += int(dz < p.h_conflict)
+            e["collision_3d"] = e["collision_3d"] or bool(d < p.d_collision and dz < p.h_collision)
         for key in list(open_enc):
             if key not in now_pairs:
                 encounters.append(open_enc.pop(key))
@@ -268,7 +284,8 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
         # known from telemetry alone, so attraction holds the present course
         wx = x + 1000.0 * np.sin(np.radians(hdg))
         wy = y + 1000.0 * np.cos(np.radians(hdg))
-        fleet = Fleet.make(x, y, hdg, wx, wy)
+        # at their altitudes: a pair in different layers is not a threat (apf.vertical_threat)
+        fleet = Fleet.make(x, y, hdg, wx, wy, z=ALT[idx, m])
         st = APFState(looping=np.array([state.get(s, False) for s in live]))
         d = apf.step(fleet, st, p, avoidance)
         for k, s in enumerate(live):
@@ -281,12 +298,13 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
     encounters += list(open_enc.values())
     for e in encounters:
         e["closest_m"] = round(e["closest_m"], 2)
+        e["vertical_at_closest_m"] = round(e["vertical_at_closest_m"], 2)
         e["start_s"], e["end_s"], e["closest_at_s"] = float(e["start_s"]), float(e["end_s"]), float(e["closest_at_s"])
     encounters.sort(key=lambda e: (e["start_s"], e["sysids"]))
     aircraft = [{"sysid": s, "fixes": len(craft[s].t), "components": sorted(craft[s].components),
                  "first_s": round(craft[s].t[0] - t0, 2), "last_s": round(craft[s].t[-1] - t0, 2)} for s in ids]
     rep = Report(aircraft, round(float(t1 - t0), 2), conflicts, collisions, encounters, advisories, info,
-                 None if math.isinf(min_sep) else round(min_sep, 2))
+                 None if math.isinf(min_sep) else round(min_sep, 2), conflicts3, collisions3)
     return rep, paths
 
 
@@ -297,11 +315,14 @@ def print_report(rep: Report, out=print, max_rows: int = 30) -> None:
         out(f"  stopped early: {lg['stopped']} (replayed {lg['bytes_read']} of {lg['size']} bytes)")
     out(f"conflicts (< 24 m, per second): {rep.conflicts}   potential collisions (< 12 m): {rep.collisions}   "
         f"closest approach: {rep.min_separation_m if rep.min_separation_m is not None else '-'} m")
+    out(f"3-D (also within {PAPER.h_conflict:g} m / {PAPER.h_collision:g} m vertically): conflicts {rep.conflicts_3d}   "
+        f"potential collisions {rep.collisions_3d}")
     if rep.encounters:
-        out(f"{'encounter':<14}{'from s':>8}{'to s':>8}{'closest m':>11}{'at s':>8}  collision")
+        out(f"{'encounter':<14}{'from s':>8}{'to s':>8}{'closest m':>11}{'at s':>8}{'vert m':>8}  collision 2-D / 3-D")
         for e in rep.encounters[:max_rows]:
             out(f"{e['sysids'][0]:>4} - {e['sysids'][1]:<6}{e['start_s']:>8.0f}{e['end_s']:>8.0f}{e['closest_m']:>11.1f}"
-                f"{e['closest_at_s']:>8.0f}  {'yes' if e['collision'] else ''}")
+                f"{e['closest_at_s']:>8.0f}{e['vertical_at_closest_m']:>8.1f}  {'yes' if e['collision'] else 'no'} / "
+                f"{'yes' if e['collision_3d'] else 'no'}")
         if len(rep.encounters) > max_rows:
             out(f"  ... {len(rep.encounters) - max_rows} more (--json for all)")
     out(f"APF advisories: {len(rep.advisories)} (aircraft-seconds with a repulsive force acting)")

@@ -15,8 +15,10 @@ a 500 ms latency is 500 simulated ms and time_boot_ms runs ten times faster than
 Ground truth is sampled once per simulated second, as the original evaluator stepped: true
 positions of every aircraft, then pairs closer than d_conflict (24 m) are conflicts and pairs
 closer than d_collision (12 m) collisions (``groundstation.separation.close_pairs``, geodesics on
-WGS84). Collisions are recorded, not enacted, unless ``delete_on_collision``: then both aircraft
-fall silent, as the original deleted them. Waypoints are the course's waypoints reached within
+WGS84). Beside them the 3-D counts (issue 19): the same pairs when also within h_conflict /
+h_collision vertically (MSL altitudes), equal to the 2-D ones for a fleet at one altitude.
+Collisions are recorded, not enacted, unless ``delete_on_collision``: then both aircraft of a
+3-D collision fall silent, as the original deleted them. Waypoints are the course's waypoints reached within
 12 m by each aircraft, whoever was steering it (``Autopilot.truth_reached``).
 """
 
@@ -176,6 +178,8 @@ class Fleet:
         self.encounters: list[dict] = []
         self.conflicts = 0
         self.collisions = 0
+        self.conflicts_3d = 0            # also within h_conflict / h_collision vertically (issue 19)
+        self.collisions_3d = 0
         self.sim_time = 0.0
         self.stop_reason = ""
         self._stop = False
@@ -398,6 +402,7 @@ class Fleet:
             lon=[round(float(v), 7) if a else None for v, a in zip(lon, alive)],
             heading=[round(ep.ap.heading, 2) if ep.ap.alive else None for ep in eps],
             mode=[ep.ap.mode.value if ep.ap.alive else None for ep in eps],
+            alt=[round(ep.ap.alt_rel, 2) if ep.ap.alive else None for ep in eps],
         ))
         if t <= 0:
             return                                   # the start is not scored (no step flown yet)
@@ -406,15 +411,21 @@ class Fleet:
             return
         p = self.cfg.params
         x, y = self.frame.to_local(lat[rows], lon[rows])
-        enc = separation.close_pairs(lat[rows], lon[rows], x, y, p.d_conflict, p.d_collision, geo.WGS84)
+        # altitudes MSL (each aircraft's home altitude plus its height above it)
+        alt = np.array([eps[k].ap.home[2] + eps[k].ap.alt_rel for k in rows])
+        enc = separation.close_pairs(lat[rows], lon[rows], x, y, p.d_conflict, p.d_collision, geo.WGS84,
+                                     alt=alt, h_conflict=p.h_conflict, h_collision=p.h_collision)
         self.conflicts += enc.n_conflicts
         self.collisions += enc.n_collisions
-        for i, j, d, hit in zip(enc.i, enc.j, enc.dist, enc.collision):
+        self.conflicts_3d += enc.n_conflicts_3d
+        self.collisions_3d += enc.n_collisions_3d
+        for i, j, d, hit, dz, hit3 in zip(enc.i, enc.j, enc.dist, enc.collision, enc.dz, enc.collision3):
             a, b = eps[rows[i]], eps[rows[j]]
             self.encounters.append(dict(t=round(t, 3), a=a.plane_id, b=b.plane_id, dist=round(float(d), 2),
-                                        collision=bool(hit)))
-        if enc.n_collisions and self.cfg.delete_on_collision:
-            for k in np.unique(np.concatenate([enc.i[enc.collision], enc.j[enc.collision]])):
+                                        collision=bool(hit), vertical=round(float(dz), 2), collision_3d=bool(hit3)))
+        # an aircraft is deleted for a collision in three dimensions (the same as in two when flat)
+        if enc.n_collisions_3d and self.cfg.delete_on_collision:
+            for k in np.unique(np.concatenate([enc.i[enc.collision3], enc.j[enc.collision3]])):
                 ep = eps[rows[k]]
                 ep.ap.alive = False
                 ep.death_time = t
@@ -430,6 +441,7 @@ class Fleet:
             duration_s=round(self.sim_time, 3),
             waypoints=int(sum(ep.ap.truth_reached for ep in eps)),
             conflicts=int(self.conflicts), collisions=int(self.collisions),
+            conflicts_3d=int(self.conflicts_3d), collisions_3d=int(self.collisions_3d),
             per_plane=[dict(plane_id=ep.plane_id, sysid=ep.ap.sysid, waypoints=ep.ap.truth_reached,
                             reached_at=[round(t, 2) for t in ep.ap.truth_reached_at],
                             distance_m=round(ep.ap.odometer, 2), alive=ep.ap.alive, death_time=ep.death_time)
@@ -464,6 +476,7 @@ class Fleet:
             speed=self.cfg.speed, achieved_speed=round(self.sim_time / wall, 3) if wall > 0 else None,
             stop_reason=self.stop_reason, waypoints=int(sum(p["waypoints"] for p in planes)),
             conflicts=int(self.conflicts), collisions=int(self.collisions),
+            conflicts_3d=int(self.conflicts_3d), collisions_3d=int(self.collisions_3d),
             ignored=int(sum(p["ignored"] for p in planes)), per_plane=planes,
         )
 
@@ -481,5 +494,5 @@ class Fleet:
         lines.append(
             f"fleet: {s['planes']} aircraft, {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s "
             f"(speed {s['speed']:g}, achieved {s['achieved_speed']}), waypoints {s['waypoints']}, "
-            f"conflicts {s['conflicts']}, collisions {s['collisions']}, ignored {s['ignored']} ({s['stop_reason']})")
+            f"conflicts {s['conflicts']}, collisions {s['collisions']} (3-D: {s['conflicts_3d']}, {s['collisions_3d']}), ignored {s['ignored']} ({s['stop_reason']})")
         return lines

@@ -45,6 +45,8 @@ class LinkRun:
     missed_ticks: int
     wall_s: float
     speed: float
+    conflicts_3d: int = 0        # the fleet's ground truth, also within h_conflict / h_collision vertically
+    collisions_3d: int = 0
 
 
 def _free_port() -> int:
@@ -100,7 +102,8 @@ def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float,
                    sum(a["commands_sent"] for a in ac), sum(a["commands_failed"] for a in ac),
                    round(sum(a["packet_loss"] for a in ac) / max(1, len(ac)), 4),
                    round(sum(rtts) / len(rtts), 3) if rtts else None, summary.get("missed_ticks", -1),
-                   round(wall, 1), speed)
+                   round(wall, 1), speed, truth.get("conflicts_3d", truth["conflicts"]),
+                   truth.get("collisions_3d", truth["collisions"]))
 
 
 def matrix(courses: list[tuple[Path, int, int]], latencies, losses, out: Path, speed: float, duration: float,
@@ -150,12 +153,13 @@ def matrix(courses: list[tuple[Path, int, int]], latencies, losses, out: Path, s
 
 
 def table(rows: list[LinkRun]) -> str:
-    """Sums over each cell's courses: waypoints / conflicts / collisions, compensation on | off."""
+    """Sums over each cell's courses: waypoints / conflicts / collisions (3-D conflicts / collisions
+    beside them, issue 19), compensation on | off."""
     cells = sorted({(r.planes, r.field) for r in rows})
     lines = []
     for planes, field in cells:
         lines.append(f"{planes} planes / {field} m (sum of {len({r.course for r in rows if r.planes == planes})} courses): "
-                     "waypoints / conflicts / collisions")
+                     "waypoints / conflicts / collisions (3-D: conflicts / collisions)")
         lines.append(f"| latency | loss | compensation on | compensation off |")
         lines.append("|---|---|---|---|")
         for lat in sorted({r.latency_ms for r in rows}):
@@ -168,7 +172,8 @@ def table(rows: list[LinkRun]) -> str:
                         cell.append("-")
                         continue
                     cell.append(f"{sum(r.waypoints for r in sel)} / {sum(r.conflicts for r in sel)} / "
-                                f"{sum(r.collisions for r in sel)}")
+                                f"{sum(r.collisions for r in sel)} (3-D: {sum(r.conflicts_3d for r in sel)} / "
+                                f"{sum(r.collisions_3d for r in sel)})")
                 lines.append(f"| {lat} ms | {loss:.0%} | {cell[0]} | {cell[1]} |")
         lines.append("")
     return "\n".join(lines)

@@ -2,6 +2,7 @@
 the service at its defaults, scored by the original rules on a ground truth of our own.
 
     python -m tests.sitl_crossing --planes 4 --cruise 22 --seconds 180 [--no-service] [--json]
+    python -m tests.sitl_crossing --planes 4 --layers 100,170 --service-arg=--resolve=both
 
 The course: N aircraft at one altitude (100 m), homes on a circle of ``radius`` (350 m) round a
 common centre at bearings 360 i / N, each taking off outward (its runway heading points away
@@ -28,6 +29,15 @@ at its defaults, plus ``--json --duration S --state F --status F``, started once
 airborne; it hands back at --duration; its --json summary (the last JSON line of its stdout)
 is parsed for interventions, commands, failures, telemetry_hz and performance.
 
+Layers (issue 19, ``--layers 100,170``): aircraft i flies at layers[i % len(layers)], so with
+four aircraft and two layers every crossing pair (neighbours, 90 deg apart) is in different layers
+and each head-on pair (opposite) in one. All take off to the lowest layer and the others climb on
+the leg to A (ArduPlane's altitude slope), so every aircraft still reaches the centre together.
+Scored beside the 2-D counts: the 3-D ones (also within 24 m / 12 m vertically, the paper's radii
+as cylinders: Params.h_conflict, h_collision), collisions and closest approach split into pairs
+within a layer and between layers, and the service's interventions split the same way (its log
+line "sysid I: intruder sysid J at ...", one per intervention).
+
 Every process (SITL instances, the service) runs in its own process group and is stopped by
 group whatever happens (context managers).
 """
@@ -50,6 +60,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))            # tests/, for sitl
 import sitl                                                          # noqa: E402
 from groundstation import geo                                        # noqa: E402
+from groundstation.params import PAPER                              # noqa: E402
 from groundstation.processes import last_json                       # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,6 +69,7 @@ CENTRE = (-35.363262, 149.165237)
 ALT = 100.0
 RADIUS = 350.0
 D_CONFLICT, D_COLLISION = 24.0, 12.0            # the original evaluator's (separation.py)
+H_CONFLICT, H_COLLISION = PAPER.h_conflict, PAPER.h_collision   # the 3-D cylinders' half-heights
 TRUTH_HZ = 10.0
 TAIL_S = 10.0                                   # logged after the service hands back
 M = sitl.M
@@ -85,6 +97,7 @@ class Truth:
     """What one aircraft's SERIAL0 connection told us."""
     sysid: int
     fixes: list = field(default_factory=list)        # (wall, time_boot_ms, lat, lon, rel_alt_m, mode)
+    layer: float = ALT                               # the altitude its mission flies at
     reached: list = field(default_factory=list)      # (wall, seq) MISSION_ITEM_REACHED
     current: list = field(default_factory=list)      # (wall, seq) at each MISSION_CURRENT change
     modes: list = field(default_factory=list)        # (wall, custom_mode) at each change
@@ -127,6 +140,19 @@ def _track(tr: Truth, t: np.ndarray):
     return np.interp(t, f[:, 0], f[:, 1]), np.interp(t, f[:, 0], f[:, 2])
 
 
+def _alt(tr: Truth, t: np.ndarray):
+    # every home is at the same altitude (584 m), so heights above home compare as MSL would
+    f = np.array([(w, a) for w, _, _, _, a, _ in tr.fixes])
+    return np.interp(t, f[:, 0], f[:, 1])
+
+
+def vertical(truths: list[Truth], t: np.ndarray) -> np.ndarray:
+    """|vertical separation| of every pair at every time, (len(t), pairs), pairs as separations."""
+    alts = [_alt(tr, t) for tr in truths]
+    pairs = [(i, j) for i in range(len(truths)) for j in range(i + 1, len(truths))]
+    return np.column_stack([np.abs(alts[i] - alts[j]) for i, j in pairs]) if pairs else np.zeros((len(t), 0))
+
+
 def separations(truths: list[Truth], t: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """Horizontal WGS84 distance of every pair at every time in ``t``: (len(t), pairs)."""
     tracks = [_track(tr, t) for tr in truths]
@@ -144,7 +170,27 @@ def score(truths: list[Truth], t0: float, t1: float) -> dict:
     df, _ = separations(truths, fine)
     k = np.unravel_index(np.argmin(df), df.shape)
     k1 = np.unravel_index(np.argmin(d), d.shape)
-    return {
+    dz, dzf = vertical(truths, ticks), vertical(truths, fine)
+    same = np.array([truths[i].layer == truths[j].layer for i, j in pairs], bool)
+    d3 = np.hypot(df, dzf)
+    k3 = np.unravel_index(np.argmin(d3), d3.shape)
+    c3 = (d < D_COLLISION) & (dz < H_COLLISION)
+    within = {
+        # the 3-D counts (issue 19): also within the cylinders' half-heights
+        "conflicts_3d": int(np.count_nonzero((d < D_CONFLICT) & (dz < H_CONFLICT))),
+        "collisions_3d": int(np.count_nonzero(c3)),
+        "closest_3d_m": round(float(d3[k3]), 1),
+        "closest_3d_pair": [truths[pairs[k3[1]][0]].sysid, truths[pairs[k3[1]][1]].sysid],
+        "collisions_3d_within_layer": int(np.count_nonzero(c3[:, same])),
+        "collisions_3d_between_layers": int(np.count_nonzero(c3[:, ~same])),
+        "collisions_within_layer": int(np.count_nonzero((d < D_COLLISION)[:, same])),
+        "collisions_between_layers": int(np.count_nonzero((d < D_COLLISION)[:, ~same])),
+        "closest_within_layer_m": round(float(df[:, same].min()), 1) if same.any() else None,
+        "closest_between_layers_m": round(float(df[:, ~same].min()), 1) if (~same).any() else None,
+        "vertical_between_layers_m": [round(float(dzf[:, ~same].min()), 1), round(float(dzf[:, ~same].max()), 1)]
+        if (~same).any() else None,
+    }
+    return {**within,
         "conflicts": int(np.count_nonzero(d < D_CONFLICT)),
         "collisions": int(np.count_nonzero(d < D_COLLISION)),
         "closest_1hz_m": round(float(d[k1]), 1),
@@ -167,7 +213,7 @@ def realtime_ratio(tr: Truth, t0: float, t1: float) -> float | None:
 # ------------------------------------------------------------------------------------ launch
 
 def airborne_together(fleet: sitl.Sitl, missions, alt: float, cruise: float, truths: list[Truth],
-                      timeout: float = 240.0) -> None:
+                      timeout: float = 240.0, layers=None) -> None:
     """sitl.Sitl.airborne, except that every aircraft is set up and put in AUTO first and all
     are then armed back to back, so that they take off together; 10 Hz ground truth on SERIAL0
     from the moment the EKF is ready."""
@@ -180,7 +226,13 @@ def airborne_together(fleet: sitl.Sitl, missions, alt: float, cruise: float, tru
             raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
         for name, value in params.items():
             ac.param_set(name, value)
-        ac.upload_mission(sitl.mission_items(ac.home, wps, alt, loop=True))
+        items = sitl.mission_items(ac.home, wps, alt, loop=True)
+        if layers:
+            # take off to the lowest layer, fly the waypoints at its own (the takeoff item is 1)
+            mine = layers[(ac.sysid - 1) % len(layers)]
+            items = [it if it[0] <= 1 or it[2] != M.MAV_CMD_NAV_WAYPOINT else it[:11] + (float(mine),)
+                     for it in items]
+        ac.upload_mission(items)
         ac.set_mode(sitl.AUTO)
     for ac in fleet:
         ac.arm()
@@ -220,15 +272,16 @@ def service_process(ports: list[int], duration: float, workdir: Path, extra: lis
 
 def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: bool = True,
         speedup: float = 1.0, service_args: list[str] = (), radius: float = RADIUS,
-        keep: bool = False, progress=print) -> dict:
+        keep: bool = False, progress=print, layers: list[float] | None = None) -> dict:
     homes, missions = course(planes, radius)
-    truths = [Truth(i + 1) for i in range(planes)]
+    alt = min(layers) if layers else ALT
+    truths = [Truth(i + 1, layer=layers[i % len(layers)] if layers else ALT) for i in range(planes)]
     work = Path(tempfile.mkdtemp(prefix="sitl-crossing-"))
     summary, svc_rc, svc_cmd, svc_err = None, None, None, ""
     wall0 = time.monotonic()
     with sitl.Sitl(homes, speedup=speedup) as fleet:
         progress(f"[crossing] {planes} SITL instances {[ac.instance for ac in fleet]}, waiting for EKF")
-        airborne_together(fleet, missions, ALT, cruise, truths)
+        airborne_together(fleet, missions, alt, cruise, truths, layers=layers)
         t0 = time.monotonic()
         progress(f"[crossing] all airborne after {t0 - wall0:.0f} s; scoring {seconds:g} s"
                  + (" under the service" if service else " with no service"))
@@ -251,7 +304,7 @@ def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: 
         wp_seqs = {2, 3}
     result = {
         "planes": planes, "cruise": cruise, "seconds": seconds, "speedup": speedup,
-        "service": service, "radius_m": radius, "alt_m": ALT,
+        "service": service, "radius_m": radius, "alt_m": alt, "layers": [tr.layer for tr in truths],
         "window": score(truths, t0, t0 + seconds),
         "after_window": score(truths, t0 + seconds, t_end) if t_end - (t0 + seconds) >= 1 else None,
         "waypoints": [sum(1 for w, s in tr.reached if t0 <= w <= t0 + seconds and s in wp_seqs)
@@ -261,6 +314,7 @@ def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: 
         "armed_at_exit": [tr.armed for tr in truths],
         "all_auto_at_exit": all(tr.mode == sitl.AUTO for tr in truths),
         "guided_s": [round(_mode_seconds(tr, sitl.GUIDED, t0, t_end), 1) for tr in truths],
+        "alt_range_per_aircraft_m": [_alt_range([tr], t0, t0 + seconds) for tr in truths],
         "alt_range_m": _alt_range(truths, t0, t0 + seconds),
         "truth_hz": [round(_rate(tr, t0, t0 + seconds), 2) for tr in truths],
         "sitl_realtime_ratio": [None if r is None else round(r, 3)
@@ -276,6 +330,7 @@ def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: 
         # how many it still held when --duration ran out (the service's own log line)
         held = re.findall(r"handing (\d+) aircraft back to AUTO", svc_err)
         result["held_at_duration"] = int(held[-1]) if held else 0
+        result["interventions_by_layer"] = interventions_by_layer(svc_err, {tr.sysid: tr.layer for tr in truths})
     if keep:
         (work / "truth.json").write_text(json.dumps([tr.__dict__ for tr in truths]))
         result["workdir"] = str(work)
@@ -283,6 +338,17 @@ def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: 
         import shutil
         shutil.rmtree(work, ignore_errors=True)
     return result
+
+
+def interventions_by_layer(log: str, layer: dict) -> dict:
+    """The service's interventions (its "sysid I: intruder sysid J at" line, one per hold begun)
+    between aircraft of one layer and of different layers."""
+    out = {"within_layer": 0, "between_layers": 0, "other": 0}
+    for a, b in re.findall(r"sysid (\d+): intruder sysid (\d+) at", log):
+        la, lb = layer.get(int(a)), layer.get(int(b))
+        key = "other" if la is None or lb is None else ("within_layer" if la == lb else "between_layers")
+        out[key] += 1
+    return out
 
 
 def _mode_seconds(tr: Truth, mode: int, t0: float, t1: float) -> float:
@@ -338,6 +404,16 @@ def table(r: dict) -> str:
         ("closest approach 1 Hz / 10 Hz", f"{w['closest_1hz_m']} m / {w['closest_m']} m "
                                           f"(sysids {w['closest_pair']}, at {w['closest_at_s']} s)"),
         ("collision pairs", w["collision_pairs"]),
+        ("3-D conflicts / collisions", f"{w['conflicts_3d']} / {w['collisions_3d']} (within {H_CONFLICT:g} / "
+                                       f"{H_COLLISION:g} m vertically)"),
+        ("closest approach 3-D", f"{w['closest_3d_m']} m (sysids {w['closest_3d_pair']})"),
+        ("collisions 2-D within / between layers", f"{w['collisions_within_layer']} / {w['collisions_between_layers']}"),
+        ("collisions 3-D within / between layers", f"{w['collisions_3d_within_layer']} / "
+                                                   f"{w['collisions_3d_between_layers']}"),
+        ("closest within / between layers", f"{w['closest_within_layer_m']} m / {w['closest_between_layers_m']} m "
+                                            f"(vertical between layers {w['vertical_between_layers_m']} m)"),
+        ("layers", r["layers"]),
+        ("aircraft-seconds in GUIDED", round(sum(r["guided_s"]), 1)),
         ("waypoints reached", f"{sum(r['waypoints'])} {r['waypoints']}"),
         ("modes at exit", f"{r['modes_at_exit']} all AUTO: {r['all_auto_at_exit']}"),
         ("seconds in GUIDED", r["guided_s"]),
@@ -356,7 +432,7 @@ def table(r: dict) -> str:
             rows.append(("service summary", "none (see stderr) " + " | ".join(r["service_stderr_tail"])))
         else:
             rows += [
-                ("interventions", s["interventions"]),
+                ("interventions", f"{s['interventions']} {r.get('interventions_by_layer')}"),
                 ("commands sent / acked / failed", f"{s['commands_sent']} / {s['commands_acknowledged']} / "
                                                    f"{s['commands_failed']}"),
                 ("handbacks; held at --duration; at exit", f"{s['handbacks']}; {r.get('held_at_duration')}; "
@@ -381,15 +457,24 @@ def main(argv=None) -> int:
     ap.add_argument("--radius", type=float, default=RADIUS)
     ap.add_argument("--json", action="store_true", help="print the result as one JSON object, last")
     ap.add_argument("--keep", action="store_true", help="keep the work dir (service output, truth)")
+    ap.add_argument("--layers", default=None, metavar="M,M",
+                    help="altitudes above home; aircraft i flies at layers[i %% n] (e.g. 100,170: every "
+                         "crossing pair in different layers, every head-on pair in one)")
     ap.add_argument("--service-arg", action="append", default=[], metavar="ARG",
                     help="one more argument for groundstation run (repeatable)")
     a = ap.parse_args(argv)
+    try:
+        layers = [float(x) for x in a.layers.split(",")] if a.layers else None
+    except ValueError:
+        ap.error(f"--layers {a.layers!r}: give altitudes in metres, comma separated, e.g. 100,170")
+    if layers and any(not 30 <= x <= 1000 for x in layers):
+        ap.error(f"--layers {a.layers!r}: each altitude between 30 and 1000 m above home")
     why = sitl.missing()
     if why:
         print(f"cannot run: {why}", file=sys.stderr)
         return 2
     r = run(a.planes, a.cruise, a.seconds, not a.no_service, a.speedup, a.service_arg, a.radius, a.keep,
-            progress=lambda s: print(s, file=sys.stderr, flush=True))
+            progress=lambda s: print(s, file=sys.stderr, flush=True), layers=layers)
     print(table(r), flush=True)
     if a.json:
         print(json.dumps(r, default=str), flush=True)

@@ -10,6 +10,8 @@ forever). For each AIRSPEED_CRUISE in --speeds, from level cruise on a straight 
 - guided_90_<v>:  DO_SET_MODE GUIDED, then MISSION_ITEM_INT current=2 (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                   100 m) to the point v*15 m away at 90 deg right of the ground track;
 - guided_180_<v>: the same at 180 deg (straight behind);
+- guided_climb_<v>, guided_descend_<v> (issue 19): the guided item straight ahead, v*60 m away,
+                  50 m above (150 m) or 40 m below (60 m) the cruise altitude;
 - leg_90_<v>:     in AUTO, items 5 and 6 rewritten (MISSION_WRITE_PARTIAL_LIST) to a waypoint v*15 m
                   at 90 deg right of the leg and one 3 km further on, then MISSION_SET_CURRENT 5.
 
@@ -42,7 +44,9 @@ PRE_S = 2.0
 PARAMS_READ = ["AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX", "ARSPD_USE", "ROLL_LIMIT_DEG",
                "NAVL1_PERIOD", "NAVL1_DAMPING", "NAVL1_XTRACK_I", "WP_LOITER_RAD", "WP_RADIUS",
                "PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "TRIM_THROTTLE", "THR_MAX", "RLL2SRV_TCONST",
-               "TECS_SPDWEIGHT", "SIM_SPEEDUP", "SIM_WIND_SPD", "MAV1_POSITION", "MAV1_EXTRA1"]
+               "TECS_SPDWEIGHT", "SIM_SPEEDUP", "SIM_WIND_SPD", "MAV1_POSITION", "MAV1_EXTRA1",
+               "TECS_CLMB_MAX", "TECS_SINK_MAX", "TECS_TIME_CONST", "TECS_HDEM_TCONST", "ALT_SLOPE_MIN",
+               "CLIMB_SLOPE_HGT"]
 
 
 def course_of(gpi) -> float:
@@ -143,13 +147,15 @@ class Recorder:
             time.sleep(0.005)
         raise TimeoutError("partial write timed out")
 
-    def record(self, name: str, cruise: float, kind: str, angle: float) -> None:
+    def record(self, name: str, cruise: float, kind: str, angle: float, dalt: float = 0.0) -> None:
         ac = self.ac
         seq = self.rejoin(cruise)
         leg_wp = self.north if seq == 2 else self.south
-        dist = cruise * 15
+        # a height change needs a target far enough that it is not reached (and loitered) first
+        dist = cruise * (60 if dalt else 15)
+        talt = ALT + dalt
         info = {"name": name, "kind": kind, "angle_deg_right_of_track": angle,
-                "airspeed_cruise_set": cruise, "target_distance_m": dist}
+                "airspeed_cruise_set": cruise, "target_distance_m": dist, "target_rel_alt_m": talt}
         extra = {}
         ac.log.clear()
         ac.logging = True
@@ -163,10 +169,10 @@ class Recorder:
             t0 = self.boot_ms_now()
             ac.conn.mav.mission_item_int_send(
                 ac.sysid, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 2, 1,
-                0, 0, 0, 0, int(round(tlat * 1e7)), int(round(tlon * 1e7)), ALT, M.MAV_MISSION_TYPE_MISSION)
+                0, 0, 0, 0, int(round(tlat * 1e7)), int(round(tlon * 1e7)), talt, M.MAV_MISSION_TYPE_MISSION)
             info["command"] = ("MAV_CMD_DO_SET_MODE(1, 15=GUIDED) then MISSION_ITEM_INT(seq 0, "
                                "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_CMD_NAV_WAYPOINT, current=2, "
-                               f"autocontinue=1, x={int(round(tlat * 1e7))}, y={int(round(tlon * 1e7))}, z={ALT})")
+                               f"autocontinue=1, x={int(round(tlat * 1e7))}, y={int(round(tlon * 1e7))}, z={talt})")
         else:
             # the point, from where the aircraft will be 2 s (SITL time) from now on its leg
             g = ac.gpi()
@@ -210,9 +216,9 @@ class Recorder:
             if key not in seen:
                 seen.add(key)
                 replies_short.append(r)
-        self.write(name, msgs, t0, g, crs, tlat, tlon, info, extra, replies_short)
+        self.write(name, msgs, t0, g, crs, tlat, tlon, info, extra, replies_short, talt)
 
-    def write(self, name, msgs, t0, g, crs, tlat, tlon, info, extra, replies):
+    def write(self, name, msgs, t0, g, crs, tlat, tlon, info, extra, replies, talt=ALT):
         atts = [m for m in msgs if m.get_type() == "ATTITUDE"]
         rows = []
         seen_t = set()
@@ -244,7 +250,7 @@ class Recorder:
                           "relative_alt_m": g.relative_alt / 1000, "hdg_deg": g.hdg / 100,
                           "ground_course_deg": round(course_of(g), 2), "ground_speed_mps": round(speed_of(g), 2)},
             "track_used_deg": round(crs, 2),
-            "target": {"lat": tlat, "lon": tlon, "rel_alt_m": ALT,
+            "target": {"lat": tlat, "lon": tlon, "rel_alt_m": talt,
                        "distance_from_start_fix_m": round(distance(g.lat / 1e7, g.lon / 1e7, tlat, tlon), 1),
                        "bearing_from_start_fix_deg": round(bearing(g.lat / 1e7, g.lon / 1e7, tlat, tlon), 2)},
             **extra,
@@ -277,9 +283,10 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=2.0)
     ap.add_argument("--speeds", type=float, nargs="+", default=[22.0, 12.0])
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
-    ap.add_argument("--only", nargs="*", help="kinds to record: guided_90 guided_180 leg_90")
+    ap.add_argument("--only", nargs="*", help="kinds to record: guided_90 guided_180 leg_90 guided_climb guided_descend")
     a = ap.parse_args(argv)
-    kinds = [("guided_90", "guided", 90.0), ("guided_180", "guided", 180.0), ("leg_90", "leg", 90.0)]
+    kinds = [("guided_90", "guided", 90.0, 0.0), ("guided_180", "guided", 180.0, 0.0), ("leg_90", "leg", 90.0, 0.0),
+             ("guided_climb", "guided", 0.0, 50.0), ("guided_descend", "guided", 0.0, -40.0)]
     if a.only:
         kinds = [k for k in kinds if k[0] in a.only]
     with Sitl([HOME], speedup=a.speedup) as fleet:
@@ -304,8 +311,8 @@ def main(argv=None) -> int:
         a.out.mkdir(parents=True, exist_ok=True)
         for v in a.speeds:
             ac.param_set("AIRSPEED_CRUISE", v)
-            for kind_name, kind, angle in kinds:
-                rec.record(f"{kind_name}_{v:g}", v, kind, angle)
+            for kind_name, kind, angle, dalt in kinds:
+                rec.record(f"{kind_name}_{v:g}", v, kind, angle, dalt)
     return 0
 
 
