@@ -109,9 +109,13 @@ class Params:
     h_collision: float = 12.0
     # vertical resolution (station.plan, --resolve vertical|both): each aircraft of a pair is
     # sent resolve_dz above (the higher) or below (the lower) its mission altitude, the target
-    # led at most resolve_lead_s of its climb or sink rate ahead of where it is
+    # led at most resolve_lead_s of its climb or sink rate ahead of where it is (2.8 s at 5 m/s:
+    # 14 m, under ArduPlane's ALT_SLOPE_MIN of 15 m, so a descent is flown at once, not sloped).
+    # A climb is slower to open a miss than a turn (TECS lags by its TECS_TIME_CONST, 5 s), so
+    # the threats it answers are looked for resolve_horizon_s further ahead than the turn's.
     resolve_dz: float = 25.0
-    resolve_lead_s: float = 2.0
+    resolve_lead_s: float = 2.8
+    resolve_horizon_s: float = 8.0
 
     # --- latency compensation in the live service (not in the paper) -----------------------
     latency_horizon_gain: float = 1.0 # look this many reaction times further ahead (tuned)

@@ -348,7 +348,9 @@ class Vertical:
     TECS_CLMB_MAX / TECS_SINK_MAX (PX4 FW_T_CLMB_MAX / FW_T_SINK_MAX); ``sense``: the sense
     each held aircraft was given (+1 climb, -1 descend, 0 none), kept while it is held so a
     pair never swaps; ``attract``: the bearing toward its waypoint with no repulsion (what
-    ``vertical`` flies); ``floor``/``ceiling``: the user's limits above home (None: none)."""
+    ``vertical`` flies); ``floor``/``ceiling``: the user's limits above home (None: none);
+    ``early``: the APF's decision over a horizon resolve_horizon_s longer (a climb needs more
+    warning than a turn): who must climb or descend, and against whom."""
 
     resolve: str
     base: np.ndarray
@@ -359,6 +361,7 @@ class Vertical:
     attract: np.ndarray
     floor: float | None = None
     ceiling: float | None = None
+    early: apf.Decision | None = None
 
 
 def senses(d: apf.Decision, pic: Picture, v: Vertical, steer) -> np.ndarray:
@@ -369,6 +372,8 @@ def senses(d: apf.Decision, pic: Picture, v: Vertical, steer) -> np.ndarray:
     z = pic.fleet.z if pic.fleet.z is not None else np.zeros(len(pic.lat))
     out = np.where(steer, np.asarray(v.sense, int), 0)
     j = np.asarray(d.threat, int)
+    if v.early is not None:
+        j = np.where(v.early.threat >= 0, v.early.threat, j)
     new = steer & (out == 0) & (j >= 0)
     jj = np.where(j >= 0, j, 0)
     dz = z - z[jj]
@@ -384,6 +389,7 @@ def target_alt(pic: Picture, v: Vertical, sense, lookahead_s: float) -> np.ndarr
     target beyond reach only saturates TECS), within the floor and ceiling."""
     p = pic.p
     base = np.asarray(v.base, float)
+    # (the lead is in seconds of each aircraft's own climb or sink rate)
     goal = base + np.asarray(sense, float) * p.resolve_dz
     alt = pic.alt if pic.alt is not None else base
     lead = p.resolve_lead_s
@@ -411,12 +417,18 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     (``senses``, ``target_alt``); under ``vertical`` its bearing is the one to the waypoint,
     not the APF's. Its ``sense`` is updated in place (the caller keeps it per aircraft).
     Without it, or under horizontal, the target is at ``alt``."""
-    last = np.where(d.repelled & controlled, now, np.asarray(last_repelled, float))
+    vert = vertical is not None and vertical.resolve in ("vertical", "both")
+    repelled = d.repelled
+    if vert and vertical.early is not None:
+        # a climb or descent is begun on the longer horizon's threats; ``vertical`` answers only
+        # those, ``both`` turns too when the turn's own horizon sees one
+        repelled = vertical.early.repelled if vertical.resolve == "vertical" else (repelled | vertical.early.repelled)
+    last = np.where(repelled & controlled, now, np.asarray(last_repelled, float))
     steer = (now - last < hold_s) | (policy == "steer")
     dist = np.maximum(pic.speed, pic.p.d_onesec) * lookahead_s
     alts = np.asarray(alt, float)
     bearing = d.bearing
-    if vertical is not None and vertical.resolve in ("vertical", "both"):
+    if vert:
         sense = senses(d, pic, vertical, steer & controlled)
         vertical.sense[:] = sense
         alts = target_alt(pic, vertical, sense, lookahead_s)
@@ -830,7 +842,9 @@ class GroundStation:
                 np.array([f.climb_limit if f is not None else 0.0 for f in perf], float),
                 np.array([f.sink_limit if f is not None else 0.0 for f in perf], float),
                 np.array([v.sense if v is not None else 0 for v in vehicles], int),
-                apf.step(pic.fleet, None, pic.p, "none").bearing, cfg.alt_floor, cfg.alt_ceiling)
+                apf.step(pic.fleet, None, pic.p, "none").bearing, cfg.alt_floor, cfg.alt_ceiling,
+                apf.step(pic.fleet, APFState(looping=d.looping.copy()),
+                         pic.p.replace(cpa_horizon=pic.p.cpa_horizon + pic.p.resolve_horizon_s), cfg.avoidance))
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, cfg.policy, cfg.hold_s,
                              cfg.lookahead_s, vertical)
         for k in range(n):
