@@ -10,8 +10,8 @@ forever). For each AIRSPEED_CRUISE in --speeds, from level cruise on a straight 
 - guided_90_<v>:  DO_SET_MODE GUIDED, then MISSION_ITEM_INT current=2 (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                   100 m) to the point v*15 m away at 90 deg right of the ground track;
 - guided_180_<v>: the same at 180 deg (straight behind);
-- guided_climb_<v>, guided_descend_<v> (issue 19): the guided item straight ahead, v*60 m away,
-                  50 m above (150 m) or 40 m below (60 m) the cruise altitude;
+- guided_climb_<v> (issue 19): the guided item straight ahead, v*60 m away, 50 m above (150 m)
+                  the cruise altitude;
 - leg_90_<v>:     in AUTO, items 5 and 6 rewritten (MISSION_WRITE_PARTIAL_LIST) to a waypoint v*15 m
                   at 90 deg right of the leg and one 3 km further on, then MISSION_SET_CURRENT 5.
 
@@ -283,10 +283,10 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=2.0)
     ap.add_argument("--speeds", type=float, nargs="+", default=[22.0, 12.0])
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
-    ap.add_argument("--only", nargs="*", help="kinds to record: guided_90 guided_180 leg_90 guided_climb guided_descend")
+    ap.add_argument("--only", nargs="*", help="kinds to record: guided_90 guided_180 leg_90 guided_climb")
     a = ap.parse_args(argv)
     kinds = [("guided_90", "guided", 90.0, 0.0), ("guided_180", "guided", 180.0, 0.0), ("leg_90", "leg", 90.0, 0.0),
-             ("guided_climb", "guided", 0.0, 50.0), ("guided_descend", "guided", 0.0, -40.0)]
+             ("guided_climb", "guided", 0.0, 50.0)]
     if a.only:
         kinds = [k for k in kinds if k[0] in a.only]
     with Sitl([HOME], speedup=a.speedup) as fleet:
