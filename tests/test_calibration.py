@@ -155,3 +155,68 @@ def test_the_kinematic_easystar_would_not_pass():
         dev.append(float(geo.distance(ap.lat, ap.lon, la, lo)))
     assert max(dev) > TOLERANCE_M
 
+
+
+# --- the height channel (issue 19) ------------------------------------------------------------
+CLIMBS = ["guided_climb_22"]
+ALT_TOLERANCE_M = 4.0
+CLIMB_WINDOW_S = 30.0
+
+
+def replay_climb(name, overrides=None):
+    """SITL's sample times in [0, CLIMB_WINDOW_S], the fake's altitude and SITL's, and both
+    tracks: the fake put where SITL was at t = 0, at SITL's altitude then, in AUTO on a leg
+    straight ahead at that altitude, then (t = 0) GUIDED and the recording's guided item, straight
+    ahead 60 s of flight away and 50 m higher. Its TECS parameters are SITL's as read back."""
+    rec, side = load(name)
+    lat0, lon0, course0, roll0, speed0 = state_at_zero(rec)
+    read = side["params_read_back"]
+    names = READ_BACK + ("TECS_CLMB_MAX", "TECS_SINK_MAX", "TECS_TIME_CONST", "TECS_HDEM_TCONST", "ALT_SLOPE_MIN")
+    params = {n: float(read[n]["value"]) for n in names if read.get(n)}
+    params["AIRSPEED_CRUISE"] = speed0
+    params.update(overrides or {})
+    t = rec["t_s"]
+    alt0 = float(np.interp(0.0, t, rec["rel_alt_m"]))
+    talt = float(side["target"]["rel_alt_m"])
+    target = (float(side["target"]["lat"]), float(side["target"]["lon"]))
+    ahead = tuple(float(v) for v in geo.destination(lat0, lon0, course0, 3000.0))
+    ap = Autopilot(1, (lat0, lon0, alt0), [(*ahead, alt0)], 0.0, heading=course0, mode=Mode.AUTO, rate_hz=10.0,
+                   airframe="arduplane", preset="sitl", airframe_params=params)
+    ap.flight.roll = roll0
+    ap.tick(0.0)
+    ap.handle(gcs(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 15, 0, 0, 0, 0, 0)), 0.0)
+    ap.handle(gcs(mavlink.MAVLink_mission_item_int_message(
+        1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 2, 1, 0, 0, 0, 0,
+        int(round(target[0] * 1e7)), int(round(target[1] * 1e7)), talt)), 0.0)
+    assert ap.mode is Mode.GUIDED and ap.target.alt == pytest.approx(talt)
+    keep = (t >= 0.0) & (t <= CLIMB_WINDOW_S)
+    fake_alt, fake_pos, vz = [], [], []
+    for tt in t[keep]:
+        ap.advance(float(tt))
+        fake_alt.append(ap.alt_rel)
+        fake_pos.append((ap.lat, ap.lon))
+        vz.append(ap.vz)
+    return (t[keep], np.array(fake_alt), rec["rel_alt_m"][keep], np.array(fake_pos),
+            np.column_stack([rec["lat"][keep], rec["lon"][keep]]), np.array(vz), talt)
+
+
+@pytest.mark.parametrize("name", CLIMBS)
+def test_the_fake_climbs_as_sitl_does(name):
+    times, fake, sitl_alt, fpos, spos, vz, talt = replay_climb(name)
+    dev = np.abs(fake - sitl_alt)
+    k = int(np.argmax(dev))
+    print(f"{name}: worst altitude deviation {dev[k]:.2f} m at t = {times[k]:.1f} s "
+          f"(rms {np.sqrt(np.mean(dev ** 2)):.2f} m); SITL {sitl_alt[0]:.1f} -> {sitl_alt[-1]:.1f} m")
+    assert times[-1] >= CLIMB_WINDOW_S - 0.2
+    assert sitl_alt[-1] == pytest.approx(talt, abs=2.0)          # SITL got there: a climb, recorded
+    assert dev[k] <= ALT_TOLERANCE_M, f"{name}: {dev[k]:.1f} m from SITL's altitude at t = {times[k]:.1f} s"
+    assert vz.max() <= 5.0 + 1e-9                                 # never faster than TECS_CLMB_MAX
+    hdev = geo.distance(fpos[:, 0], fpos[:, 1], spos[:, 0], spos[:, 1])
+    assert hdev.max() <= TOLERANCE_M
+
+
+def test_a_fake_climbing_without_the_tecs_limit_would_not_pass():
+    """The test can fail: with TECS_CLMB_MAX at 20 m/s (an aircraft that all but jumps to the new
+    altitude) the fake leaves SITL's altitude by more than the tolerance."""
+    times, fake, sitl_alt, *_ = replay_climb("guided_climb_22", {"TECS_CLMB_MAX": 20.0})
+    assert np.max(np.abs(fake - sitl_alt)) > ALT_TOLERANCE_M
