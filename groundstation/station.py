@@ -59,7 +59,7 @@ from .tracks import ClockOffset, Track
 log = logging.getLogger("groundstation")
 
 POLICIES = ("intervene", "steer")
-# horizontal: turn (the APF's bearing, the target at its mission altitude); vertical: keep to the
+# horizontal: turn (the APF's bearing, the target at the altitude flown); vertical: keep to the
 # mission's course and climb or descend; both: turn and climb or descend (issue 19)
 RESOLVE = ("horizontal", "vertical", "both")
 COMMAND_FORMS = tuple(f.value for f in CommandForm)
