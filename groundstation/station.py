@@ -177,10 +177,10 @@ class MissionPlace:
 
     def current_alt(self) -> float | None:
         """The altitude (above home) of the item it should be on: where the hand-back returns it
-        (in AUTO ArduPlane flies to next_WP_loc's altitude, Plane::set_next_WP)."""
+        (in AUTO ArduPlane flies to next_WP_loc's altitude, Plane::set_next_WP); None if not known."""
         for s, _, _, alt in self.items or []:
             if s == self.expected:
-                return float(alt)
+                return None if alt is None else float(alt)
         return None
 
     def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
@@ -576,7 +576,7 @@ class GroundStation:
         replies = v.mission.on_message(msg, now) if v.mission.busy else []
         if v.mission.done and v.place.items is None and v.mission.mission is not None:
             wps = v.mission.mission.waypoint_items()
-            v.place.items = [(it.seq, it.lat, it.lon, it.alt) for it in wps]
+            v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
         first_heard = kind == "HEARTBEAT" and own and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
@@ -954,6 +954,19 @@ class GroundStation:
                 "performance": v.params.perf.as_dict(), "params_missing": list(v.params.missing),
             })
         return out
+
+
+def _alt_above_home(item, fix) -> float | None:
+    """A mission item's altitude above home: as given in the RELATIVE_ALT frames; an absolute
+    (MSL) one less the aircraft's home altitude as its fix shows it (alt - relative_alt); None
+    when that is not known, or for a terrain frame (its height is above the ground below)."""
+    if item.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+        if fix is None or not math.isfinite(fix.alt_amsl):
+            return None
+        return float(item.alt) - (fix.alt_amsl - fix.alt)
+    if item.frame in (mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+        return None
+    return float(item.alt)
 
 
 def _known_goal(v: Vehicle | None, waypoint):

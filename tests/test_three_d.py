@@ -188,3 +188,14 @@ def test_the_fake_climbs_at_most_at_tecs_clmb_max_and_the_easystar_flies_level()
         rates.append(vz)
     assert max(rates) <= 3.0 + 1e-9 and max(rates) > 2.9 and alt == pytest.approx(150.0, abs=0.5)
     assert Easystar(P).climb(100.0, 150.0, 0.05) == (100.0, 0.0)
+
+
+def test_a_mission_in_msl_is_read_above_home():
+    from types import SimpleNamespace as NS
+
+    from groundstation.station import _alt_above_home
+    fix = NS(alt=100.0, alt_amsl=684.0)                    # home at 584 m MSL
+    assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, alt=120.0), fix) == 120.0
+    assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_INT, alt=704.0), fix) == 120.0
+    assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_INT, alt=704.0), None) is None
+    assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, alt=50.0), fix) is None
