@@ -341,10 +341,12 @@ def run(planes: int = 4, cruise: float = 22.0, seconds: float = 180.0, service: 
 
 
 def interventions_by_layer(log: str, layer: dict) -> dict:
-    """The service's interventions (its "sysid I: intruder sysid J at" line, one per hold begun)
+    """The service's interventions (its "sysid I: intruder sysid J at" line, one per hold begun,
+    station.GroundStation._announce)
     between aircraft of one layer and of different layers."""
     out = {"within_layer": 0, "between_layers": 0, "other": 0}
-    for a, b in re.findall(r"sysid (\d+): intruder sysid (\d+) at", log):
+    # a track's name is "sysid N", or "sysid N on link L" past the first link (Track.name)
+    for a, b in re.findall(r"sysid (\d+)(?: on link \d+)?: intruder sysid (\d+)(?: on link \d+)? at", log):
         la, lb = layer.get(int(a)), layer.get(int(b))
         key = "other" if la is None or lb is None else ("within_layer" if la == lb else "between_layers")
         out[key] += 1

@@ -48,3 +48,18 @@ def test_score_far_apart_has_nothing():
     s = sx.score([_truth(1, 0, 0, 0, 20), _truth(2, 100, 0, 0, 20)], 0.0, 20.0)
     assert s["conflicts"] == 0 and s["collisions"] == 0
     assert s["closest_m"] == pytest.approx(100.0, abs=0.5)
+
+
+def test_layers_split_collisions_and_interventions():
+    # a head-on pair 70 m apart vertically: a 2-D collision between layers, none in 3-D
+    a, b = _truth(1, -200, 0, 20, 0), _truth(2, 200, 5, -20, 0)
+    b.layer = 170.0
+    b.fixes = [(w, t, la, lo, 170.0, m) for w, t, la, lo, _, m in b.fixes]
+    s = sx.score([a, b], 0.0, 20.0)
+    assert s["collisions"] == 1 and s["collisions_between_layers"] == 1 and s["collisions_within_layer"] == 0
+    assert s["collisions_3d"] == 0 and s["conflicts_3d"] == 0
+    assert s["closest_3d_m"] == pytest.approx(70.2, abs=0.5) and s["vertical_between_layers_m"] == [70.0, 70.0]
+    log = ("03:38:04 I sysid 1: intruder sysid 2 on link 1 at 150 m bearing 090: GUIDED ...\n"
+           "03:38:05 I sysid 3 on link 2: intruder sysid 1 at 140 m bearing 270: GUIDED ...\n")
+    assert sx.interventions_by_layer(log, {1: 100.0, 2: 170.0, 3: 100.0}) == \
+        {"within_layer": 1, "between_layers": 1, "other": 0}
