@@ -864,7 +864,8 @@ class GroundStation:
                 starting = not v.guided.holding
                 msgs += v.guided.steer(a.target, now)
                 if starting and v.guided.holding:
-                    msgs += self._announce(v, a.row, d, tracks, a.target, pic.fleet, now)
+                    msgs += self._announce(v, a.row, d, tracks, a.target, pic.fleet, now,
+                                           vertical.early if vertical is not None else None)
             else:
                 msgs += v.guided.release(a.seq, now)
                 if msgs:
@@ -874,14 +875,18 @@ class GroundStation:
             self._log_events(v)
         return out
 
-    def _announce(self, v: Vehicle, k: int, d: apf.Decision, tracks, target: Target, fleet: Fleet, now: float) -> list:
-        j = int(d.threat[k])
+    def _announce(self, v: Vehicle, k: int, d: apf.Decision, tracks, target: Target, fleet: Fleet, now: float,
+                  early: apf.Decision | None = None) -> list:
+        j, dist = int(d.threat[k]), d.threat_dist[k]
+        if j < 0 and early is not None and early.threat[k] >= 0:
+            # held for a climb or descent on the longer horizon (--resolve vertical|both)
+            j, dist = int(early.threat[k]), early.threat_dist[k]
         if j >= 0:
             brg = float(geo.compass(fleet.x[j] - fleet.x[k], fleet.y[j] - fleet.y[k]))
-            why = f"intruder {tracks[j].name} at {d.threat_dist[k]:.0f} m bearing {brg:03.0f}"
+            why = f"intruder {tracks[j].name} at {dist:.0f} m bearing {brg:03.0f}"
         else:
             why = "steer policy"
-        what = (f"GUIDED {v.form.value} to {target.lat:.6f},{target.lon:.6f} "
+        what = (f"GUIDED {v.form.value} to {target.lat:.6f},{target.lon:.6f} at {target.alt:.0f} m "
                 f"(bearing {d.bearing[k]:03.0f}, turn {d.turn[k]:+.1f})")
         log.info("%s: %s: %s", v.track.name, why, what)
         self.interventions += 1

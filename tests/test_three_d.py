@@ -152,6 +152,8 @@ def test_one_climbs_the_other_descends_and_both_return_to_their_mission_altitude
     # every target led at most resolve_lead_s of the 5 m/s limits ahead of the altitude
     assert max(abs(z - 100.0) for z in ta + tb) <= P.resolve_dz
     assert w.gs.interventions >= 2 and not w.vehicle(1).guided.holding and not w.vehicle(2).guided.holding
+    # every hold names its intruder, also one begun on the climb's longer horizon
+    assert all(e["why"].startswith("intruder sysid") for e in w.gs.interventions_log), list(w.gs.interventions_log)
     assert rec[-1, 1] == pytest.approx(100.0, abs=2.0) and rec[-1, 2] == pytest.approx(100.0, abs=2.0)
     if resolve == "vertical":
         assert rec[k, 0] < 24.0                 # it kept to its course: the miss is all vertical
