@@ -48,7 +48,9 @@ BENCH_EPILOG = """examples:
 
 REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog
-      conflicts, encounters and what the APF (paper mode) would have advised
+      conflicts, encounters and what the APF (paper mode) would have advised; 3-D counts
+      (also within 24 m / 12 m vertically) beside the 2-D ones, and each encounter's
+      vertical separation at its closest approach
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
