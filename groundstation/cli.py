@@ -25,6 +25,11 @@ EPILOG = """examples:
       two links, and QGroundControl/MAVProxy on 14560 keep their picture
   groundstation run --connect /dev/ttyUSB0,57600 --policy steer --command reposition
   groundstation run --connect udpin:127.0.0.1:14550 --duration 120 --json --tlog flight.tlog
+  groundstation run --connect udpin:0.0.0.0:14550 --web 127.0.0.1:8080 --decisions flight.jsonl
+      the operator's page on http://127.0.0.1:8080/ (map, alerts, links, decisions), and every
+      decision (intervention, new target, hand-back, lost track, refused or failed command) logged
+  groundstation run --connect udpin:0.0.0.0:14550 --web 0.0.0.0:8080 --tiles 'http://tiles.local/{z}/{x}/{y}.png'
+      the page over map tiles from a tile server of your own (the page itself needs no network)
   groundstation run --connect udpin:0.0.0.0:14550 --resolve both --alt-floor 60 --alt-ceiling 150
       resolve by turning and by climbing or descending (one of a pair climbs, the other
       descends), never below 60 m nor above 150 m above home
@@ -44,6 +49,8 @@ BENCH_EPILOG = """examples:
   groundstation bench
       32, 128, 1024 and 10000 aircraft, the reference beside the vectorised step up to 1024
   groundstation bench --sizes 64,256 --repeats 5 --json
+  groundstation bench --modes tuned,coordinated --sizes 32,128,1024
+      each mode's step in the same run, and its cost as a multiple of the first mode's
 """
 
 REPLAY_EPILOG = """examples:
@@ -54,6 +61,10 @@ REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
+  groundstation replay flight.tlog --decisions flight.jsonl
+      the report, and the service's decisions beside it
+  groundstation replay flight.tlog --decisions flight.jsonl --web 127.0.0.1:8080
+      the operator's page over the recorded flight, with a time slider, play and pause
 """
 
 DEMO_EPILOG = """examples:
@@ -61,7 +72,17 @@ DEMO_EPILOG = """examples:
       the bundled 8-aircraft course for 120 s, without and with the service
   groundstation demo --duration 300 --avoidance paper --out results/demo_paper
   groundstation demo --course missions/matrix/apf_16_1000m_1.course --policy steer
+  groundstation demo --web 0.0.0.0:8080
+      the page for a browser on another machine (default: this machine only, 127.0.0.1:8080)
 """
+
+
+def _bench_modes(text: str) -> tuple:
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in modes if m not in apf.MODES]
+    if not modes or bad:
+        raise argparse.ArgumentTypeError(f"unknown mode {', '.join(bad) or text!r}; choose from {', '.join(apf.MODES)}")
+    return modes
 
 
 def _copies(text: str) -> int:
@@ -129,6 +150,19 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--tlog", metavar="FILE", help="record everything in and out as a .tlog")
     r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
+    r.add_argument("--exit-grace", type=float, default=30.0, metavar="S",
+                   help="on stop (--duration, Ctrl-C, SIGTERM), keep steering each held aircraft until its "
+                        "encounter is over, for at most S seconds, taking nothing new; then hand back the rest "
+                        "(default 30; 0: hand every aircraft back at once; a second Ctrl-C: at once)")
+    r.add_argument("--web", metavar="HOST:PORT",
+                   help="serve the operator's page here (port 0: any free one; the log says which): the live "
+                        "map, alert levels, links and decisions, streamed over a WebSocket 4 times a second, "
+                        "and GET /api/state, /api/decisions?since=T for scripts")
+    r.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
+    r.add_argument("--decisions", metavar="FILE.jsonl",
+                   help="append one JSON line per decision: intervention, target change, hand-back, lost "
+                        "track, refused or failed command, with the intruders, range, bearing, predicted miss "
+                        "and time to it, the command form, the target sent and its acknowledgement")
     r.add_argument("--no-compensation", action="store_true", help="no prediction and no uncertainty widening")
     r.add_argument("--redundancy", type=_copies, metavar="N",
                    help="send every command transmission N times back to back (default: from each link's "
@@ -156,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", default="32,128,1024,10000", help="comma-separated N (default 32,128,1024,10000)")
     b.add_argument("--repeats", type=int, default=15)
     b.add_argument("--json", action="store_true", help="one JSON object per line")
+    b.add_argument("--modes", default="paper", type=_bench_modes,
+                   help=f"comma-separated avoidance modes to time, from {', '.join(apf.MODES)} (default paper; "
+                        "the reference is timed beside paper only)")
     rp = sub.add_parser("replay", help="replay a .tlog: conflicts, encounters, APF advisories",
                         description="Rebuild every aircraft's track from a .tlog by the log's own time; report "
                                     "conflicts (< 24 m) and potential collisions (< 12 m) by the original rules, each "
@@ -167,6 +204,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--avoidance", choices=apf.MODES, default="paper")
     rp.add_argument("--forward", metavar="URL", help="re-emit the log onto a MAVLink link instead of analysing it")
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
+    rp.add_argument("--decisions", metavar="FILE.jsonl", help="the service's decision log of the same flight "
+                                                               "(groundstation run --decisions): shown with the log")
+    rp.add_argument("--web", metavar="HOST:PORT", help="serve the operator's page over the log, with a time slider, "
+                                                        "play and pause, until Ctrl-C")
+    rp.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
     d = sub.add_parser("demo", help="a simulated fleet under the live service, compared with no service",
                        description="Fly missions/demo_8_500m.course as fake ArduPlanes twice, without and with the "
                                    "service, and compare their ground truth.",
@@ -177,6 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--policy", choices=("intervene", "steer"), default="intervene")
     d.add_argument("--avoidance", choices=apf.MODES, default="tuned")
     d.add_argument("--out", type=Path, default=Path("results/demo"), help="where logs and truth files go")
+    d.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
+                   help="the operator's page of the run under the service (default 127.0.0.1:8080, or any free "
+                        "port if that one is taken; the address is printed)")
+    d.add_argument("--no-web", action="store_true", help="no page")
     return ap
 
 
@@ -194,7 +240,8 @@ def cmd_run(args) -> int:
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
-                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration,
+                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration, exit_grace_s=args.exit_grace,
+                 web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy, resolve=args.resolve,
                  alt_floor=args.alt_floor, alt_ceiling=args.alt_ceiling)
@@ -225,15 +272,54 @@ def cmd_replay(args) -> int:
         raise FileNotFoundError(f"{args.tlog}: no such file")
     if args.forward:
         return replay.forward(args.tlog, args.forward, args.speed)
+    if args.tiles and not args.web:
+        raise ValueError("--tiles needs --web")
+    from . import decisions
+    if args.decisions and not Path(args.decisions).is_file():
+        raise FileNotFoundError(f"{args.decisions}: no such file")
+    logged = decisions.read(args.decisions) if args.decisions else None
+    if args.web:
+        return replay_web(args, logged)
     rep, paths = replay.analyse(args.tlog, PAPER, args.avoidance)
     if args.json:
-        print(replay.write_json(rep))
+        d = rep.to_dict()
+        if logged is not None:
+            d["decisions"] = logged
+        print(json.dumps(d))
     else:
         replay.print_report(rep)
+        if logged is not None:
+            lr = replay.read_tlog(args.tlog)
+            replay.print_decisions(logged, lr.records[0][0] if lr.records else None)
     if args.plot:
         replay.plot(rep, paths, args.plot)
         if not args.json:
             print(f"wrote {args.plot}")
+    return 0
+
+
+def replay_web(args, logged) -> int:
+    """The operator's page over a recorded flight, until Ctrl-C or SIGTERM."""
+    import signal
+    import threading
+    from . import replay
+    from .web import WebServer, parse_address
+    parse_address(args.web)
+    data = replay.frames(args.tlog, logged)
+    if not data["frames"]:
+        raise ValueError(f"{args.tlog}: no aircraft with positions in the log: nothing to show")
+    server = WebServer(args.web, mode="replay", tiles=args.tiles, replay=data)
+    server.start()
+    print(f"replay of {args.tlog}: {len(data['frames'])} frames over {data['duration_s']:.0f} s, "
+          f"{len(data['decisions'])} decisions; open {server.url}  (Ctrl-C to stop)", flush=True)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        server.stop()
     return 0
 
 
@@ -250,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args)
         if args.command_name == "bench":
             from . import bench
-            bench.run([int(v) for v in args.sizes.split(",")], repeats=args.repeats, as_json=args.json)
+            bench.run([int(v) for v in args.sizes.split(",")], repeats=args.repeats, as_json=args.json,
+                      modes=args.modes)
             return 0
         if args.command_name == "replay":
             return cmd_replay(args)

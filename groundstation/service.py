@@ -19,11 +19,11 @@ import signal
 import time
 from pathlib import Path
 
-from . import journal
+from . import decisions as decisions_mod, journal
 from .clock import Clock
 from .links import Link, LinkError, PortInUse, TlogWriter, mavlink, pack_frame, parse_url
 from .signing import sign_outgoing
-from .station import Config, GroundStation, Send
+from .station import FORWARD, Config, GroundStation, Send
 
 log = logging.getLogger("groundstation")
 
@@ -60,9 +60,25 @@ class Service:
         self.sel = selectors.DefaultSelector()
         self.next_open: dict[int, float] = {}
         self.stop_requested = False
+        self.stop_signals = 0           # a second Ctrl-C: hand back at once, without the grace
+        self.next_tick = 0.0
+        self.exit_report: dict = {}
         self.missed_ticks = 0
         self.started = None
         self.link_events: list[str] = []
+        # COLLISION about an aircraft goes out in that aircraft's name (station.collision_message):
+        # a packer of its own per system, so its sequence numbers are a stream of their own
+        self.proxies: dict[int, mavlink.MAVLink] = {}
+        self.decision_log = decisions_mod.Writer(cfg.decisions) if cfg.decisions else None
+        self.web = None
+        if cfg.web:
+            from .web import WebServer
+            self.web = WebServer(cfg.web, tiles=cfg.tiles)
+        # the page's snapshots a second (real time): the issue asks at least 4, and the loop wakes
+        # every 50 ms, so 5 on a fixed grid keeps every second above 4; 1 while no page is connected
+        # (/api/state is then at most a second old, and nothing is built that nobody reads)
+        self.publish_hz, self.publish_idle_hz = 5.0, 1.0
+        self._next_publish = 0.0
 
     @property
     def vehicles(self) -> dict:
@@ -106,11 +122,58 @@ class Service:
                 self.forward.send(frame)
 
     def deliver(self, sends: list[Send]) -> None:
-        """What the core returned, to the links it names (a link that is down drops it)."""
+        """What the core returned, to the links it names (a link that is down drops it); what
+        is for the forwarded GCS alone (alerts) to the tlog and --forward only."""
         for s in sends:
+            if s.link == FORWARD:
+                self._to_gcs(s)
+                continue
             link = self.links[s.link]
             if link.up:
                 self.send(link, [s.msg], s.sysid)
+        self._log_decisions()
+
+    def _to_gcs(self, s: Send) -> None:
+        if self.forward is None and self.tlog is None:
+            return
+        if s.source is None:
+            mav = self.senders[0] if self.senders else mavlink.MAVLink(None, srcSystem=self.cfg.sysid,
+                                                                        srcComponent=self.cfg.compid)
+        else:
+            mav = self.proxies.get(s.source)
+            if mav is None:
+                mav = self.proxies[s.source] = mavlink.MAVLink(None, srcSystem=s.source, srcComponent=self.cfg.compid)
+                if self.cfg.signing_key:
+                    sign_outgoing(mav, self.cfg.signing_key, len(self.links), self.clock.unix())
+        frame = pack_frame(mav, s.msg)
+        if self.tlog:
+            self.tlog.write(frame)
+        if self.forward is not None and self.forward.up:
+            self.forward.send(frame)
+
+    def _log_decisions(self) -> None:
+        new = self.core.drain_decisions()
+        if not new:
+            return
+        if self.decision_log is not None:
+            self.decision_log.write(new)
+        if self.web is not None:
+            self.web.add_decisions(new)
+
+    def publish(self, now: float) -> None:
+        """The page's snapshot, ``publish_hz`` times a real second."""
+        if self.web is None:
+            return
+        real = time.monotonic()
+        if real < self._next_publish:
+            return
+        period = 1.0 / (self.publish_hz if self.web.clients else self.publish_idle_hz)
+        # on a grid, so that the loop's wake-up jitter does not lengthen every period
+        self._next_publish = self._next_publish + period if real - self._next_publish < period else real + period
+        snap = self.core.snapshot(now)
+        snap["links"] = [self._link_status(l) for l in self.links]
+        snap["forward"] = None if self.forward is None else self._link_status(self.forward)
+        self.web.publish(snap)
 
     def on_message(self, link: Link, msg, now: float, addr=None) -> None:
         if self.tlog:
@@ -153,6 +216,7 @@ class Service:
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
         self.write_journal(now)
+        self.publish(now)
 
     def write_journal(self, now: float) -> None:
         """Whenever what we hold changes (a hold, a new target, a release), atomically. Only the
@@ -168,14 +232,33 @@ class Service:
 
     def open_links(self) -> None:
         """Listen (and dial) now, before the first loop turn: a caller that starts aircraft
-        right after wants none of their first messages lost."""
+        right after wants none of their first messages lost. The page's server too."""
+        if self.web is not None and self.web._loop is None:
+            self.web.start()
+            log.info("operator's page on %s", self.web.url)
         for link in self.links + ([self.forward] if self.forward else []):
             if not link.up:
                 self._open(link, self.clock())
 
     def hand_back_all(self, timeout: float = 10.0) -> None:
-        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO before exit."""
+        """Ctrl-C, SIGTERM, --duration: every aircraft we hold goes back to AUTO before exit.
+
+        First each is kept, still steered, until its encounter is over and the hold hysteresis
+        lets it go (the core's STOPPING role), for ``exit_grace_s`` at most, or until a second
+        Ctrl-C; whatever is still held then is handed back at once."""
+        held_at_stop, t0 = len(self.core.holding()), self.clock()
+        self.exit_report = {"held_at_stop": held_at_stop, "released_when_clear": 0, "released_at_once": 0, "wait_s": 0.0}
+        if not held_at_stop:
+            return
+        if self.cfg.exit_grace_s > 0 and self.stop_signals < 2:
+            self.core.stop(self.clock())
+            log.info("stopping: %d aircraft held; each handed back when clear (at most %g s; Ctrl-C again: now)",
+                     len(self.core.holding()), self.cfg.exit_grace_s)
+            self._loop(self.clock() + self.cfg.exit_grace_s,
+                       lambda: not self.core.holding() or self.stop_signals >= 2)
         held = self.core.holding()
+        self.exit_report.update(released_when_clear=held_at_stop - len(held), released_at_once=len(held),
+                                wait_s=round(self.clock() - t0, 2))
         if not held:
             return
         self.deliver(self.core.release_all(self.clock()))
@@ -208,30 +291,12 @@ class Service:
     def run(self) -> dict:
         cfg = self.cfg
         self.started = self.core.started = self.clock()
-        period = 1.0 / cfg.tick_hz
-        next_tick = self.started + period
+        self.next_tick = self.started + 1.0 / cfg.tick_hz
         stop_at = self.started + cfg.duration if cfg.duration else math.inf
         self.open_links()
         if cfg.status:
             self.write_status(self.started)
-        while not self.stop_requested:
-            now = self.clock()
-            if now >= stop_at:
-                break
-            self._pump(max(0.0, min(next_tick - now, 0.05)))
-            now = self.clock()
-            self.poll_machines(now)
-            if self.core.tick_now and now < next_tick:
-                self.tick(now)              # an extra decision, off the schedule (the core asked)
-            if now >= next_tick:
-                late = now - next_tick
-                if late > period:
-                    self.missed_ticks += int(late // period)
-                    next_tick += period * int(late // period)
-                self.tick(now)
-                next_tick += period
-                if cfg.status:
-                    self.write_status(now)
+        self._loop(stop_at, lambda: self.stop_requested)
         self.hand_back_all()
         self.write_journal(self.clock())
         summary = self.summary(self.clock())
@@ -240,18 +305,46 @@ class Service:
         self.close()
         return summary
 
+    def _loop(self, until: float, done) -> None:
+        """Read, poll and tick on schedule until ``until`` or ``done()``."""
+        period = 1.0 / self.cfg.tick_hz
+        while not done():
+            now = self.clock()
+            if now >= until:
+                break
+            self._pump(max(0.0, min(self.next_tick - now, 0.05)))
+            now = self.clock()
+            self.poll_machines(now)
+            if self.core.tick_now and now < self.next_tick:
+                self.tick(now)              # an extra decision, off the schedule (the core asked)
+            if now >= self.next_tick:
+                late = now - self.next_tick
+                if late > period:
+                    self.missed_ticks += int(late // period)
+                    self.next_tick += period * int(late // period)
+                self.tick(now)
+                self.next_tick += period
+                if self.cfg.status:
+                    self.write_status(now)
+
     def request_stop(self, *_args) -> None:
         self.stop_requested = True
+        self.stop_signals += 1
 
     def install_signals(self) -> None:
         signal.signal(signal.SIGINT, self.request_stop)
         signal.signal(signal.SIGTERM, self.request_stop)
 
     def close(self) -> None:
+        self._log_decisions()
         for link in self.links + ([self.forward] if self.forward else []):
             link.close()
         if self.tlog:
             self.tlog.close()
+        if self.decision_log is not None:
+            self.decision_log.close()
+        if self.web is not None:
+            self.web.stop()
 
     # -- reports --------------------------------------------------------------------------------
     def write_status(self, now: float) -> None:
@@ -282,6 +375,7 @@ class Service:
             "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,
             "signing_rejected": dict(core.rejected),
             "links": [self._link_status(l) for l in self.links], "link_events": self.link_events,
+            "exit": self.exit_report,
             "decision_ms_p50": pct(core.decision_ms, 50), "decision_ms_p99": pct(core.decision_ms, 99),
             "decision_latency_ms_p50": pct(core.decision_latency_ms, 50),
             "decision_latency_ms_p99": pct(core.decision_latency_ms, 99),

@@ -35,6 +35,8 @@ def test_a_pair_far_apart_vertically_is_no_threat():
     assert apf.step(head_on_fleet(z=[100.0, 100.0]), None, P, "tuned").repelled.all()  # one layer: too
     assert not apf.step(head_on_fleet(z=[100.0, 170.0]), None, P, "tuned").repelled.any()   # 70 m: not
     assert not apf.step(head_on_fleet(z=[100.0, 170.0]), None, P, "paper").repelled.any()
+    assert apf.step(head_on_fleet(z=[100.0, 100.0]), None, P, "coordinated").repelled.all()
+    assert not apf.step(head_on_fleet(z=[100.0, 170.0]), None, P, "coordinated").repelled.any()
     # just inside and just outside d_vertical
     assert apf.step(head_on_fleet(z=[100.0, 100.0 + P.d_vertical - 1]), None, P, "tuned").repelled.all()
     assert not apf.step(head_on_fleet(z=[100.0, 100.0 + P.d_vertical + 1]), None, P, "tuned").repelled.any()
