@@ -2,6 +2,7 @@
 
   groundstation run --connect URL [--connect URL ...]   the live avoidance service
   groundstation demo                                    a simulated fleet under the service
+  groundstation signing setup|clear --connect URL --sysid N   an aircraft's signing key
 """
 
 from __future__ import annotations
@@ -30,6 +31,14 @@ EPILOG = """examples:
       decision (intervention, new target, hand-back, lost track, refused or failed command) logged
   groundstation run --connect udpin:0.0.0.0:14550 --web 0.0.0.0:8080 --tiles 'http://tiles.local/{z}/{x}/{y}.png'
       the page over map tiles from a tile server of your own (the page itself needs no network)
+  groundstation run --connect udpin:127.0.0.1:14550 --summary run.json --status status.json
+      the summary rewritten atomically every tick: a kill -9 leaves the last whole one
+  mavproxy.py --master=udpin:0.0.0.0:14550 --out=udpout:127.0.0.1:14551 --out=udpout:127.0.0.1:14552
+  groundstation run --connect udpin:127.0.0.1:14551 --state /srv/apf/held.json
+  groundstation run --connect udpin:127.0.0.1:14552 --state /srv/apf/held.json
+      two services behind MAVProxy: the second stands by (it hears the first through the
+      aircraft's answers to its TIMESYNC requests) and takes over 3 s after the first falls
+      silent, from the journal they share
   groundstation run --connect udpin:0.0.0.0:14550 --resolve both --alt-floor 60 --alt-ceiling 150
       resolve by turning and by climbing or descending (one of a pair climbs, the other
       descends), never below 60 m nor above 150 m above home
@@ -65,6 +74,26 @@ REPLAY_EPILOG = """examples:
       the report, and the service's decisions beside it
   groundstation replay flight.tlog --decisions flight.jsonl --web 127.0.0.1:8080
       the operator's page over the recorded flight, with a time slider, play and pause
+  groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --signing-key fleet.key
+      the same, every frame signed anew, for groundstation run --signing-key fleet.key --require-signing
+"""
+
+SIGNING_EPILOG = """examples:
+  groundstation signing setup --connect tcp:127.0.0.1:5760 --sysid 1 --signing-key fleet.key
+      key SITL's aircraft 1 over SERIAL0; exit 0 once its frames arrive signed with the key
+  groundstation signing setup --connect /dev/ttyACM0,115200 --sysid 3 --signing-key new.key --current-key old.key
+      change the key of an aircraft that holds old.key (a keyed aircraft listens only to frames
+      signed with its key, except on channel 0, USB)
+  groundstation signing clear --connect udpin:127.0.0.1:14551 --sysid 2 --signing-key fleet.key
+      take the key away (MAVProxy's signing remove); exit 0 once its frames arrive unsigned
+
+SETUP_SIGNING carries the key (the SHA-256 of the passphrase in FILE, as MAVProxy's signing
+setup derives it) and now as initial timestamp (10 us units since 2015-01-01). MAVLink does not
+acknowledge it: the command waits for the aircraft's own frames to show the key in place (or
+gone), sends it again (3 times in all) while they do not, and exits 1 naming what it saw: no
+such sysid, a refusal ("ERROR: Won't setup signing when armed": ArduPilot takes a key only while
+disarmed), frames still unsigned, or signed with another key. Use a trusted link: the key
+crosses it in clear.
 """
 
 DEMO_EPILOG = """examples:
@@ -120,8 +149,11 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="with --signing-key: ignore (and count) every unsigned frame from the aircraft")
     r.add_argument("--standby", action="store_true",
                    help="start as the standby: track, predict and log, command nothing, and take over when "
-                        "the active service's heartbeat has been gone 3 s (without it, a service that hears "
-                        "an active one within its first 2 s stands by on its own)")
+                        "an active service it has heard has been silent 3 s (until it hears one it only "
+                        "monitors). Without it, a service that hears an active one within 2 s of hearing "
+                        "the first aircraft stands by on its own. Services hear each other by HEARTBEAT "
+                        "through a router that forwards between endpoints (mavlink-router) and, behind "
+                        "MAVProxy, by the aircraft's answers to each one's TIMESYNC requests")
     r.add_argument("--state", metavar="FILE", default=None,
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
@@ -148,7 +180,12 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--compid", type=int, default=190, help="our component id (default 190, MAV_COMP_ID_MISSIONPLANNER)")
     r.add_argument("--forward", metavar="URL", help="forward all traffic both ways to a GCS")
     r.add_argument("--tlog", metavar="FILE", help="record everything in and out as a .tlog")
-    r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file")
+    r.add_argument("--status", metavar="FILE", help="keep the state of every track in this JSON file "
+                                                    "(rewritten atomically every tick)")
+    r.add_argument("--summary", metavar="FILE",
+                   help="keep the --json summary in this file, rewritten atomically (temporary file, fsync, "
+                        "rename) every tick and at exit, so that a kill -9 or a power cut leaves the last "
+                        "whole one; its \"final\" is true only when the run ended normally")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds, handing every aircraft back")
     r.add_argument("--exit-grace", type=float, default=30.0, metavar="S",
                    help="on stop (--duration, Ctrl-C, SIGTERM), keep steering each held aircraft until its "
@@ -209,6 +246,34 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--web", metavar="HOST:PORT", help="serve the operator's page over the log, with a time slider, "
                                                         "play and pause, until Ctrl-C")
     rp.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
+    rp.add_argument("--signing-key", metavar="FILE",
+                    help="with --forward: sign every frame anew with the passphrase in FILE (its SHA-256, as "
+                         "MAVProxy's), with fresh timestamps: the recorded signatures would be rejected as replays")
+    sg = sub.add_parser("signing", help="give an aircraft its MAVLink 2 signing key, or take it away",
+                        description="Send SETUP_SIGNING to one aircraft over a trusted link, as MAVProxy's signing "
+                                    "setup (or signing remove) does, and confirm from its frames that it took.",
+                        epilog=SIGNING_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sg.set_defaults(signing_parser=sg)
+    sgs = sg.add_subparsers(dest="signing_action", metavar="ACTION")
+    for action, text in (("setup", "install the key of --signing-key FILE"),
+                         ("clear", "remove the key (an all-zero key, timestamp 0)")):
+        a = sgs.add_parser(action, help=text, description=text, epilog=SIGNING_EPILOG,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        a.add_argument("--connect", required=True, metavar="URL",
+                       help="the link to the aircraft: udpin:HOST:PORT, tcp:HOST:PORT, udpout:, tcpin:, or DEVICE,BAUD")
+        a.add_argument("--sysid", type=int, required=True, metavar="N", help="the aircraft's system id")
+        a.add_argument("--compid", type=int, default=1, metavar="N",
+                       help="its component (default 1, MAV_COMP_ID_AUTOPILOT1)")
+        if action == "setup":
+            a.add_argument("--signing-key", required=True, metavar="FILE", help="FILE holds the new passphrase")
+            a.add_argument("--current-key", metavar="FILE",
+                           help="the passphrase the aircraft holds now, if it holds one: signs the SETUP_SIGNING")
+        else:
+            a.add_argument("--signing-key", metavar="FILE",
+                           help="the passphrase the aircraft holds: signs the SETUP_SIGNING (without it, it is "
+                                "sent unsigned, which a keyed ArduPilot takes only on channel 0, USB or SITL's SERIAL0)")
+        a.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                       help="seconds to wait to hear the aircraft at all (default 5)")
     d = sub.add_parser("demo", help="a simulated fleet under the live service, compared with no service",
                        description="Fly missions/demo_8_500m.course as fake ArduPlanes twice, without and with the "
                                    "service, and compare their ground truth.",
@@ -240,8 +305,8 @@ def cmd_run(args) -> int:
     cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
-                 forward=args.forward, tlog=args.tlog, status=args.status, duration=args.duration, exit_grace_s=args.exit_grace,
-                 web=args.web, tiles=args.tiles, decisions=args.decisions,
+                 forward=args.forward, tlog=args.tlog, status=args.status, summary=args.summary, duration=args.duration,
+                 exit_grace_s=args.exit_grace, web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy, resolve=args.resolve,
                  alt_floor=args.alt_floor, alt_ceiling=args.alt_ceiling)
@@ -270,8 +335,11 @@ def cmd_replay(args) -> int:
     from . import replay
     if not Path(args.tlog).is_file():
         raise FileNotFoundError(f"{args.tlog}: no such file")
+    if args.signing_key and not args.forward:
+        raise ValueError("--signing-key is for --forward (an analysis sends nothing)")
     if args.forward:
-        return replay.forward(args.tlog, args.forward, args.speed)
+        return replay.forward(args.tlog, args.forward, args.speed,
+                              key=read_key(args.signing_key) if args.signing_key else None)
     if args.tiles and not args.web:
         raise ValueError("--tiles needs --web")
     from . import decisions
@@ -320,6 +388,56 @@ def replay_web(args, logged) -> int:
             pass
     finally:
         server.stop()
+def cmd_signing(args) -> int:
+    """The shell of provision.Provisioner: one link, our frames packed (and signed with the
+    aircraft's current key, when there is one), until the machine is done."""
+    import selectors
+    import time
+
+    from .links import LinkError, mavlink, pack_frame, parse_url
+    from .provision import Provisioner, SetupTimes
+    from .signing import sign_outgoing
+    if args.timeout <= 0:
+        raise ValueError(f"--timeout {args.timeout}: must be positive")
+    setup = args.signing_action == "setup"
+    new = read_key(args.signing_key) if setup else None
+    current = read_key(args.current_key) if setup and args.current_key else \
+        (read_key(args.signing_key) if not setup and args.signing_key else None)
+    link = parse_url(0, args.connect)
+    try:
+        link.open()
+    except LinkError as exc:
+        if isinstance(exc, PortInUse):
+            raise
+        print(f"groundstation signing {args.signing_action}: {exc}", file=sys.stderr)
+        return 1
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    if current is not None:
+        sign_outgoing(mav, current, 0, time.time())
+    prov = Provisioner(args.sysid, new, time.time(), compid=args.compid, current_key=current,
+                       times=SetupTimes(listen_s=args.timeout))
+    sel = selectors.DefaultSelector()
+    sel.register(link.fileno(), selectors.EVENT_READ)
+    try:
+        while not prov.done:
+            sel.select(0.05)
+            out = []
+            for m, addr in link.read():
+                if addr is not None and m.get_srcSystem() == args.sysid and m.get_srcComponent() == args.compid:
+                    link.route[args.sysid] = addr        # a trusted link: reply where it speaks from
+                out += prov.on_message(m, time.time())
+            out += prov.poll(time.time())
+            for msg in out:
+                link.send(pack_frame(mav, msg), args.sysid)
+                print(f"sent SETUP_SIGNING ({'clear' if new is None else 'key'}) to sysid {args.sysid} "
+                      f"on {args.connect}", flush=True)
+    finally:
+        sel.close()
+        link.close()
+    if not prov.ok:
+        print(f"groundstation signing {args.signing_action}: {prov.result}", file=sys.stderr)
+        return 1
+    print(prov.result)
     return 0
 
 
@@ -344,6 +462,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command_name == "demo":
             from .demo import run_demo
             return run_demo(args)
+        if args.command_name == "signing":
+            if not args.signing_action:
+                args.signing_parser.print_help()
+                return 2
+            return cmd_signing(args)
     except (CourseError, ValueError, FileNotFoundError) as exc:
         print(f"groundstation {args.command_name}: {exc}", file=sys.stderr)
         return 1

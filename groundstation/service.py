@@ -47,6 +47,13 @@ class Service:
             log.info("journal of held aircraft: %s%s", self.journal_path,
                      f" (the previous run held {len(inherited)}: "
                      + ", ".join(f"sysid {h.sysid} on link {h.link}" for h in inherited) + ")" if inherited else "")
+            meta = journal.read_meta(self.journal_path)
+            if inherited and journal.writer_running(meta):
+                # a journal shared (--state) with a service that is running: its aircraft are its
+                # own, not a crashed run's of ours; listen for it (and re-read the file if we take over)
+                log.warning("the journal is kept by a running service (pid %s): its %d aircraft are its own; "
+                            "listening for it", meta.get("pid"), len(inherited))
+                inherited = []
         self._journaled: list | None = None
         self.core = GroundStation(cfg, len(self.links), inherited=inherited)
         self.core.unix_offset = self.clock.unix() - self.clock()
@@ -200,21 +207,38 @@ class Service:
 
     def tick(self, now: float) -> None:
         self.deliver(self.core.tick(now))
-        if self.core.took_over:
-            self.core.took_over = False
-            held = []
-            if self.journal_path is not None:
-                try:
-                    held = journal.read(self.journal_path)      # the service we replace kept it
-                except journal.JournalError as exc:
-                    log.error("%s; taking over from the aircraft's modes alone", exc)
-            self.core.take_over(held, now)
+        self._read_shared_journal(now)
         self.write_journal(now)
         if self.tlog:
             self.tlog.flush()               # a kill -9 loses at most one tick of the log
+        if self.cfg.summary:
+            self.write_summary(now, final=False)
+
+    def _read_shared_journal(self, now: float) -> None:
+        """The core asks for the journal (core.journal_request): it took over from another
+        service, and adds what that one's journal (shared through --state) says it held to what
+        the aircraft's modes showed; or it became active after listening, and takes back what a
+        journal whose writer is no longer running says is held, and nothing else."""
+        request, self.core.journal_request = self.core.journal_request, None
+        if request is None:
+            return
+        self._journaled = None          # rewrite it as ours now, whoever wrote it last
+        held = []
+        if self.journal_path is not None:
+            try:
+                held = journal.read(self.journal_path)      # the service we replace kept it
+            except journal.JournalError as exc:
+                log.error("%s; taking over from the aircraft's modes alone", exc)
+            meta = journal.read_meta(self.journal_path)
+            if request == "journal" and held and journal.writer_running(meta):
+                log.warning("the journal's writer (pid %s) is running but not heard: its %d aircraft are left to it",
+                            meta.get("pid"), len(held))
+                held = []
+        self.core.take_over(held, now, by_modes=request == "take-over")
 
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
+        self._read_shared_journal(now)
         self.write_journal(now)
         self.publish(now)
 
@@ -227,7 +251,7 @@ class Service:
         key = [(h.link, h.sysid, h.state, h.target, h.resume_seq) for h in held]
         if key == self._journaled:
             return
-        journal.write(self.journal_path, held, {"pid": os.getpid(), "connect": self.cfg.connect})
+        journal.write(self.journal_path, held, journal.writer_meta(connect=self.cfg.connect, nonce=self.core.nonce))
         self._journaled = key
 
     def open_links(self) -> None:
@@ -255,7 +279,7 @@ class Service:
             log.info("stopping: %d aircraft held; each handed back when clear (at most %g s; Ctrl-C again: now)",
                      len(self.core.holding()), self.cfg.exit_grace_s)
             self._loop(self.clock() + self.cfg.exit_grace_s,
-                       lambda: not self.core.holding() or self.stop_signals >= 2)
+                       lambda: not self.core.holding(self.clock()) or self.stop_signals >= 2)
         held = self.core.holding()
         self.exit_report.update(released_when_clear=held_at_stop - len(held), released_at_once=len(held),
                                 wait_s=round(self.clock() - t0, 2))
@@ -302,6 +326,8 @@ class Service:
         summary = self.summary(self.clock())
         if cfg.status:
             self.write_status(self.clock())
+        if cfg.summary:
+            journal.write_atomic(cfg.summary, json.dumps({**summary, "final": True}, default=str))
         self.close()
         return summary
 
@@ -349,10 +375,12 @@ class Service:
     # -- reports --------------------------------------------------------------------------------
     def write_status(self, now: float) -> None:
         data = {"time": time.time(), **self.core.status(now), "links": [self._link_status(l) for l in self.links]}
-        tmp = self.cfg.status + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=1, default=str)
-        os.replace(tmp, self.cfg.status)
+        journal.write_atomic(self.cfg.status, json.dumps(data, indent=1, default=str))
+
+    def write_summary(self, now: float, final: bool) -> None:
+        """The --json summary as it stands, atomically (journal.write_atomic): a kill -9 or a
+        power cut leaves the last whole one, its "final" false."""
+        journal.write_atomic(self.cfg.summary, json.dumps({**self.summary(now), "final": final}, default=str))
 
     def _link_status(self, l: Link) -> dict:
         return {"index": l.index, "url": l.url, "up": l.up, "messages": l.messages, "bad": l.bad,
@@ -370,6 +398,7 @@ class Service:
             "compensation": self.cfg.compensate,
             "sized": {"cpa_horizon": round(core.sized_params.cpa_horizon, 2),
                       "dtheta_max": round(core.sized_params.dtheta_max, 2)},
+            "role": core.role.value, "nonce": core.nonce, "role_changes": core.role_changes,
             "aircraft": core.aircraft_summary(), "traffic": len(core.traffic),
             "interventions": core.interventions,
             "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,

@@ -27,8 +27,9 @@ def shared(tmp_path_factory):
     d = tmp_path_factory.mktemp("shared")
     course = write_course(d / "four.course", 4, 500.0, seed=2)
     gcs = Gcs()
-    # an explicit --rate 4 (unasked, ArduPlane's default is SRn_POSITION 1 Hz)
-    fp = FleetProcess([str(course), "--gcs", gcs.url, "--bind", "127.0.0.1", "--rate", "4"], d)
+    # an explicit --rate 4 (unasked, ArduPlane's default is SRn_POSITION 1 Hz); the paper's
+    # kinematic Easystar, whose speed and turn the units and the box below are checked against
+    fp = FleetProcess([str(course), "--gcs", gcs.url, "--bind", "127.0.0.1", "--rate", "4", "--airframe", "easystar"], d)
     try:
         gcs.wait_for_systems({1, 2, 3, 4}, timeout=15)
         yield gcs, course_mod.load(course)
@@ -239,8 +240,10 @@ def head_on_course(path):
 def test_ground_truth_counts_conflicts_and_collisions(tmp_path, gcs, start_fleet, delete):
     truth_path = tmp_path / "truth.json"
     extra = ["--delete-on-collision"] if delete else []
+    # the paper's kinematic Easystar: the head-on pair closes at exactly 2 x 11.176 m/s, so the
+    # second it crosses 24 m is the second it crosses 12 m (the counting rules are what is tested)
     fp = start_fleet(head_on_course(tmp_path / "head_on.course"), gcs.url, "--speed", "20", "--duration", "40",
-                     "--truth", truth_path, "--quiet", *extra)
+                     "--truth", truth_path, "--quiet", "--airframe", "easystar", *extra)
     assert fp.wait(20) == 0
     truth = json.loads(truth_path.read_text())
     assert truth["duration_s"] == 40 and len(truth["positions"]) == 41

@@ -45,7 +45,9 @@ def test_a_layered_fleet_counts_no_3d_collision_and_its_log_replays_to_that(tmp_
     for vertical, collides_3d in ((70.0, False), (0.0, True)):
         course = _layered_course(tmp_path / f"layers{vertical:g}.course", vertical)
         truth_path, log_path = tmp_path / f"truth{vertical:g}.json", tmp_path / f"fleet{vertical:g}.tlog"
-        fp = start_fleet(course, gcs.url, "--duration", 40, "--speed", 10, "--truth", truth_path, "--tlog", log_path)
+        # the kinematic Easystar, which flies level at its course altitude (the fleet's default is arduplane)
+        fp = start_fleet(course, gcs.url, "--duration", 40, "--speed", 10, "--truth", truth_path, "--tlog", log_path,
+                         "--airframe", "easystar")
         gcs.poll(1.0)
         assert fp.wait(30) == 0, fp.stderr
         truth = json.loads(truth_path.read_text())
