@@ -39,6 +39,13 @@ EPILOG = """examples:
       two services behind MAVProxy: the second stands by (it hears the first through the
       aircraft's answers to its TIMESYNC requests) and takes over 3 s after the first falls
       silent, from the journal they share
+  groundstation run --connect udpin:0.0.0.0:14550 --resolve both --alt-floor 60 --alt-ceiling 150
+      resolve by turning and by climbing or descending (one of a pair climbs, the other
+      descends), never below 60 m nor above 150 m above home
+
+Altitude: a pair is a threat only if it is also within d_vertical (40 m, --param d_vertical=)
+vertically, predicted at its vertical closure rate; aircraft stacked in layers further apart
+are left alone.
 
 The service discovers each aircraft by the HEARTBEAT of its component 1, keyed by (link,
 sysid), downloads its mission (or takes it from --course), and each tick runs the APF over every
@@ -57,7 +64,9 @@ BENCH_EPILOG = """examples:
 
 REPLAY_EPILOG = """examples:
   groundstation replay flight.tlog
-      conflicts, encounters and what the APF (paper mode) would have advised
+      conflicts, encounters and what the APF (paper mode) would have advised; 3-D counts
+      (also within 24 m / 12 m vertically) beside the 2-D ones, and each encounter's
+      vertical separation at its closest approach
   groundstation replay flight.tlog --avoidance tuned --plot flight.png --json
   groundstation replay flight.tlog --forward udpout:127.0.0.1:14550 --speed 4
       send the log to a GCS or to groundstation run at four times its own pace
@@ -149,6 +158,16 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="the journal of the aircraft held, rewritten atomically at each change and read at "
                         "start, so that a restart after a crash hands back what the crashed run held "
                         "(default: one file per --connect set under ~/.local/state/groundstation)")
+    r.add_argument("--resolve", choices=("horizontal", "vertical", "both"), default="horizontal",
+                   help="how a threat is resolved: horizontal turns (the APF's bearing, at the aircraft's "
+                        "altitude), vertical climbs or descends within the aircraft's TECS_CLMB_MAX/"
+                        "TECS_SINK_MAX (PX4 FW_T_CLMB_MAX/FW_T_SINK_MAX) while keeping to its course, both "
+                        "does the two; the higher of a pair climbs and the lower descends (ties by sysid), "
+                        "and each returns to its mission altitude on hand-back (default horizontal)")
+    r.add_argument("--alt-floor", type=float, default=None, metavar="M",
+                   help="with --resolve vertical|both: no target below M metres above home")
+    r.add_argument("--alt-ceiling", type=float, default=None, metavar="M",
+                   help="with --resolve vertical|both: no target above M metres above home")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
     r.add_argument("--tick-hz", type=float, default=1.0, help="decisions per second (default 1, the paper's)")
@@ -289,7 +308,8 @@ def cmd_run(args) -> int:
                  forward=args.forward, tlog=args.tlog, status=args.status, summary=args.summary, duration=args.duration,
                  exit_grace_s=args.exit_grace, web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
-                 download_missions=course is None, redundancy=args.redundancy)
+                 download_missions=course is None, redundancy=args.redundancy, resolve=args.resolve,
+                 alt_floor=args.alt_floor, alt_ceiling=args.alt_ceiling)
     from .clock import parse as parse_clock
     svc = Service(cfg, parse_clock(args.sim_clock))
     svc.install_signals()

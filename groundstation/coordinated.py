@@ -215,7 +215,8 @@ class _Plan:
         pad_max = float(np.max(fleet.pad, initial=0.0))
         self.reach = 2.0 * v * n_steps(p) * p.coord_dt + p.coord_d_safe + 2.0 * pad_max
         i, j = apf.candidate_pairs(fleet.x, fleet.y, self.reach)
-        keep = i < j
+        # only pairs that can come close vertically too (issue 19; every pair in the flat world)
+        keep = (i < j) & apf.vertical_threat(fleet, i, j, p)
         self.i, self.j = i[keep], j[keep]
         order = np.lexsort((self.j, self.i))           # a fixed order: determinism
         self.i, self.j = self.i[order], self.j[order]
