@@ -185,7 +185,8 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
                                       "--connect", f"udpin:127.0.0.1:{port[k]}", "--state", str(work / "held.json"),
                                       "--tlog", str(files[k]["tlog"]), "--status", str(files[k]["status.json"]),
                                       "--summary", str(files[k]["summary.json"]), "--duration", f"{duration:.1f}",
-                                      *clock])
+                                      # its hand-back waits for clear air at most 5 s: inside the 8 s the fleet flies on
+                                      "--exit-grace", "5", *clock])
 
     def status(k: int) -> dict:
         return read_json(files[k]["status.json"]) or {}

@@ -97,11 +97,11 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     """70 simulated seconds of the demo course, flown twice at once: without the service it has
     collisions, under it none, and every aircraft it took into GUIDED is back in AUTO at the end.
 
-    Service and fleets share one simulated clock at twice real time (--sim-clock and
+    Service and fleets share one simulated clock at four times real time (--sim-clock and
     --clock-origin), so every link delay, timeout and tick keeps its simulated length while the
-    test takes half as long; `groundstation demo` flies the same course at real time."""
+    test takes a quarter as long; `groundstation demo` flies the same course at real time."""
     port = free_udp_port()
-    speed, origin = 2.0, time.monotonic()
+    speed, origin = 4.0, time.monotonic()
     clock = ("--sim-clock", f"{speed}@{origin}")
     # PX4 both ways it can be steered: DO_REPOSITION (AUTO_LOITER) and an OFFBOARD setpoint stream
     # --exit-grace 5: the hand-back waits for clear air at most 5 s, well inside the fleets' last 10
