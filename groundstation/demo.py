@@ -119,7 +119,7 @@ def run_demo(args) -> int:
     duration = float(args.duration)
     say = lambda s: print(s, flush=True)  # noqa: E731
     say(f"demo: {course_path.name}, {len(course)} aircraft, {duration:.0f} s, flown twice at once on loopback:")
-    say(f"  A) no service: every aircraft flies its mission in AUTO")
+    say("  A) no service: every aircraft flies its mission in AUTO")
     say(f"  B) under groundstation run --avoidance {args.avoidance} --policy {args.policy}")
 
     port_a, port_b = free_udp_port(), free_udp_port()
