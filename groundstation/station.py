@@ -880,9 +880,6 @@ class GroundStation:
         self._monitor(tracks, vehicles, pic.fleet)
         self.last_tracks, self.last_picture = tracks, pic
         out += self._alerts(d, pic, tracks, vehicles, now)
-        if self.role is Role.STOPPING:
-            # stopping: only what we hold is still steered (and released when clear)
-            controlled &= np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
         if cfg.avoidance != "none" and self.commanding:
             out += self._act(d, pic, tracks, vehicles, controlled, now)
         ms = (time.perf_counter() - t0) * 1000
@@ -895,6 +892,8 @@ class GroundStation:
         cfg = self.cfg
         n = len(tracks)
         held = np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
+        if self.role is Role.STOPPING:
+            controlled = controlled & held      # stopping: only what we hold is still steered (and released when clear)
         last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
         resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
         alt = [t.fix.alt if t.fix is not None else 100.0 for t in tracks]

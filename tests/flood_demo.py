@@ -45,6 +45,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from groundstation import course as course_mod          # noqa: E402  (sets MAVLINK20 for mavutil)
+from groundstation.demo import free_udp_port            # noqa: E402
 from groundstation.processes import last_json           # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
@@ -103,11 +104,6 @@ def run_flooder(port: int, rate: float, garbage: float, seed: int, lat0: float, 
 
 
 # --------------------------------------------------------------------------------------- runs
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def cpu_seconds(pid: int) -> float | None:

@@ -45,7 +45,6 @@ import contextlib
 import json
 import math
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -57,8 +56,12 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from groundstation import replay                                   # noqa: E402
+from groundstation.demo import free_udp_port                       # noqa: E402
 from groundstation.peers import Beacon                             # noqa: E402
 from groundstation.processes import last_json                      # noqa: E402
+
+sys.path.insert(0, str(REPO / "tests"))
+from test_replay_mavproxy import find_mavproxy                     # noqa: E402,F401  (also sm.find_mavproxy)
 
 DEMO = REPO / "missions" / "demo_8_500m.course"
 COMMANDS = ("COMMAND_LONG", "COMMAND_INT", "MISSION_ITEM_INT", "MISSION_SET_CURRENT", "SET_MODE",
@@ -66,18 +69,6 @@ COMMANDS = ("COMMAND_LONG", "COMMAND_INT", "MISSION_ITEM_INT", "MISSION_SET_CURR
 GCS = (255, 190)                 # both services' MAVLink identity (the default)
 
 
-def find_mavproxy() -> str | None:
-    beside = str(Path(sys.executable).parent / "mavproxy.py")     # the peers extra puts it there
-    for cand in (os.environ.get("MAVPROXY"), beside, shutil.which("mavproxy.py")):
-        if cand and os.path.isfile(cand) and os.access(cand, os.X_OK):
-            return cand
-    return None
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Procs:

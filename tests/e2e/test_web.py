@@ -17,7 +17,6 @@ import json
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -31,6 +30,9 @@ from groundstation import course as course_mod
 from groundstation import geo
 
 from .conftest import REPO, free_udp_port
+
+sys.path.insert(0, str(REPO / "tests"))
+from test_replay_mavproxy import stop  # noqa: E402
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
@@ -77,13 +79,7 @@ class Proc:
         self.proc = subprocess.Popen([sys.executable, *map(str, args)], cwd=REPO, stdout=self._out, stderr=self._err)
 
     def stop(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        stop(self.proc, timeout=15.0)
         self._out.close()
         self._err.close()
 
