@@ -476,6 +476,8 @@ class Fleet:
                                # signing (GCS_Signing): frames not acted on for want of a good signature
                                unsigned_rejected=s.get("unsigned_rejected", 0), badsig_rejected=s.get("badsig_rejected", 0),
                                signed=ep.ap.key is not None,
+                               # PX4's offboard-loss failsafe taken (COM_OF_LOSS_T without a setpoint)
+                               offboard_losses=s.get("offboard_losses", 0),
                                uplink=ep.up.stats.as_dict(), downlink=ep.down.stats.as_dict()))
         return dict(
             planes=len(planes), sim_time_s=round(self.sim_time, 3), wall_time_s=round(wall, 3),

@@ -129,6 +129,14 @@ class FleetProcess:
         finally:
             return self.stop()
 
+    def finish(self, after: float = 1.0) -> int:
+        """Stop it ``after`` wall seconds from now (SIGTERM: it writes its truth and summary).
+        For a fleet on a fast shared clock, whose own --duration is only a safety net: a
+        service's --duration counts from its own start, a second or more of wall time after
+        the clock's origin, so a fleet timed to outlive it by a few simulated seconds may not."""
+        time.sleep(after)
+        return self.stop()
+
     @property
     def stdout(self) -> str:
         return self.stdout_path.read_text()
@@ -136,6 +144,14 @@ class FleetProcess:
     @property
     def stderr(self) -> str:
         return self.stderr_path.read_text()
+
+
+def shared_clock(speed: float) -> tuple[tuple, tuple]:
+    """(service args, fleet args) that put a service and its fleets on one simulated clock,
+    ``speed`` times real time from now (--sim-clock and --clock-origin): every link delay,
+    timeout, tick and duration keeps its simulated length while the test takes 1/speed as long."""
+    origin = time.monotonic()
+    return ("--sim-clock", f"{speed}@{origin}"), ("--clock-origin", origin, "--speed", speed)
 
 
 def write_course(path: Path, planes: int, field: float = 500.0, seed: int = 1) -> Path:

@@ -20,7 +20,7 @@ import pytest
 from groundstation.links import mavlink, pack_frame
 from groundstation.processes import last_json
 
-from .conftest import REPO, free_udp_port, write_course
+from .conftest import REPO, free_udp_port, shared_clock, write_course
 
 DEMO = REPO / "missions" / "demo_8_500m.course"
 
@@ -101,17 +101,16 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     --clock-origin), so every link delay, timeout and tick keeps its simulated length while the
     test takes a quarter as long; `groundstation demo` flies the same course at real time."""
     port = free_udp_port()
-    speed, origin = 4.0, time.monotonic()
-    clock = ("--sim-clock", f"{speed}@{origin}")
+    clock, fclock = shared_clock(4.0)
     # PX4 both ways it can be steered: DO_REPOSITION (AUTO_LOITER) and an OFFBOARD setpoint stream
     # --exit-grace 5: the hand-back waits for clear air at most 5 s, well inside the fleets' last 10
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 72, "--exit-grace", 5, *clock,
                         *(("--command", form) if form else ()))
     svc.wait_listening()                              # listening before the aircraft speak
     with_truth, without_truth = tmp_path / "with.json", tmp_path / "without.json"
-    fclock = ("--clock-origin", origin, "--speed", speed, "--personality", personality)
+    fclock = (*fclock, "--personality", personality)
     # the fleets outlive the service by 10 s: the hand-back at its exit must find them flying
-    f_with = start_fleet(DEMO, f"udpout:127.0.0.1:{port}", "--duration", 82, "--truth", with_truth, *fclock)
+    f_with = start_fleet(DEMO, f"udpout:127.0.0.1:{port}", "--duration", 82, "--truth", with_truth, "--json", *fclock)
     f_without = start_fleet(DEMO, gcs.url, "--duration", 82, "--truth", without_truth, *fclock)
     assert svc.wait(100) == 0, svc.log[-3000:]
     assert f_with.wait(30) == 0 and f_without.wait(30) == 0
@@ -120,7 +119,11 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     assert without["collisions"] >= 1, "the course must have a collision without the service"
     # the fleets fly on 10 s after the service has handed them back: score its 72 s only
     guarded = [e for e in with_["encounters"] if e["t"] <= 72.0]
-    assert not any(e["collision"] for e in guarded), f"with the service: {guarded}"
+    fleet = last_json(f_with.stdout)
+    # PX4's setpoint stream must never have lapsed for COM_OF_LOSS_T: a lapse drops the aircraft
+    # into Hold, a manoeuvre the service did not plan
+    assert sum(p["offboard_losses"] for p in fleet["per_plane"]) == 0, (fleet["per_plane"], svc.log[-3000:])
+    assert not any(e["collision"] for e in guarded), (f"with the service: {guarded}", s["aircraft"], svc.log[-3000:])
     assert len(s["aircraft"]) == 8 and all(a["seen"] for a in s["aircraft"])
     assert {a["form"] for a in s["aircraft"]} == {form or "guided-item"}
     assert s["interventions"] > 0
@@ -135,11 +138,12 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
 def test_one_udpin_port_many_aircraft_each_command_reaches_only_its_own(tmp_path, start_fleet, start_service):
     course = write_course(tmp_path / "three.course", 3, 500, seed=5)
     port = free_udp_port()
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 12, "--policy", "steer")
+    sclock, fclock = shared_clock(3.0)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 12, "--policy", "steer", *sclock)
     svc.wait_listening()
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 14, "--json")
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 60, "--json", *fclock)
     assert svc.wait(40) == 0, svc.log[-3000:]
-    assert fp.wait(20) == 0
+    assert fp.finish() == 0
     s = svc.summary()
     fleet = last_json(fp.stdout)
     assert {a["sysid"] for a in s["aircraft"]} == {1, 2, 3}
@@ -153,13 +157,14 @@ def test_one_udpin_port_many_aircraft_each_command_reaches_only_its_own(tmp_path
 def test_two_links_each_carrying_sysid_1(tmp_path, start_fleet, start_service):
     one = write_course(tmp_path / "one.course", 1, 500, seed=3)
     pa, pb = free_udp_port(), free_udp_port()
+    sclock, fclock = shared_clock(3.0)
     svc = start_service("--connect", f"udpin:127.0.0.1:{pa}", "--connect", f"udpin:127.0.0.1:{pb}",
-                        "--duration", 10, "--policy", "steer")
+                        "--duration", 10, "--policy", "steer", *sclock)
     svc.wait_listening()
-    fa = start_fleet(one, f"udpout:127.0.0.1:{pa}", "--duration", 12)
-    fb = start_fleet(one, f"udpout:127.0.0.1:{pb}", "--duration", 12)
+    fa = start_fleet(one, f"udpout:127.0.0.1:{pa}", "--duration", 60, *fclock)
+    fb = start_fleet(one, f"udpout:127.0.0.1:{pb}", "--duration", 60, *fclock)
     assert svc.wait(40) == 0, svc.log[-3000:]
-    fa.wait(20), fb.wait(20)
+    fa.finish(), fb.stop()
     s = svc.summary()
     keys = sorted((a["link"], a["sysid"]) for a in s["aircraft"])
     assert keys == [(0, 1), (1, 1)]
@@ -194,13 +199,14 @@ class GarbageSender(threading.Thread):
 def test_garbage_bytes_and_impossible_values_are_counted_and_ignored(tmp_path, start_fleet, start_service):
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10)
+    sclock, fclock = shared_clock(3.0)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10, *sclock)
     svc.wait_listening()
-    junk = GarbageSender(port, 8.0)
+    junk = GarbageSender(port, 3.0)                      # wall seconds: most of the service's 10 / 3
     junk.start()
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 12)
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 60, *fclock)
     assert svc.wait(40) == 0, svc.log[-3000:]
-    fp.wait(20)
+    fp.finish()
     s = svc.summary()
     real = [a for a in s["aircraft"] if a["sysid"] in (1, 2)]
     assert len(real) == 2 and all(a["seen"] for a in real)
@@ -218,10 +224,11 @@ def test_sigterm_hands_every_held_aircraft_back_to_auto(tmp_path, start_fleet, s
     course = write_course(tmp_path / "three.course", 3, 500, seed=5)
     port = free_udp_port()
     status = tmp_path / "status.json"
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer", "--status", status)
+    sclock, fclock = shared_clock(3.0)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--policy", "steer", "--status", status, *sclock)
     svc.wait_listening()
     truth = tmp_path / "truth.json"
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 20, "--truth", truth)
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 90, "--truth", truth, *fclock)
     # SIGTERM once the service holds all three (its own status says so), however long that takes
     end = time.monotonic() + 15
     while time.monotonic() < end:
@@ -238,7 +245,7 @@ def test_sigterm_hands_every_held_aircraft_back_to_auto(tmp_path, start_fleet, s
     assert sorted(a["sysid"] for a in s["aircraft"]) == [1, 2, 3], s["aircraft"]
     assert all(a["interventions"] > 0 for a in s["aircraft"])
     assert all(not a["held_at_exit"] for a in s["aircraft"]), s["aircraft"]
-    fp.wait(25)
+    fp.finish()
     t = json.loads(truth.read_text())
     assert final_modes(t) == ["AUTO"] * 3, final_modes(t)
 
@@ -286,15 +293,15 @@ class FlakyTcpVehicle(threading.Thread):
 
 @pytest.mark.e2e
 def test_a_link_that_dies_is_reported_and_retried_and_the_others_carry_on(tmp_path, start_fleet, start_service):
-    vehicle = FlakyTcpVehicle(up_for=3.0, down_for=2.0)
+    vehicle = FlakyTcpVehicle(up_for=2.0, down_for=1.5)
     vehicle.start()
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     try:
         svc = start_service("--connect", f"tcp:127.0.0.1:{vehicle.port}", "--connect", f"udpin:127.0.0.1:{port}",
-                            "--duration", 14)
+                            "--duration", 9)
         svc.wait_listening(links=2)
-        fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 15)
+        fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 10)
         assert svc.wait(40) == 0, svc.log[-3000:]
         fp.wait(20)
     finally:
@@ -319,14 +326,15 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
                                                 refused):
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
+    sclock, fclock = shared_clock(3.0)
     svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10, "--policy", "steer",
-                        "--command", form)
+                        "--command", form, *sclock)
     svc.wait_listening()
     truth = tmp_path / "truth.json"
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 12, "--json", "--truth", truth,
-                     "--personality", personality)
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 60, "--json", "--truth", truth,
+                     "--personality", personality, *fclock)
     assert svc.wait(40) == 0, svc.log[-3000:]
-    assert fp.wait(20) == 0
+    assert fp.finish() == 0
     s = svc.summary()
     fleet = last_json(fp.stdout)
     for a in s["aircraft"]:
@@ -351,10 +359,10 @@ def test_forward_tlog_and_status_keep_a_gcs_in_the_picture(tmp_path, gcs, start_
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     tlog, status = tmp_path / "svc.tlog", tmp_path / "status.json"
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 12, "--forward", gcs.url,
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 7, "--forward", gcs.url,
                         "--tlog", tlog, "--status", status)
     svc.wait_listening()
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 14)
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 9)
     gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2, timeout=10)
     # the GCS asks aircraft 2 for its AUTOPILOT_VERSION through the service
     req = mavlink.MAVLink_command_long_message(2, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -418,10 +426,11 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     svc.proc.wait(5)
     assert len(json.loads(state.read_text())["held"]) == 3
     time.sleep(5.0)                                   # the outage: they circle in GUIDED
-    restart = start_service("--connect", f"udpin:127.0.0.1:{port}", "--state", state, "--duration", 12, *clock)
+    restart = start_service("--connect", f"udpin:127.0.0.1:{port}", "--state", state, "--duration", 6, *clock)
     restarted_at = time.monotonic() - origin
     assert restart.wait(40) == 0, restart.log[-3000:]
-    assert fp.wait(30) == 0
+    time.sleep(1.5)                                   # the truth samples once a second: one more after the exit
+    assert fp.stop() == 0                             # SIGTERM: the fleet writes its truth and exits
     s = restart.summary()
     snaps = json.loads(truth.read_text())["positions"]
     for k in range(3):
@@ -505,24 +514,26 @@ def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_flee
     key = tmp_path / "key"
     key.write_text("a fleet passphrase\n")
     sign = ("--signing-key", key) if signed else ()
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 22, "--policy", "steer", *sign)
+    # one simulated clock at 3x: the service's 22 s take 7.3 s; the rogue below keeps wall time
+    sclock, fclock = shared_clock(3.0)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 22, "--policy", "steer", *sign, *sclock)
     svc.wait_listening()
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 24, *sign)
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 90, *sign, *fclock)
     rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rogue.bind(("127.0.0.1", 0))
     rogue.settimeout(0.05)
     mav, parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None)
     meant_for_1, total = [], 0
     try:
-        time.sleep(3.0)                                  # the real aircraft 1 is known first
-        end = time.monotonic() + 15.0
+        time.sleep(1.0)                                  # the real aircraft 1 is known first (3 s simulated)
+        end = time.monotonic() + 5.0                     # 15 s simulated of attack
         next_hb = 0.0
         while time.monotonic() < end:
             if time.monotonic() >= next_hb:
                 hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 10, 4, 3)
                 rogue.sendto(pack_frame(mav, hb), ("127.0.0.1", port))
-                next_hb = time.monotonic() + 0.2
+                next_hb = time.monotonic() + 0.2 / 3.0   # 5 a simulated second
             try:
                 data = rogue.recv(65536)
             except socket.timeout:
@@ -534,7 +545,7 @@ def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_flee
     finally:
         rogue.close()
     assert svc.wait(40) == 0, svc.log[-3000:]
-    fp.wait(30)
+    fp.finish()
     s = svc.summary()
     a1 = [a for a in s["aircraft"] if a["sysid"] == 1]
     assert meant_for_1 == [], meant_for_1

@@ -169,8 +169,11 @@ def test_live_page_draws_8_aircraft_and_a_head_on_alert_that_escalates_and_clear
     if os.environ.get("GS_SCREENSHOT"):
         shutil.copy(tmp_path / "operator.png", os.environ["GS_SCREENSHOT"])
     # while the alert shows, the page's side panel lists it at its level
-    li = browser.find_elements("css selector", f"#alerts li[data-pair='{key}']")
-    assert not li or li[0].get_attribute("data-level") in ("advisory", "warning", "resolution")
+    # (read in one script: the panel redraws on every state, so an element found by one call
+    # can be gone by the next)
+    level = browser.execute_script(
+        f"const li = document.querySelector(\"#alerts li[data-pair='{key}']\"); return li ? li.dataset.level : null")
+    assert level in (None, "advisory", "warning", "resolution"), level
     until(lambda: seen()[-1:] == ["none"], 60, f"the {key} alert to clear")
     levels = seen()
     assert levels[0] == "advisory", levels                         # it started as an advisory
