@@ -160,6 +160,7 @@ class Handover:
         self._mode_answered_at = -math.inf
         self._mode_refusal: str | None = None       # the last mode command's failure, if any
         self._pt_target: Target | None = None       # last point sent as position-target
+        self._pt_first_sent_at = -math.inf          # when that point was first sent
         self._pt_sent_at = -math.inf
         self._events: list[str] = []
         # refused and failed commands, for the decision log: (kind, what, result, attempts)
@@ -281,6 +282,21 @@ class Handover:
             return False
         self.confirm_target(now)
         return True
+
+    def believed_target(self, now: float) -> Target | None:
+        """The target the aircraft is taken to fly, for its prediction: the acknowledged one,
+        or, for a position-target stream, the point streamed for at least one one-way delay
+        (half the smoothed round trip). SET_POSITION_TARGET_GLOBAL_INT has no answer, and PX4
+        flies each setpoint on arrival (MavlinkReceiver::handle_message_set_position_target_global_int
+        publishes it as the offboard setpoint at once), so waiting for the track to swing within
+        ``track_tolerance_deg`` of it, as the acknowledgement does, would predict the old
+        target all through the turn toward the new one."""
+        t = self.want_target
+        if (self.form is CommandForm.POSITION_TARGET and t is not None and self.state is State.HOLDING
+                and self._pt_target is not None and self._pt_target.key == t.key
+                and now - self._pt_first_sent_at >= 0.5 * (self.rtt.srtt or 0.0)):
+            return t
+        return self.flying_target
 
     def confirm_target(self, now: float) -> None:
         """The vehicle was seen to follow the wanted target (the only ack position-target has;
@@ -531,7 +547,7 @@ class Handover:
             # no ack exists: re-sent on every steer; a new point is a new command
             if self._pt_target is None or self._pt_target.key != t.key:
                 self.channel.stats.sent += 1
-                self._pt_target = t
+                self._pt_target, self._pt_first_sent_at = t, now
             self.channel.stats.transmissions += 1
             self._pt_sent_at = now
             return [encode_position_target(t, ts, tc, int(now * 1000))]

@@ -856,7 +856,7 @@ class GroundStation:
             self.frame = geo.LocalFrame.around(np.array([t.fix.lat for t in tracks]),
                                                np.array([t.fix.lon for t in tracks]))
         waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
-        goals = [_known_goal(v, waypoints[k]) for k, v in enumerate(vehicles)]
+        goals = [_known_goal(v, waypoints[k], now) for k, v in enumerate(vehicles)]
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
                                and now - v.route_doubt_at > cfg.route_doubt_s      # not from a doubtful route
                                for t, v in zip(tracks, vehicles)], bool)
@@ -1164,7 +1164,7 @@ class GroundStation:
             x, y = frame.to_local(lat, lon)
             hdg = np.array([t.fix.heading for _, t in rows])
             spd = np.array([math.hypot(t.fix.vn, t.fix.ve) for _, t in rows])
-            goals = [None if v is None else _known_goal(v, v.place.current_waypoint()) for v, _ in rows]
+            goals = [None if v is None else _known_goal(v, v.place.current_waypoint(), now) for v, _ in rows]
             gx, gy = _local(frame, goals)
             steps = 6
             path = [(x.copy(), y.copy())]
@@ -1244,13 +1244,14 @@ def _alt_above_home(item, fix) -> float | None:
     return float(item.alt)
 
 
-def _known_goal(v: Vehicle | None, waypoint):
-    """Where a cooperative aircraft is known to be flying: its acknowledged guided target while
-    held (None if none is acknowledged yet), else its mission waypoint."""
+def _known_goal(v: Vehicle | None, waypoint, now: float):
+    """Where a cooperative aircraft is known to be flying: while held, the guided target it
+    acknowledged or, streamed, has had time to receive (Handover.believed_target; None if
+    neither yet), else its mission waypoint."""
     if v is None:
         return None
     if v.guided.holding:
-        t = v.guided.flying_target
+        t = v.guided.believed_target(now)
         return None if t is None else (t.lat, t.lon)
     return waypoint
 

@@ -228,6 +228,9 @@ def test_position_target_is_acknowledged_only_by_the_track():
     for _ in range(4):                        # a setpoint stream: OFFBOARD needs a live one to enter
         h.steer(T1, then=0.25)
     assert ap.mode is Mode.OFFBOARD and c.flying_target is None    # no ack exists
+    # ...but the prediction takes the point the stream has had time to deliver: PX4 flies each
+    # setpoint on arrival, so all through the turn the aircraft flies T1, not its old track
+    assert c.believed_target(h.now) == T1
     assert not c.observe_track(ap.lat, ap.lon, ap.heading, h.now)  # still heading north
     for _ in range(40):
         h.steer(T1, then=0.25)
@@ -711,3 +714,34 @@ def test_letting_go_drops_every_pending_command_and_sends_nothing_more(state):
     h.advance(10.0)
     assert [x[2].get_type() for x in h.log[n:] if x[1] == "up"] == []
     assert c.want_target is None and c.flying_target is None
+
+
+def test_a_streamed_point_is_believed_after_one_way_delay_and_a_commanded_one_only_when_acknowledged():
+    """Handover.believed_target, what the prediction flies a held aircraft toward: for a
+    position-target stream, a new point once half the smoothed round trip has passed since it
+    was first sent; for a command with an answer, only what was acknowledged."""
+    ap = Autopilot(1, (LAT0, LON0, 100.0), WAYPOINTS, 0.0, personality=PX4, mode=Mode.AUTO, heading=0.0)
+    c = Handover(1, 1, profile=PX4_PROFILE, form=CommandForm.POSITION_TARGET,
+                 own_system=GCS_ID[0], own_component=GCS_ID[1])
+    h = started(c, ap)
+    for _ in range(4):
+        h.steer(T1, then=0.25)
+    assert c.believed_target(h.now) == T1
+    for _ in range(60):
+        c.rtt.sample(0.8, clean=True)             # a slow link: 0.4 s one way
+    srtt = c.rtt.srtt
+    assert srtt and srtt > 0.2
+    c.steer(T2, h.now)                            # a new point, first sent now
+    t0 = h.now
+    assert c.believed_target(t0) == T1 or c.believed_target(t0) is None
+    assert c.believed_target(t0 + 0.5 * srtt - 0.01) != T2
+    assert c.believed_target(t0 + 0.5 * srtt + 0.01) == T2
+    # DO_REPOSITION has an answer: nothing is believed before it comes
+    ap2 = plane(Mode.AUTO)
+    c2 = controller(form=CommandForm.REPOSITION)
+    h2 = started(c2, ap2)
+    out = c2.steer(T1, h2.now)
+    assert out and c2.believed_target(h2.now + 5.0) is None      # sent, not yet answered
+    h2.send("up", out)
+    h2.advance(0.5)
+    assert c2.believed_target(h2.now) == T1 == c2.flying_target
