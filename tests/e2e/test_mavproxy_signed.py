@@ -80,9 +80,13 @@ def run_chain(tmp_path, service_keyed: bool, mavproxy_cmds: list[str], mavproxy_
                            "--policy", "steer", "--course", str(course), "--duration", str(FLIGHT_S), "--json",
                            "--state", str(tmp_path / "journal.json"), *sign])
         fleet = start("fleet", [sys.executable, "-m", "simlink.fleet_cli", str(course), "--gcs",
-                                f"udpout:127.0.0.1:{master}", "--bind", "127.0.0.1", "--duration", str(FLIGHT_S + 2),
+                                f"udpout:127.0.0.1:{master}", "--bind", "127.0.0.1", "--duration", str(FLIGHT_S + 30),
                                 "--signing-key", str(key), "--json", "--quiet", "--tlog", str(tmp_path / "fleet.tlog")])
         assert svc.wait(FLIGHT_S + 40) == 0, (tmp_path / "gs.err").read_text()[-3000:]
+        # the fleet flies on until the service has handed its aircraft back (its --duration is
+        # a safety net: the service spends its first seconds listening for peers), then stops
+        time.sleep(1.0)
+        fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, (tmp_path / "fleet.err").read_text()[-3000:]
     finally:
         for p, fh in reversed(procs):
