@@ -293,15 +293,15 @@ class FlakyTcpVehicle(threading.Thread):
 
 @pytest.mark.e2e
 def test_a_link_that_dies_is_reported_and_retried_and_the_others_carry_on(tmp_path, start_fleet, start_service):
-    vehicle = FlakyTcpVehicle(up_for=2.0, down_for=1.5)
+    vehicle = FlakyTcpVehicle(up_for=3.0, down_for=2.0)
     vehicle.start()
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     try:
         svc = start_service("--connect", f"tcp:127.0.0.1:{vehicle.port}", "--connect", f"udpin:127.0.0.1:{port}",
-                            "--duration", 9)
+                            "--duration", 14)
         svc.wait_listening(links=2)
-        fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 10)
+        fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 15)
         assert svc.wait(40) == 0, svc.log[-3000:]
         fp.wait(20)
     finally:
