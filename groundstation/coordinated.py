@@ -114,32 +114,74 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     out_h = np.empty_like(out_x)
     out_x[..., 0], out_y[..., 0], out_h[..., 0] = x, y, h
     free = np.isnan(target)
+    lagged = p.coord_nav_gain > 0
+    rate = np.zeros_like(h)             # deg/s: the lagged turn's rate, from wings level
     for k in range(k_steps):
         t = k * dt
-        dxw, dyw = wx - x, wy - y
-        dd = np.hypot(dxw, dyw)
-        to_wp = has & ~reached
-        want_wp = np.where(to_wp, compass(dxw, dyw), h)
-        # tuned_loop_straight (4.3.5): the waypoint inside the turn circle, fly straight until
-        # turning would reach it, as apf.step does in tuned mode
-        ask = wrap180(want_wp - h)
-        side = np.where(ask >= 0, 1.0, -1.0)
-        c_brg = np.radians(h + side * p.loop_centre_angle)
-        cx = x + p.r_hexadecagon * np.sin(c_brg)
-        cy = y + p.r_hexadecagon * np.cos(c_brg)
-        inside = to_wp & (dd <= p.d_loopmax) & (np.abs(ask) > p.dtheta_max) & \
-            (np.hypot(wx - cx, wy - cy) <= p.r_unreachable)
-        want_wp = np.where(inside, h, want_wp)
+        want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~reached, p)
         want = np.where(free | (t >= hold - 1e-9), want_wp, target)
         if pre is not None and t < pre_s - 1e-9:
             want = np.where(np.isfinite(pre)[:, None], pre[:, None], want)
-        h = np.mod(h + np.clip(wrap180(want - h), -turn, turn), 360.0)
-        rad = np.radians(h)
-        x = x + v * np.sin(rad)
-        y = y + v * np.cos(rad)
+        if lagged:
+            x, y, h, rate = _lagged_turn(x, y, h, rate, want, v / dt, dt, p)
+        else:
+            h = np.mod(h + np.clip(wrap180(want - h), -turn, turn), 360.0)
+            rad = np.radians(h)
+            x = x + v * np.sin(rad)
+            y = y + v * np.cos(rad)
         reached |= has & (np.hypot(wx - x, wy - y) < p.d_thres)
         out_x[..., k + 1], out_y[..., k + 1], out_h[..., k + 1] = x, y, h
     return out_x, out_y, out_h, reached
+
+
+def wanted_to_waypoint(x, y, h, wx, wy, to_wp, p: Params):
+    """The bearing flown to the waypoint (the heading held where ``to_wp`` is False), with
+    tuned_loop_straight (4.3.5): the waypoint inside the turn circle, fly straight until
+    turning would reach it, as apf.step does in tuned mode."""
+    dxw, dyw = wx - x, wy - y
+    dd = np.hypot(dxw, dyw)
+    want_wp = np.where(to_wp, compass(dxw, dyw), h)
+    ask = wrap180(want_wp - h)
+    side = np.where(ask >= 0, 1.0, -1.0)
+    c_brg = np.radians(h + side * p.loop_centre_angle)
+    cx = x + p.r_hexadecagon * np.sin(c_brg)
+    cy = y + p.r_hexadecagon * np.cos(c_brg)
+    inside = to_wp & (dd <= p.d_loopmax) & (np.abs(ask) > p.dtheta_max) & \
+        (np.hypot(wx - cx, wy - cy) <= p.r_unreachable)
+    return np.where(inside, h, want_wp)
+
+
+def lag_substep(e, rate, ds, p: Params):
+    """One sub-step of ``ds`` s of the live airframe's turn toward a heading error ``e`` (deg,
+    wrapped): the rate demanded is coord_nav_gain sin(e) (e clipped to +-90 deg, as
+    AP_L1_Control clips Nu), capped at dtheta_max; the rate follows it with the first-order lag
+    coord_roll_tc (exactly, the demand held over the sub-step). Returns (the heading change, the
+    new rate). Works on floats and on arrays alike."""
+    demand = np.degrees(p.coord_nav_gain * np.sin(np.radians(np.clip(e, -90.0, 90.0))))
+    demand = np.clip(demand, -p.dtheta_max, p.dtheta_max)
+    if p.coord_roll_tc > 0:
+        a = 1.0 - math.exp(-ds / p.coord_roll_tc)
+        new = rate + (demand - rate) * a
+        # the rate's integral over the sub-step, the lag's exact solution
+        dh = demand * ds - (demand - rate) * a * p.coord_roll_tc
+    else:
+        new = demand
+        dh = demand * ds
+    return dh, new
+
+
+def _lagged_turn(x, y, h, rate, want, speed, dt, p: Params):
+    """One prediction step of ``dt`` s under the live airframe's turn (``lag_substep``), in
+    coord_sub_dt sub-steps, each flown along its mean heading."""
+    n_sub = max(1, int(math.ceil(dt / p.coord_sub_dt - 1e-9)))
+    ds = dt / n_sub
+    for _ in range(n_sub):
+        dh, rate = lag_substep(wrap180(want - h), rate, ds, p)
+        rad = np.radians(h + 0.5 * dh)
+        x = x + speed * ds * np.sin(rad)
+        y = y + speed * ds * np.cos(rad)
+        h = np.mod(h + dh, 360.0)
+    return x, y, h, rate
 
 
 def step_separation(ax, ay, bx, by, continuous: bool):
@@ -512,6 +554,17 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
     bearing = plan.h[rows, ch, 1].copy()
     target = plan.target[rows, ch].copy()
     hold = plan.hold[rows, ch].copy()
+    if p.coord_nav_gain > 0:
+        # live, the aircraft is not turned a step at a time: its autopilot is given the bearing
+        # the plan holds (the point lookahead_s ahead on it) and rolls into the turn itself,
+        # as the lagged rollout flew it; a row flying to its waypoint is sent that way
+        # (column NOMINAL's first wanted bearing is its step-1 heading's aim)
+        held_brg = np.isfinite(target) & (hold > 1e-9)
+        has = np.isfinite(fleet.wx) & np.isfinite(fleet.wy)
+        to_wp = wanted_to_waypoint(fleet.x, fleet.y, fleet.heading, np.where(has, fleet.wx, 0.0),
+                                   np.where(has, fleet.wy, 0.0),
+                                   has & ~(np.hypot(fleet.wx - fleet.x, fleet.wy - fleet.y) < p.d_thres), p)
+        bearing = np.where(held_brg, target, to_wp)
     bearing[degraded] = tuned.bearing[degraded]
     target[degraded], hold[degraded] = np.nan, 0.0
     ctrl = fleet.controlled
@@ -571,7 +624,10 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
     reach), then the aircraft flies straight at its speed; flying to the waypoint keeps
     ``tuned_loop_straight``'s rule and holds the heading once the waypoint is reached. Each
     step is sampled ``substeps`` times, so the minimum is the continuous one to within
-    speed * coord_dt / substeps.
+    speed * coord_dt / substeps. Live (``coord_nav_gain`` > 0) the heading is not turned at the
+    step's start but flown through each sub-step by the live airframe's turn law (params.py,
+    ``lag_substep``), integrated here by Euler's rule, independently of the planner's
+    closed-form sub-steps.
 
     Returns (the smallest separation of any pair, the smallest per row).
     """
@@ -601,9 +657,11 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
         for b in range(n):
             if a != b:
                 best[a] = min(best[a], math.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
+    lagged = p.coord_nav_gain > 0
+    rates = [0.0] * n                        # deg/s, the lagged turn's rate, from wings level
     for s in range(k_steps):
         t = s * dt
-        new_pos, new_hdg = [], []
+        new_pos, new_hdg, wants = [], [], []
         for k in range(n):
             x, y = pos[k]
             h = hdg[k]
@@ -625,17 +683,37 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
                 want = tk
             if pre is not None and math.isfinite(pre[k]) and t < pre_s - 1e-9:
                 want = pre[k]
-            delta = wrap(want - h)
-            lim = p.dtheta_max * dt
-            h = (h + max(-lim, min(lim, delta))) % 360.0
+            if not lagged:
+                delta = wrap(want - h)
+                lim = p.dtheta_max * dt
+                h = (h + max(-lim, min(lim, delta))) % 360.0
             new_hdg.append(h)
             new_pos.append((x, y))
+            wants.append(want)
         # fly the step in sub-steps; every pair compared at every sub-step
+        ds = dt / substeps
         for sub in range(1, substeps + 1):
             f = sub / substeps
             pts = []
             for k in range(n):
                 x, y = new_pos[k]
+                if lagged:
+                    # the live turn's law by Euler's rule in small steps: the rate demanded is
+                    # gain * sin(error) (error within +-90 deg), capped at dtheta_max; the rate
+                    # follows it at 1 / coord_roll_tc (at once when 0)
+                    err = max(-90.0, min(90.0, wrap(wants[k] - new_hdg[k])))
+                    demand = math.degrees(p.coord_nav_gain * math.sin(math.radians(err)))
+                    demand = max(-p.dtheta_max, min(p.dtheta_max, demand))
+                    if p.coord_roll_tc > 0:
+                        rates[k] += (demand - rates[k]) * min(1.0, ds / p.coord_roll_tc)
+                    else:
+                        rates[k] = demand
+                    new_hdg[k] = (new_hdg[k] + rates[k] * ds) % 360.0
+                    r = math.radians(new_hdg[k])
+                    x, y = x + speed[k] * ds * math.sin(r), y + speed[k] * ds * math.cos(r)
+                    new_pos[k] = (x, y)
+                    pts.append((x, y))
+                    continue
                 r = math.radians(new_hdg[k])
                 pts.append((x + speed[k] * dt * f * math.sin(r), y + speed[k] * dt * f * math.cos(r)))
             for a in range(n):

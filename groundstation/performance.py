@@ -64,6 +64,25 @@ class Performance:
         tc = self.roll_tc_s if self.roll_tc_s is not None else 0.5              # RLL2SRV_TCONST default
         return damping * self.nav_period_s / math.pi + max(tc, 0.0)
 
+    @property
+    def nav_gain(self) -> float | None:
+        """The L1 controller's heading rate per unit sine of the heading error, 1/s: its demand
+        K_L1 v^2 / L1 sin(nu) (K_L1 = 4 damping^2, L1 = damping period v / pi; AP_L1_Control::
+        update_loiter's capture and update_waypoint) over v is 4 pi damping / period sin(nu),
+        whatever the speed. None for an aircraft that reports no guidance period."""
+        if self.nav_period_s is None or self.nav_period_s <= 0:
+            return None
+        damping = self.nav_damping if self.nav_damping is not None else 0.75    # AP_L1_Control default
+        return 4.0 * math.pi * damping / self.nav_period_s
+
+    @property
+    def roll_lag_s(self) -> float | None:
+        """The bank's first-order lag behind its demand, s (AP_RollController: RLL2SRV_TCONST),
+        for an aircraft with a guidance period (so one that rolls)."""
+        if self.nav_gain is None:
+            return None
+        return max(self.roll_tc_s if self.roll_tc_s is not None else 0.5, 0.0)   # RLL2SRV_TCONST default
+
     # ArduPlane's AP_TECS defaults (CLMB_MAX 5, SINK_MAX 5 m/s); PX4's FW_T_CLMB_MAX and
     # FW_T_SINK_MAX default to 5 m/s too (fw_pos_control params): what an aircraft that does
     # not say is assumed to manage
@@ -170,11 +189,20 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
       most ``turn_cap_dps``: a target turned further than the aircraft can turn in a second
       makes its L1 controller bank to its limit at once, which is the response wanted.
 
+    * ``coord_nav_gain`` and ``coord_roll_tc`` (how the coordinated mode's candidates turn:
+      params.py) are the slowest aircraft's: the least L1 gain (``Performance.nav_gain``) and
+      the longest roll lag, so that no aircraft is planned to turn faster than it can.
+
     Aircraft whose performance is not (yet) known change nothing; nor does a fleet of
     kinematic Easystars (no response time, 22.5 deg/s), so the paper's world is unchanged."""
     responses = [r for r in (f.response_s for f in perfs) if r is not None]
     turns = [t for t in (f.turn_rate_dps for f in perfs) if t is not None]
+    gains = [g for g in (f.nav_gain for f in perfs) if g is not None]
+    lags = [t for t in (f.roll_lag_s for f in perfs) if t is not None]
     changes = {}
+    if gains:
+        changes["coord_nav_gain"] = float(min(gains))
+        changes["coord_roll_tc"] = float(max(lags))
     if responses:
         changes["cpa_horizon"] = p.cpa_horizon + max(responses)
     if turns:

@@ -245,3 +245,77 @@ def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
     w.run(100.0, each_tick=lambda w: closest.append(min(
         float(geo.distance(a.lat, a.lon, b.lat, b.lon)) for i, a in enumerate(planes) for b in planes[i + 1:])))
     assert min(closest) > P.d_conflict, min(closest)
+
+
+# -- the live airframe's turn (coord_nav_gain, coord_roll_tc) -----------------------------------
+# The Easystar preset of the fake ArduPlane (simlink/airframe.py): NAVL1_PERIOD 17, DAMPING 0.75,
+# RLL2SRV_TCONST 0.5, 12 m/s, 45 deg bank (46.8 deg/s, capped by sizing at 45)
+LIVE = P.replace(coord_nav_gain=4.0 * math.pi * 0.75 / 17.0, coord_roll_tc=0.5, dtheta_max=45.0)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_lagged_rollout_is_the_oracles(seed):
+    # the planner's closed-form sub-steps against the oracle's own Euler integration of the
+    # same turn law, every row's closest approach
+    f = random_fleet(10, 350.0, seed)
+    f = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0))
+    d = apf.step(f, None, LIVE, "coordinated")
+    hold = np.where(np.isfinite(d.target), d.hold, 0.0)
+    _, per_row = coordinated.oracle_min_separation(f, d.target, hold, LIVE, substeps=100)
+    fin = np.isfinite(d.min_sep)
+    assert fin.any() and (d.cluster >= 0).any()
+    assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=1.0)
+    # and the lag is not a rounding: the same plans flown turning at once come out elsewhere
+    _, at_once = coordinated.oracle_min_separation(f, d.target, hold, LIVE.replace(coord_nav_gain=0.0))
+    assert np.max(np.abs(at_once[fin] - per_row[fin])) > 3.0
+
+
+def test_lagged_turn_follows_the_fake_arduplane():
+    # one aircraft given a bearing 45 / 90 deg off: the planner's heading each second beside
+    # the fake ArduPlane's (simlink.airframe.ArduPlane, Easystar preset) flying to a guided
+    # point 15 s ahead on that bearing, from wings level
+    from groundstation import geo
+    from simlink import airframe
+    for off in (45.0, 90.0):
+        f = fleet((0, 0, 0, 0, FAR), speed=[12.0])
+        _, _, h, _ = coordinated.rollout(f, np.array([[off]]), np.array([[np.inf]]), LIVE.replace(coord_horizon=4.0))
+        plane = airframe.make("arduplane", P, preset="easystar")
+        lat, lon, hd = 35.0, -117.0, 0.0
+        tl, tn = geo.destination(lat, lon, off, 12.0 * 15.0, geo.WGS84)
+        seen = []
+        for k in range(80):
+            lat, lon, hd, _ = plane.step(lat, lon, hd, airframe.Circle(float(tl), float(tn), None, None), 0.05,
+                                         geo.WGS84)
+            if (k + 1) % 20 == 0:
+                seen.append(float(apf.wrap180(hd)))
+        planned = apf.wrap180(h[0, 0, 1:])
+        assert np.max(np.abs(planned - np.array(seen))) < 0.12 * off
+        # the 1 Hz world's turn would be there after one second
+        _, _, h0, _ = coordinated.rollout(f, np.array([[off]]), np.array([[np.inf]]),
+                                          LIVE.replace(coord_nav_gain=0.0, coord_horizon=4.0))
+        assert h0[0, 0, 1] == pytest.approx(min(off, LIVE.dtheta_max)) and seen[0] < 0.4 * off
+
+
+def test_a_head_on_pair_planned_with_the_lag_stays_clear_under_it():
+    # head-on at 12 m/s, 300 m apart: planned as if turning at once, the plan replayed under
+    # the live turn closes further than planned; planned with the lag, it keeps coord_d_safe
+    f = fleet((0, 0, 0, 0, FAR), (0, 300, 180, 0, -FAR), speed=[12.0, 12.0])
+    d = apf.step(f, None, LIVE, "coordinated")
+    worst, per_row = coordinated.oracle_min_separation(f, d.target, d.hold, LIVE)
+    assert worst >= LIVE.coord_d_safe - 1.0
+    assert d.min_sep == pytest.approx(per_row, abs=1.0)
+    # live, the target bearing itself is sent, not the first second's heading
+    k = np.flatnonzero(np.isfinite(d.target))
+    assert len(k) and np.allclose(d.bearing[k], d.target[k])
+
+
+def test_sized_gives_the_slowest_aircrafts_turn_law():
+    from groundstation.performance import Performance, sized
+    a = Performance(cruise_mps=12.0, bank_limit_deg=45.0, nav_period_s=17.0, nav_damping=0.75, roll_tc_s=0.5)
+    b = Performance(cruise_mps=22.0, bank_limit_deg=65.0, nav_period_s=15.0, nav_damping=0.75, roll_tc_s=0.25)
+    p = sized(P, [a, b])
+    assert p.coord_nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
+    assert p.coord_roll_tc == 0.5
+    # the kinematic Easystar reports no guidance period: the 1 Hz world's turn stays
+    e = Performance(cruise_mps=11.176, bank_limit_deg=41.0)
+    assert sized(P, [e]).coord_nav_gain == 0.0
