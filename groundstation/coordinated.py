@@ -50,7 +50,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from . import apf
+from . import apf, predict
 from .fleet import APFState, Fleet
 from .geo import compass, wrap180
 from .params import Params
@@ -114,8 +114,9 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     out_h = np.empty_like(out_x)
     out_x[..., 0], out_y[..., 0], out_h[..., 0] = x, y, h
     free = np.isnan(target)
-    lagged = p.coord_nav_gain > 0
-    rate = np.zeros_like(h)             # deg/s: the lagged turn's rate, from wings level
+    lagged = p.nav_gain > 0
+    # deg/s: the lagged turn's rate, from the turn each aircraft is in (wings level if not known)
+    rate = np.zeros_like(h) if fleet.turn_rate is None else np.repeat(fleet.turn_rate[:, None], m, axis=1).astype(float)
     for k in range(k_steps):
         t = k * dt
         want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~reached, p)
@@ -123,7 +124,7 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
         if pre is not None and t < pre_s - 1e-9:
             want = np.where(np.isfinite(pre)[:, None], pre[:, None], want)
         if lagged:
-            x, y, h, rate = _lagged_turn(x, y, h, rate, want, v / dt, dt, p)
+            x, y, h, rate = predict.lagged_turn(x, y, h, rate, want, v / dt, dt, p)
         else:
             h = np.mod(h + np.clip(wrap180(want - h), -turn, turn), 360.0)
             rad = np.radians(h)
@@ -149,39 +150,6 @@ def wanted_to_waypoint(x, y, h, wx, wy, to_wp, p: Params):
     inside = to_wp & (dd <= p.d_loopmax) & (np.abs(ask) > p.dtheta_max) & \
         (np.hypot(wx - cx, wy - cy) <= p.r_unreachable)
     return np.where(inside, h, want_wp)
-
-
-def lag_substep(e, rate, ds, p: Params):
-    """One sub-step of ``ds`` s of the live airframe's turn toward a heading error ``e`` (deg,
-    wrapped): the rate demanded is coord_nav_gain sin(e) (e clipped to +-90 deg, as
-    AP_L1_Control clips Nu), capped at dtheta_max; the rate follows it with the first-order lag
-    coord_roll_tc (exactly, the demand held over the sub-step). Returns (the heading change, the
-    new rate). Works on floats and on arrays alike."""
-    demand = np.degrees(p.coord_nav_gain * np.sin(np.radians(np.clip(e, -90.0, 90.0))))
-    demand = np.clip(demand, -p.dtheta_max, p.dtheta_max)
-    if p.coord_roll_tc > 0:
-        a = 1.0 - math.exp(-ds / p.coord_roll_tc)
-        new = rate + (demand - rate) * a
-        # the rate's integral over the sub-step, the lag's exact solution
-        dh = demand * ds - (demand - rate) * a * p.coord_roll_tc
-    else:
-        new = demand
-        dh = demand * ds
-    return dh, new
-
-
-def _lagged_turn(x, y, h, rate, want, speed, dt, p: Params):
-    """One prediction step of ``dt`` s under the live airframe's turn (``lag_substep``), in
-    coord_sub_dt sub-steps, each flown along its mean heading."""
-    n_sub = max(1, int(math.ceil(dt / p.coord_sub_dt - 1e-9)))
-    ds = dt / n_sub
-    for _ in range(n_sub):
-        dh, rate = lag_substep(wrap180(want - h), rate, ds, p)
-        rad = np.radians(h + 0.5 * dh)
-        x = x + speed * ds * np.sin(rad)
-        y = y + speed * ds * np.cos(rad)
-        h = np.mod(h + dh, 360.0)
-    return x, y, h, rate
 
 
 def step_separation(ax, ay, bx, by, continuous: bool):
@@ -554,7 +522,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
     bearing = plan.h[rows, ch, 1].copy()
     target = plan.target[rows, ch].copy()
     hold = plan.hold[rows, ch].copy()
-    if p.coord_nav_gain > 0:
+    if p.nav_gain > 0:
         # live, the aircraft is not turned a step at a time: its autopilot is given the bearing
         # the plan holds (the point lookahead_s ahead on it) and rolls into the turn itself,
         # as the lagged rollout flew it; a row flying to its waypoint is sent that way
@@ -624,10 +592,10 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
     reach), then the aircraft flies straight at its speed; flying to the waypoint keeps
     ``tuned_loop_straight``'s rule and holds the heading once the waypoint is reached. Each
     step is sampled ``substeps`` times, so the minimum is the continuous one to within
-    speed * coord_dt / substeps. Live (``coord_nav_gain`` > 0) the heading is not turned at the
+    speed * coord_dt / substeps. Live (``nav_gain`` > 0) the heading is not turned at the
     step's start but flown through each sub-step by the live airframe's turn law (params.py,
-    ``lag_substep``), integrated here by Euler's rule, independently of the planner's
-    closed-form sub-steps.
+    ``predict.turn_substep``) from each row's ``turn_rate``, integrated here by Euler's rule,
+    independently of the planner's closed-form sub-steps.
 
     Returns (the smallest separation of any pair, the smallest per row).
     """
@@ -657,8 +625,9 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
         for b in range(n):
             if a != b:
                 best[a] = min(best[a], math.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
-    lagged = p.coord_nav_gain > 0
-    rates = [0.0] * n                        # deg/s, the lagged turn's rate, from wings level
+    lagged = p.nav_gain > 0
+    # deg/s, the lagged turn's rate, from each row's present turn (wings level if not known)
+    rates = [0.0] * n if fleet.turn_rate is None else [float(r) for r in fleet.turn_rate]
     for s in range(k_steps):
         t = s * dt
         new_pos, new_hdg, wants = [], [], []
@@ -700,12 +669,12 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
                 if lagged:
                     # the live turn's law by Euler's rule in small steps: the rate demanded is
                     # gain * sin(error) (error within +-90 deg), capped at dtheta_max; the rate
-                    # follows it at 1 / coord_roll_tc (at once when 0)
+                    # follows it at 1 / roll_tc (at once when 0)
                     err = max(-90.0, min(90.0, wrap(wants[k] - new_hdg[k])))
-                    demand = math.degrees(p.coord_nav_gain * math.sin(math.radians(err)))
+                    demand = math.degrees(p.nav_gain * math.sin(math.radians(err)))
                     demand = max(-p.dtheta_max, min(p.dtheta_max, demand))
-                    if p.coord_roll_tc > 0:
-                        rates[k] += (demand - rates[k]) * min(1.0, ds / p.coord_roll_tc)
+                    if p.roll_tc > 0:
+                        rates[k] += (demand - rates[k]) * min(1.0, ds / p.roll_tc)
                     else:
                         rates[k] = demand
                     new_hdg[k] = (new_hdg[k] + rates[k] * ds) % 360.0

@@ -29,13 +29,16 @@ class Fleet:
     # where each aircraft will fly once handed back: its mission altitude while we hold it off
     # it, nan for one flying its own mission (then z). Separation we gave it does not count
     z_plan: np.ndarray | None = None
+    # deg/s, the turn each aircraft is in now (live: from its track, predicted with the fix;
+    # params.py nav_gain's law starts from it). None: wings level, as in the 1 Hz world
+    turn_rate: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.x)
         for name in ("y", "heading", "wx", "wy", "controlled", "pad"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
-        for name in ("speed", "z", "vz", "pad_z", "z_plan"):
+        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate"):
             if getattr(self, name) is not None and len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
         if self.z is not None:
@@ -51,7 +54,7 @@ class Fleet:
 
     @classmethod
     def make(cls, x, y, heading, wx, wy, controlled=None, pad=None, speed=None, z=None, vz=None,
-             pad_z=None, z_plan=None) -> "Fleet":
+             pad_z=None, z_plan=None, turn_rate=None) -> "Fleet":
         x = np.asarray(x, dtype=float)
         n = len(x)
         return cls(
@@ -67,6 +70,7 @@ class Fleet:
             vz=None if vz is None else np.asarray(vz, dtype=float),
             pad_z=None if pad_z is None else np.asarray(pad_z, dtype=float),
             z_plan=None if z_plan is None else np.asarray(z_plan, dtype=float),
+            turn_rate=None if turn_rate is None else np.asarray(turn_rate, dtype=float),
         )
 
     def subset(self, rows) -> "Fleet":
@@ -75,7 +79,7 @@ class Fleet:
         return Fleet(
             self.x[rows], self.y[rows], self.heading[rows], self.wx[rows], self.wy[rows],
             self.controlled[rows], self.pad[rows], pick(self.speed), pick(self.z), pick(self.vz),
-            pick(self.pad_z), pick(self.z_plan),
+            pick(self.pad_z), pick(self.z_plan), pick(self.turn_rate),
         )
 
 

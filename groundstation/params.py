@@ -136,17 +136,19 @@ class Params:
     coord_sweeps: int = 4             # iterated best-response sweeps over a larger cluster
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
     coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
-    # The live airframe's turn (0 in the 1 Hz world, whose heading snaps up to dtheta_max at
-    # once; set by performance.sized from the parameters the aircraft report). ArduPlane's L1
-    # controller asks a lateral acceleration K_L1 v^2 / L1 sin(nu) with K_L1 = 4 damping^2 and
-    # L1 = damping period v / pi (AP_L1_Control::update_loiter's capture, update_waypoint), so
-    # its heading rate is (4 pi damping / period) sin(nu), nu the error clipped to +-90 deg;
-    # the bank follows its demand as a first-order lag of RLL2SRV_TCONST
-    # (AP_RollController::_get_rate_out). The candidates are flown by that law, its rate capped
-    # at dtheta_max (the bank-limited rate), in coord_sub_dt sub-steps.
-    coord_nav_gain: float = 0.0       # 1/s: heading rate per unit sine of the heading error (0: at once)
-    coord_roll_tc: float = 0.0        # s: the turn rate's first-order lag behind its demand (0: none)
-    coord_sub_dt: float = 0.1         # s per integration sub-step of the lagged turn
+
+    # --- the live airframe's turn (not in the paper; groundstation/predict.py) ---------------
+    # 0 in the 1 Hz world, whose heading snaps up to dtheta_max at once; set by
+    # performance.sized from the parameters the aircraft report. ArduPlane's L1 controller asks
+    # a lateral acceleration K_L1 v^2 / L1 sin(nu) with K_L1 = 4 damping^2 and L1 = damping
+    # period v / pi (AP_L1_Control::update_loiter's capture, update_waypoint), so its heading
+    # rate is (4 pi damping / period) sin(nu), nu the heading error clipped to +-90 deg; the
+    # bank follows its demand as a first-order lag of RLL2SRV_TCONST
+    # (AP_RollController::_get_rate_out). The picture's prediction and the coordinated mode's
+    # candidates fly by that law, its rate capped at dtheta_max (the bank-limited rate).
+    nav_gain: float = 0.0             # 1/s: heading rate per unit sine of the heading error (0: at once)
+    roll_tc: float = 0.0              # s: the turn rate's first-order lag behind its demand (0: none)
+    turn_sub_dt: float = 0.1          # s per integration sub-step of the lagged turn
 
     # --- latency compensation in the live service (not in the paper) -----------------------
     latency_horizon_gain: float = 1.0 # look this many reaction times further ahead (tuned)

@@ -189,7 +189,7 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
       most ``turn_cap_dps``: a target turned further than the aircraft can turn in a second
       makes its L1 controller bank to its limit at once, which is the response wanted.
 
-    * ``coord_nav_gain`` and ``coord_roll_tc`` (how the coordinated mode's candidates turn:
+    * ``nav_gain`` and ``roll_tc`` (how the coordinated mode's candidates turn:
       params.py) are the slowest aircraft's: the least L1 gain (``Performance.nav_gain``) and
       the longest roll lag, so that no aircraft is planned to turn faster than it can.
 
@@ -201,8 +201,8 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
     lags = [t for t in (f.roll_lag_s for f in perfs) if t is not None]
     changes = {}
     if gains:
-        changes["coord_nav_gain"] = float(min(gains))
-        changes["coord_roll_tc"] = float(max(lags))
+        changes["nav_gain"] = float(min(gains))
+        changes["roll_tc"] = float(max(lags))
     if responses:
         changes["cpa_horizon"] = p.cpa_horizon + max(responses)
     if turns:

@@ -297,15 +297,18 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     if compensate and avoidance == "paper":
         pad = pad + speed * react          # the paper's field has no horizon: widen it instead
     wx, wy = _local(frame, waypoints)
+    turn_rate = np.array([t.turn_rate for t in tracks], float)
     if compensate:
         gx, gy = _local(frame, goals)
         rows = np.flatnonzero(np.isfinite(gx))
         if len(rows):
-            # the airframe's own turn toward its known goal, from the fix (groundstation.predict)
+            # the airframe's own turn toward its known goal, from the fix and the turn it was
+            # seen in (groundstation.predict; live, by the L1 controller's law)
             fh = np.array([tracks[k].fix.heading for k in rows])
             dts = np.array([tracks[k].age(now + tracks[k].clock.one_way_delay) for k in rows])
-            px, py, ph = predict.toward_goals(x0[rows], y0[rows], fh, speed[rows], gx[rows], gy[rows], dts, p)
-            x[rows], y[rows], heading[rows] = px, py, ph
+            px, py, ph, pr = predict.toward_goals_turning(x0[rows], y0[rows], fh, turn_rate[rows], speed[rows],
+                                                          gx[rows], gy[rows], dts, p)
+            x[rows], y[rows], heading[rows], turn_rate[rows] = px, py, ph, pr
     # each aircraft at the speed it is seen flying (the tuned field's closest points of approach
     # need it: a 22 m/s ArduPlane is not the paper's 11.176 m/s Easystar)
     when = [now + (t.clock.one_way_delay if compensate else 0.0) for t in tracks]
@@ -318,7 +321,8 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     plan = np.array([np.nan if q is None else float(q) for q in (plan_alt or [None] * len(tracks))], float)
     z_plan = np.where(known, plan + np.array([t.fix.alt_amsl for t in tracks], float) - alt, np.nan)
     fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
-                       z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan)
+                       z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan,
+                       turn_rate=turn_rate)
     return Picture(fleet, p, lat, lon, speed, alt)
 
 

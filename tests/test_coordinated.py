@@ -247,18 +247,19 @@ def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
     assert min(closest) > P.d_conflict, min(closest)
 
 
-# -- the live airframe's turn (coord_nav_gain, coord_roll_tc) -----------------------------------
+# -- the live airframe's turn (nav_gain, roll_tc) -----------------------------------
 # The Easystar preset of the fake ArduPlane (simlink/airframe.py): NAVL1_PERIOD 17, DAMPING 0.75,
 # RLL2SRV_TCONST 0.5, 12 m/s, 45 deg bank (46.8 deg/s, capped by sizing at 45)
-LIVE = P.replace(coord_nav_gain=4.0 * math.pi * 0.75 / 17.0, coord_roll_tc=0.5, dtheta_max=45.0)
+LIVE = P.replace(nav_gain=4.0 * math.pi * 0.75 / 17.0, roll_tc=0.5, dtheta_max=45.0)
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_lagged_rollout_is_the_oracles(seed):
     # the planner's closed-form sub-steps against the oracle's own Euler integration of the
-    # same turn law, every row's closest approach
+    # same turn law, every row's closest approach, each aircraft already in a turn
     f = random_fleet(10, 350.0, seed)
-    f = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0))
+    rate = np.random.default_rng(seed).uniform(-25.0, 25.0, 10)
+    f = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0), turn_rate=rate)
     d = apf.step(f, None, LIVE, "coordinated")
     hold = np.where(np.isfinite(d.target), d.hold, 0.0)
     _, per_row = coordinated.oracle_min_separation(f, d.target, hold, LIVE, substeps=100)
@@ -266,7 +267,7 @@ def test_lagged_rollout_is_the_oracles(seed):
     assert fin.any() and (d.cluster >= 0).any()
     assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=1.0)
     # and the lag is not a rounding: the same plans flown turning at once come out elsewhere
-    _, at_once = coordinated.oracle_min_separation(f, d.target, hold, LIVE.replace(coord_nav_gain=0.0))
+    _, at_once = coordinated.oracle_min_separation(f, d.target, hold, LIVE.replace(nav_gain=0.0))
     assert np.max(np.abs(at_once[fin] - per_row[fin])) > 3.0
 
 
@@ -292,7 +293,7 @@ def test_lagged_turn_follows_the_fake_arduplane():
         assert np.max(np.abs(planned - np.array(seen))) < 0.12 * off
         # the 1 Hz world's turn would be there after one second
         _, _, h0, _ = coordinated.rollout(f, np.array([[off]]), np.array([[np.inf]]),
-                                          LIVE.replace(coord_nav_gain=0.0, coord_horizon=4.0))
+                                          LIVE.replace(nav_gain=0.0, coord_horizon=4.0))
         assert h0[0, 0, 1] == pytest.approx(min(off, LIVE.dtheta_max)) and seen[0] < 0.4 * off
 
 
@@ -314,8 +315,8 @@ def test_sized_gives_the_slowest_aircrafts_turn_law():
     a = Performance(cruise_mps=12.0, bank_limit_deg=45.0, nav_period_s=17.0, nav_damping=0.75, roll_tc_s=0.5)
     b = Performance(cruise_mps=22.0, bank_limit_deg=65.0, nav_period_s=15.0, nav_damping=0.75, roll_tc_s=0.25)
     p = sized(P, [a, b])
-    assert p.coord_nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
-    assert p.coord_roll_tc == 0.5
+    assert p.nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
+    assert p.roll_tc == 0.5
     # the kinematic Easystar reports no guidance period: the 1 Hz world's turn stays
     e = Performance(cruise_mps=11.176, bank_limit_deg=41.0)
-    assert sized(P, [e]).coord_nav_gain == 0.0
+    assert sized(P, [e]).nav_gain == 0.0
