@@ -45,6 +45,8 @@ EXPERIMENT_EPILOG = """examples:
   simlink experiment --mavlink --out results/links
       latency x loss over UDP, the service against simlink fleet
   simlink experiment --mavlink --latencies 0,500 --losses 0.1 --duration 120 --jobs 1
+  simlink experiment --mavlink --avoidance coordinated --latencies 500,1000 --losses 0.3 --out results/coord
+      the same loop with the service deciding by the coordinated mode
   simlink experiment --courses ../shared/courses/au2011 --dask local:2 --out results/au2011
       the same runs as Dask tasks on a LocalCluster of two single-threaded worker processes
   simlink experiment --mavlink --dask tcp://10.0.0.5:8786 --out results/links
@@ -105,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="instead: the full loop over UDP loopback (simlink fleet with impaired links under "
                         "groundstation run), latency x loss x compensation; default courses: the three 16-plane "
                         "1000 m and three 8-plane 500 m courses of missions/matrix")
+    e.add_argument("--avoidance", choices=apf.MODES, default=None,
+                   help="--mavlink: the service's avoidance mode (default tuned; in-process runs take --modes)")
     e.add_argument("--latencies", default="0,250,500,1000", help="--mavlink: one-way ms (default 0,250,500,1000)")
     e.add_argument("--losses", default="0,0.1,0.3", help="--mavlink: packet loss (default 0,0.1,0.3)")
     e.add_argument("--speed", type=float, default=10.0, help="--mavlink: simulated seconds per real second (default 10)")
@@ -211,7 +215,8 @@ def cmd_mavlink_experiment(args) -> int:
                for pt in points]
     with _where(args) as where:
         results = link_experiment.sweep(courses, lat, loss, service, args.speed, args.duration,
-                                        progress=not args.no_progress, jobs_at_once=args.jobs or 2, where=where)
+                                        progress=not args.no_progress, jobs_at_once=args.jobs or 2, where=where,
+                                        avoidance=args.avoidance or "tuned")
     for pt, (folder, _), rows in zip(points, service, results):
         text = link_experiment.table(rows)
         if pt:
@@ -227,6 +232,9 @@ def cmd_mavlink_experiment(args) -> int:
 def cmd_experiment(args) -> int:
     if args.mavlink:
         return cmd_mavlink_experiment(args)
+    if args.avoidance is not None:
+        raise ValueError("--avoidance is for --mavlink runs (one service, one mode); in-process runs take "
+                         f"--modes {args.avoidance}")
     from .runs import point_folder
     points = _points(args)
     folder = args.courses or experiment.default_courses()

@@ -320,3 +320,25 @@ def test_sized_gives_the_slowest_aircrafts_turn_law():
     # the kinematic Easystar reports no guidance period: the 1 Hz world's turn stays
     e = Performance(cruise_mps=11.176, bank_limit_deg=41.0)
     assert sized(P, [e]).nav_gain == 0.0
+
+
+@pytest.mark.parametrize("given,sent", [(["--avoidance", "coordinated"], "coordinated"), ([], "tuned")])
+def test_mavlink_experiment_passes_its_avoidance_to_the_service(monkeypatch, tmp_path, given, sent):
+    # the matrix itself is not flown here (simlink.link_experiment.sweep is): only what it is asked
+    from simlink import cli, link_experiment
+    seen = {}
+
+    def sweep(courses, lat, loss, points, speed, duration, **kw):
+        seen.update(kw, courses=courses)
+        return [[] for _ in points]
+
+    monkeypatch.setattr(link_experiment, "sweep", sweep)
+    assert cli.main(["experiment", "--mavlink", *given, "--latencies", "500", "--losses", "0.3", "--no-plots",
+                     "--no-progress", "--out", str(tmp_path)]) == 0
+    assert seen["avoidance"] == sent and len(seen["courses"]) == 6
+
+
+def test_avoidance_without_mavlink_is_a_clear_error(capsys):
+    from simlink import cli
+    assert cli.main(["experiment", "--avoidance", "coordinated", "--no-plots"]) != 0
+    assert "--avoidance is for --mavlink" in capsys.readouterr().err
