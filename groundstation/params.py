@@ -148,7 +148,7 @@ class Params:
     # candidates fly by that law, its rate capped at dtheta_max (the bank-limited rate).
     nav_gain: float = 0.0             # 1/s: heading rate per unit sine of the heading error (0: at once)
     roll_tc: float = 0.0              # s: the turn rate's first-order lag behind its demand (0: none)
-    turn_sub_dt: float = 0.1          # s per integration sub-step of the lagged turn
+    turn_sub_dt: float = 0.25         # s per integration sub-step of the lagged turn (0.1 closes on the oracle no nearer)
 
     # --- latency compensation in the live service (not in the paper) -----------------------
     latency_horizon_gain: float = 1.0 # look this many reaction times further ahead (tuned)

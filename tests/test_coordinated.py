@@ -265,7 +265,11 @@ def test_lagged_rollout_is_the_oracles(seed):
     _, per_row = coordinated.oracle_min_separation(f, d.target, hold, LIVE, substeps=100)
     fin = np.isfinite(d.min_sep)
     assert fin.any() and (d.cluster >= 0).any()
-    assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=1.0)
+    # the planner measures between its 1 s points along chords; the oracle along the arcs: each
+    # aircraft's arc bows at most its sagitta off the chord (at the fastest turn, dtheta_max)
+    w = math.radians(LIVE.dtheta_max)
+    sagitta = 12.0 / w * (1.0 - math.cos(w * LIVE.coord_dt / 2.0))
+    assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=2.0 * sagitta + 0.3)
     # and the lag is not a rounding: the same plans flown turning at once come out elsewhere
     _, at_once = coordinated.oracle_min_separation(f, d.target, hold, LIVE.replace(nav_gain=0.0))
     assert np.max(np.abs(at_once[fin] - per_row[fin])) > 3.0
