@@ -132,6 +132,10 @@ class Params:
     coord_w_stability: float = 0.5    # cost of reversing last decision's target bearing (180 deg)
     coord_w_lost: float = 0.5         # weight of the same costs if the next command is lost (0: off)
     coord_t_lost: float = 1.0         # s a lost command leaves the aircraft on its last commanded bearing
+    # live: coord_d_safe grows by this share of the distance the fastest aircraft flies in the
+    # link's reaction time (station.picture: a round trip, more with loss): what it may do
+    # unseen before a correction lands (0 in the 1 Hz world, which has no link)
+    coord_react_margin: float = 0.75
     coord_exhaustive: int = 3         # clusters of up to this many aircraft are searched exhaustively
     coord_sweeps: int = 4             # iterated best-response sweeps over a larger cluster
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
