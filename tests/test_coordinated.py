@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import apf, coordinated
+from groundstation import apf, coordinated, predict
 from groundstation.fleet import APFState, Fleet
 from groundstation.params import PAPER as P
 
@@ -346,3 +346,35 @@ def test_avoidance_without_mavlink_is_a_clear_error(capsys):
     from simlink import cli
     assert cli.main(["experiment", "--avoidance", "coordinated", "--no-plots"]) != 0
     assert "--avoidance is for --mavlink" in capsys.readouterr().err
+
+
+def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_turn():
+    # two tracks 12 m/s north, the first seen turning right at 20 deg/s toward a goal due east
+    from groundstation import geo, station
+    from groundstation.tracks import Fix, Track
+    frame = geo.LocalFrame(35.0, -117.0)
+    tracks = []
+    for k, (x, rate) in enumerate(((0.0, 20.0), (300.0, 0.0))):
+        t = Track(0, k + 1)
+        lat, lon = frame.to_geo(np.array([x]), np.array([0.0]))
+        t._set_fix(Fix(9.5, 9.5, float(lat[0]), float(lon[0]), 100.0, 12.0, 0.0, -10.0 * (rate > 0)))
+        t._set_fix(Fix(10.0, 10.0, float(lat[0]), float(lon[0]), 100.0, 12.0, 0.0, 0.0))
+        tracks.append(t)
+    assert tracks[0].turn_rate == pytest.approx(20.0)
+    east = frame.to_geo(np.array([5000.0]), np.array([0.0]))
+    goals = [(float(east[0][0]), float(east[1][0])), None]
+    p = LIVE.replace(coord_d_safe=34.0)
+    pic = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, True,
+                          "coordinated", rtt=1.0, loss=0.3)
+    react = 1.0 * (1 + 2 * 0.3)
+    assert pic.p.coord_d_safe == pytest.approx(34.0 + LIVE.coord_react_margin * react * 12.0)
+    # one second on toward the goal 90 deg right, from a 20 deg/s turn, by the lagged law
+    _, _, want_h, want_r = predict.toward_goals_turning(np.zeros(1), np.zeros(1), np.zeros(1), np.array([20.0]),
+                                                        np.array([12.0]), np.array([5000.0]), np.zeros(1),
+                                                        np.ones(1), p)
+    assert pic.fleet.heading[0] == pytest.approx(want_h[0], abs=0.5)
+    assert pic.fleet.turn_rate[0] == pytest.approx(want_r[0], abs=0.5)
+    assert 20.0 < pic.fleet.heading[0] < 45.0          # neither the at-once 45 nor wings level
+    flat = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, False,
+                           "coordinated", rtt=1.0, loss=0.3)
+    assert flat.p.coord_d_safe == 34.0
