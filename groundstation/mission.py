@@ -288,6 +288,15 @@ class MissionClient:
     def busy(self) -> bool:
         return self._step is not _Step.NONE
 
+    @property
+    def received(self) -> Mission | None:
+        """The items of the download under way received so far (seq 0 up, in order), or None
+        when none is under way: a slow link's download takes minutes (one round trip an item),
+        but the item an aircraft is flying to is among the first."""
+        if self.operation is not Operation.DOWNLOAD or not self.busy:
+            return None
+        return Mission(list(self._items))
+
     def start_download(self, now: float) -> list:
         self._begin(Operation.DOWNLOAD)
         self._items = []

@@ -159,6 +159,8 @@ class MissionPlace:
     def __init__(self, first_seq: int = 1):
         self.first_seq = int(first_seq)   # ArduPilot's item 0 is home, never flown
         self.items: list | None = None
+        # True while ``items`` are a download's first items only (seq up to the last received)
+        self.partial = False
         self.reported: int | None = None
         self.expected: int | None = None
 
@@ -198,7 +200,7 @@ class MissionPlace:
         so a hand-back to it would wait out every retry in GUIDED); home (0) is not flown."""
         seq = self.expected if self.expected is not None else self.reported
         seq = self.first_seq if seq is None else max(int(seq), self.first_seq)
-        if self.items:
+        if self.items and not self.partial:
             seq = min(seq, max(s for s, *_ in self.items))
         return seq
 
@@ -602,10 +604,18 @@ class GroundStation:
         elif kind == "ADSB_VEHICLE":
             self._on_adsb(msg, now)
         replies = v.mission.on_message(msg, now) if v.mission.busy else []
-        if v.mission.done and v.place.items is None and v.mission.mission is not None:
+        if v.mission.done and (v.place.items is None or v.place.partial) and v.mission.mission is not None:
             wps = v.mission.mission.waypoint_items()
             v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
+            v.place.partial = False
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
+        elif (v.place.items is None or v.place.partial) and (part := v.mission.received) is not None:
+            # the first items of a download still under way: the one the aircraft flies to is
+            # known long before the last arrives (a restarted download keeps what is known)
+            wps = part.waypoint_items()
+            if len(wps) > len(v.place.items or []):
+                v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
+                v.place.partial = True
         first_heard = kind == "HEARTBEAT" and own and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
         if first_heard and v.guided.modes.mode is not None:
@@ -819,7 +829,7 @@ class GroundStation:
         out: list[Send] = self._beacon(now)
         for v in self.vehicles.values():
             msgs = []
-            if self.cfg.download_missions and v.place.items is None and v.seen:
+            if self.cfg.download_missions and (v.place.items is None or v.place.partial) and v.seen:
                 if not v.mission.busy and (v.mission_requested_at is None or now - v.mission_requested_at > 5.0):
                     v.mission_requested_at = now
                     msgs += v.mission.start_download(now)

@@ -834,3 +834,22 @@ def test_a_radio_that_rebinds_its_port_keeps_its_route_when_its_stream_continues
         for m in a.tick(k * 0.05):
             _feed(gs, p, m, k * 0.05, B)
     assert gs.source_of(0, 1) == B and gs.route_alerts == 0
+
+
+def test_a_slow_download_s_first_items_are_flown_by_before_its_last_arrives():
+    # 500 ms each way: a 41-item mission takes 40 round trips or more to download, while the
+    # aircraft flies to item 1 from the start; the first items received are known at once
+    far = [wp(400.0 + 300.0 * k) for k in range(40)]
+    a = Autopilot(1, (LAT0, LON0, 100.0), far, 0.0, heading=90.0)
+    w = World([a], impairment=Impairment(latency_ms=500.0))
+    w.run(8.0)
+    v = w.vehicle(1)
+    assert v.mission.busy and not v.mission.done
+    assert v.place.partial and 1 <= len(v.place.items) < 40
+    assert v.place.current_waypoint() == pytest.approx(far[0][:2])
+    # the hand-back is not clipped to the last item known yet
+    v.place.expected = 30
+    assert v.place.resume_seq == 30
+    v.place.expected = None
+    w.run(80.0)
+    assert v.mission.done and not v.place.partial and len(v.place.items) == 40
