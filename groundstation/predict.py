@@ -65,12 +65,13 @@ def turn_substep(e, rate, ds, p: Params):
     to +-90 deg, as AP_L1_Control clips Nu), capped at dtheta_max; the rate follows it with the
     first-order lag roll_tc, solved exactly with the demand held over the sub-step. Returns
     (the heading change, the new rate). Floats and arrays alike."""
-    demand = np.degrees(p.nav_gain * np.sin(np.radians(np.clip(e, -90.0, 90.0))))
-    demand = np.clip(demand, -p.dtheta_max, p.dtheta_max)
+    demand = np.sin(np.radians(np.minimum(np.maximum(e, -90.0), 90.0))) * math.degrees(p.nav_gain)
+    demand = np.minimum(np.maximum(demand, -p.dtheta_max), p.dtheta_max)
     if p.roll_tc > 0:
         a = 1.0 - np.exp(-np.asarray(ds, float) / p.roll_tc)
+        step = (demand - rate) * a
         # the rate's integral over the sub-step: the lag's exact solution
-        return demand * ds - (demand - rate) * a * p.roll_tc, rate + (demand - rate) * a
+        return demand * ds - step * p.roll_tc, rate + step
     return demand * ds, demand
 
 
@@ -80,10 +81,11 @@ def lagged_turn(x, y, h, rate, want, speed, dt, p: Params):
     (x, y, heading, rate)."""
     n_sub = max(1, int(math.ceil(dt / p.turn_sub_dt - 1e-9)))
     ds = dt / n_sub
+    d = speed * ds
     for _ in range(n_sub):
-        dh, rate = turn_substep(wrap180(want - h), rate, ds, p)
+        dh, rate = turn_substep(np.remainder(want - h + 180.0, 360.0) - 180.0, rate, ds, p)
         rad = np.radians(h + 0.5 * dh)
-        x = x + speed * ds * np.sin(rad)
-        y = y + speed * ds * np.cos(rad)
-        h = np.mod(h + dh, 360.0)
+        x = x + d * np.sin(rad)
+        y = y + d * np.cos(rad)
+        h = np.remainder(h + dh, 360.0)
     return x, y, h, rate
