@@ -159,6 +159,8 @@ class MissionPlace:
     def __init__(self, first_seq: int = 1):
         self.first_seq = int(first_seq)   # ArduPilot's item 0 is home, never flown
         self.items: list | None = None
+        # True while ``items`` are a download's first items only (seq up to the last received)
+        self.partial = False
         self.reported: int | None = None
         self.expected: int | None = None
 
@@ -198,7 +200,7 @@ class MissionPlace:
         so a hand-back to it would wait out every retry in GUIDED); home (0) is not flown."""
         seq = self.expected if self.expected is not None else self.reported
         seq = self.first_seq if seq is None else max(int(seq), self.first_seq)
-        if self.items:
+        if self.items and not self.partial:
             seq = min(seq, max(s for s, *_ in self.items))
         return seq
 
@@ -294,18 +296,25 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     heading = np.array([q[4] for q in pred])
     speed = np.array([q[5] for q in pred])
     pad = np.array([q[6] for q in pred])
+    if compensate and len(speed):
+        # coordinated: what an aircraft may do unseen before a correction lands widens the
+        # separation it plans for (params.py coord_react_margin)
+        p = p.replace(coord_d_safe=p.coord_d_safe + p.coord_react_margin * react * float(np.max(speed)))
     if compensate and avoidance == "paper":
         pad = pad + speed * react          # the paper's field has no horizon: widen it instead
     wx, wy = _local(frame, waypoints)
+    turn_rate = np.array([t.turn_rate for t in tracks], float)
     if compensate:
         gx, gy = _local(frame, goals)
         rows = np.flatnonzero(np.isfinite(gx))
         if len(rows):
-            # the airframe's own turn toward its known goal, from the fix (groundstation.predict)
+            # the airframe's own turn toward its known goal, from the fix and the turn it was
+            # seen in (groundstation.predict; live, by the L1 controller's law)
             fh = np.array([tracks[k].fix.heading for k in rows])
             dts = np.array([tracks[k].age(now + tracks[k].clock.one_way_delay) for k in rows])
-            px, py, ph = predict.toward_goals(x0[rows], y0[rows], fh, speed[rows], gx[rows], gy[rows], dts, p)
-            x[rows], y[rows], heading[rows] = px, py, ph
+            px, py, ph, pr = predict.toward_goals_turning(x0[rows], y0[rows], fh, turn_rate[rows], speed[rows],
+                                                          gx[rows], gy[rows], dts, p)
+            x[rows], y[rows], heading[rows], turn_rate[rows] = px, py, ph, pr
     # each aircraft at the speed it is seen flying (the tuned field's closest points of approach
     # need it: a 22 m/s ArduPlane is not the paper's 11.176 m/s Easystar)
     when = [now + (t.clock.one_way_delay if compensate else 0.0) for t in tracks]
@@ -318,7 +327,8 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     plan = np.array([np.nan if q is None else float(q) for q in (plan_alt or [None] * len(tracks))], float)
     z_plan = np.where(known, plan + np.array([t.fix.alt_amsl for t in tracks], float) - alt, np.nan)
     fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
-                       z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan)
+                       z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan,
+                       turn_rate=turn_rate)
     return Picture(fleet, p, lat, lon, speed, alt)
 
 
@@ -594,10 +604,18 @@ class GroundStation:
         elif kind == "ADSB_VEHICLE":
             self._on_adsb(msg, now)
         replies = v.mission.on_message(msg, now) if v.mission.busy else []
-        if v.mission.done and v.place.items is None and v.mission.mission is not None:
+        if v.mission.done and (v.place.items is None or v.place.partial) and v.mission.mission is not None:
             wps = v.mission.mission.waypoint_items()
             v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
+            v.place.partial = False
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
+        elif (v.place.items is None or v.place.partial) and (part := v.mission.received) is not None:
+            # the first items of a download still under way: the one the aircraft flies to is
+            # known long before the last arrives (a restarted download keeps what is known)
+            wps = part.waypoint_items()
+            if len(wps) > len(v.place.items or []):
+                v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
+                v.place.partial = True
         first_heard = kind == "HEARTBEAT" and own and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
         if first_heard and v.guided.modes.mode is not None:
@@ -811,7 +829,7 @@ class GroundStation:
         out: list[Send] = self._beacon(now)
         for v in self.vehicles.values():
             msgs = []
-            if self.cfg.download_missions and v.place.items is None and v.seen:
+            if self.cfg.download_missions and (v.place.items is None or v.place.partial) and v.seen:
                 if not v.mission.busy and (v.mission_requested_at is None or now - v.mission_requested_at > 5.0):
                     v.mission_requested_at = now
                     msgs += v.mission.start_download(now)

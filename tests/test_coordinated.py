@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import apf, coordinated
+from groundstation import apf, coordinated, predict
 from groundstation.fleet import APFState, Fleet
 from groundstation.params import PAPER as P
 
@@ -245,3 +245,136 @@ def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
     w.run(100.0, each_tick=lambda w: closest.append(min(
         float(geo.distance(a.lat, a.lon, b.lat, b.lon)) for i, a in enumerate(planes) for b in planes[i + 1:])))
     assert min(closest) > P.d_conflict, min(closest)
+
+
+# -- the live airframe's turn (nav_gain, roll_tc) -----------------------------------
+# The Easystar preset of the fake ArduPlane (simlink/airframe.py): NAVL1_PERIOD 17, DAMPING 0.75,
+# RLL2SRV_TCONST 0.5, 12 m/s, 45 deg bank (46.8 deg/s, capped by sizing at 45)
+LIVE = P.replace(nav_gain=4.0 * math.pi * 0.75 / 17.0, roll_tc=0.5, dtheta_max=45.0)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_lagged_rollout_is_the_oracles(seed):
+    # the planner's closed-form sub-steps against the oracle's own Euler integration of the
+    # same turn law, every row's closest approach, each aircraft already in a turn
+    f = random_fleet(10, 350.0, seed)
+    rate = np.random.default_rng(seed).uniform(-25.0, 25.0, 10)
+    f = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0), turn_rate=rate)
+    d = apf.step(f, None, LIVE, "coordinated")
+    hold = np.where(np.isfinite(d.target), d.hold, 0.0)
+    _, per_row = coordinated.oracle_min_separation(f, d.target, hold, LIVE, substeps=100)
+    fin = np.isfinite(d.min_sep)
+    assert fin.any() and (d.cluster >= 0).any()
+    # the planner measures between its 1 s points along chords; the oracle along the arcs: each
+    # aircraft's arc bows at most its sagitta off the chord (at the fastest turn, dtheta_max)
+    w = math.radians(LIVE.dtheta_max)
+    sagitta = 12.0 / w * (1.0 - math.cos(w * LIVE.coord_dt / 2.0))
+    assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=2.0 * sagitta + 0.3)
+    # and the lag is not a rounding: the same plans flown turning at once come out elsewhere
+    _, at_once = coordinated.oracle_min_separation(f, d.target, hold, LIVE.replace(nav_gain=0.0))
+    assert np.max(np.abs(at_once[fin] - per_row[fin])) > 3.0
+
+
+def test_lagged_turn_follows_the_fake_arduplane():
+    # one aircraft given a bearing 45 / 90 deg off: the planner's heading each second beside
+    # the fake ArduPlane's (simlink.airframe.ArduPlane, Easystar preset) flying to a guided
+    # point 15 s ahead on that bearing, from wings level
+    from groundstation import geo
+    from simlink import airframe
+    for off in (45.0, 90.0):
+        f = fleet((0, 0, 0, 0, FAR), speed=[12.0])
+        _, _, h, _ = coordinated.rollout(f, np.array([[off]]), np.array([[np.inf]]), LIVE.replace(coord_horizon=4.0))
+        plane = airframe.make("arduplane", P, preset="easystar")
+        lat, lon, hd = 35.0, -117.0, 0.0
+        tl, tn = geo.destination(lat, lon, off, 12.0 * 15.0, geo.WGS84)
+        seen = []
+        for k in range(80):
+            lat, lon, hd, _ = plane.step(lat, lon, hd, airframe.Circle(float(tl), float(tn), None, None), 0.05,
+                                         geo.WGS84)
+            if (k + 1) % 20 == 0:
+                seen.append(float(apf.wrap180(hd)))
+        planned = apf.wrap180(h[0, 0, 1:])
+        assert np.max(np.abs(planned - np.array(seen))) < 0.12 * off
+        # the 1 Hz world's turn would be there after one second
+        _, _, h0, _ = coordinated.rollout(f, np.array([[off]]), np.array([[np.inf]]),
+                                          LIVE.replace(nav_gain=0.0, coord_horizon=4.0))
+        assert h0[0, 0, 1] == pytest.approx(min(off, LIVE.dtheta_max)) and seen[0] < 0.4 * off
+
+
+def test_a_head_on_pair_planned_with_the_lag_stays_clear_under_it():
+    # head-on at 12 m/s, 300 m apart: planned as if turning at once, the plan replayed under
+    # the live turn closes further than planned; planned with the lag, it keeps coord_d_safe
+    f = fleet((0, 0, 0, 0, FAR), (0, 300, 180, 0, -FAR), speed=[12.0, 12.0])
+    d = apf.step(f, None, LIVE, "coordinated")
+    worst, per_row = coordinated.oracle_min_separation(f, d.target, d.hold, LIVE)
+    assert worst >= LIVE.coord_d_safe - 1.0
+    assert d.min_sep == pytest.approx(per_row, abs=1.0)
+    # live, the target bearing itself is sent, not the first second's heading
+    k = np.flatnonzero(np.isfinite(d.target))
+    assert len(k) and np.allclose(d.bearing[k], d.target[k])
+
+
+def test_sized_gives_the_slowest_aircrafts_turn_law():
+    from groundstation.performance import Performance, sized
+    a = Performance(cruise_mps=12.0, bank_limit_deg=45.0, nav_period_s=17.0, nav_damping=0.75, roll_tc_s=0.5)
+    b = Performance(cruise_mps=22.0, bank_limit_deg=65.0, nav_period_s=15.0, nav_damping=0.75, roll_tc_s=0.25)
+    p = sized(P, [a, b])
+    assert p.nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
+    assert p.roll_tc == 0.5
+    # the kinematic Easystar reports no guidance period: the 1 Hz world's turn stays
+    e = Performance(cruise_mps=11.176, bank_limit_deg=41.0)
+    assert sized(P, [e]).nav_gain == 0.0
+
+
+@pytest.mark.parametrize("given,sent", [(["--avoidance", "coordinated"], "coordinated"), ([], "tuned")])
+def test_mavlink_experiment_passes_its_avoidance_to_the_service(monkeypatch, tmp_path, given, sent):
+    # the matrix itself is not flown here (simlink.link_experiment.sweep is): only what it is asked
+    from simlink import cli, link_experiment
+    seen = {}
+
+    def sweep(courses, lat, loss, points, speed, duration, **kw):
+        seen.update(kw, courses=courses)
+        return [[] for _ in points]
+
+    monkeypatch.setattr(link_experiment, "sweep", sweep)
+    assert cli.main(["experiment", "--mavlink", *given, "--latencies", "500", "--losses", "0.3", "--no-plots",
+                     "--no-progress", "--out", str(tmp_path)]) == 0
+    assert seen["avoidance"] == sent and len(seen["courses"]) == 6
+
+
+def test_avoidance_without_mavlink_is_a_clear_error(capsys):
+    from simlink import cli
+    assert cli.main(["experiment", "--avoidance", "coordinated", "--no-plots"]) != 0
+    assert "--avoidance is for --mavlink" in capsys.readouterr().err
+
+
+def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_turn():
+    # two tracks 12 m/s north, the first seen turning right at 20 deg/s toward a goal due east
+    from groundstation import geo, station
+    from groundstation.tracks import Fix, Track
+    frame = geo.LocalFrame(35.0, -117.0)
+    tracks = []
+    for k, (x, rate) in enumerate(((0.0, 20.0), (300.0, 0.0))):
+        t = Track(0, k + 1)
+        lat, lon = frame.to_geo(np.array([x]), np.array([0.0]))
+        t._set_fix(Fix(9.5, 9.5, float(lat[0]), float(lon[0]), 100.0, 12.0, 0.0, -10.0 * (rate > 0)))
+        t._set_fix(Fix(10.0, 10.0, float(lat[0]), float(lon[0]), 100.0, 12.0, 0.0, 0.0))
+        tracks.append(t)
+    assert tracks[0].turn_rate == pytest.approx(20.0)
+    east = frame.to_geo(np.array([5000.0]), np.array([0.0]))
+    goals = [(float(east[0][0]), float(east[1][0])), None]
+    p = LIVE.replace(coord_d_safe=34.0)
+    pic = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, True,
+                          "coordinated", rtt=1.0, loss=0.3)
+    react = 1.0 * (1 + 2 * 0.3)
+    assert pic.p.coord_d_safe == pytest.approx(34.0 + LIVE.coord_react_margin * react * 12.0)
+    # one second on toward the goal 90 deg right, from a 20 deg/s turn, by the lagged law
+    _, _, want_h, want_r = predict.toward_goals_turning(np.zeros(1), np.zeros(1), np.zeros(1), np.array([20.0]),
+                                                        np.array([12.0]), np.array([5000.0]), np.zeros(1),
+                                                        np.ones(1), p)
+    assert pic.fleet.heading[0] == pytest.approx(want_h[0], abs=0.5)
+    assert pic.fleet.turn_rate[0] == pytest.approx(want_r[0], abs=0.5)
+    assert 20.0 < pic.fleet.heading[0] < 45.0          # neither the at-once 45 nor wings level
+    flat = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, False,
+                           "coordinated", rtt=1.0, loss=0.3)
+    assert flat.p.coord_d_safe == 34.0
