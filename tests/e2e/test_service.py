@@ -139,7 +139,8 @@ def test_one_udpin_port_many_aircraft_each_command_reaches_only_its_own(tmp_path
     course = write_course(tmp_path / "three.course", 3, 500, seed=5)
     port = free_udp_port()
     sclock, fclock = shared_clock(3.0)
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 12, "--policy", "steer", *sclock)
+    # (simulated seconds: at 3x a fleet's start, a second or two of wall time, costs 3-6 of them)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 16, "--policy", "steer", *sclock)
     svc.wait_listening()
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 60, "--json", *fclock)
     assert svc.wait(40) == 0, svc.log[-3000:]
@@ -159,7 +160,7 @@ def test_two_links_each_carrying_sysid_1(tmp_path, start_fleet, start_service):
     pa, pb = free_udp_port(), free_udp_port()
     sclock, fclock = shared_clock(3.0)
     svc = start_service("--connect", f"udpin:127.0.0.1:{pa}", "--connect", f"udpin:127.0.0.1:{pb}",
-                        "--duration", 10, "--policy", "steer", *sclock)
+                        "--duration", 14, "--policy", "steer", *sclock)
     svc.wait_listening()
     fa = start_fleet(one, f"udpout:127.0.0.1:{pa}", "--duration", 60, *fclock)
     fb = start_fleet(one, f"udpout:127.0.0.1:{pb}", "--duration", 60, *fclock)
@@ -200,9 +201,9 @@ def test_garbage_bytes_and_impossible_values_are_counted_and_ignored(tmp_path, s
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     sclock, fclock = shared_clock(3.0)
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10, *sclock)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 14, *sclock)
     svc.wait_listening()
-    junk = GarbageSender(port, 3.0)                      # wall seconds: most of the service's 10 / 3
+    junk = GarbageSender(port, 3.0)                      # wall seconds: most of the service's 14 / 3
     junk.start()
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 60, *fclock)
     assert svc.wait(40) == 0, svc.log[-3000:]
@@ -327,7 +328,7 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     sclock, fclock = shared_clock(3.0)
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 10, "--policy", "steer",
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 14, "--policy", "steer",
                         "--command", form, *sclock)
     svc.wait_listening()
     truth = tmp_path / "truth.json"
@@ -343,7 +344,7 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
         assert p["guided_targets"] >= 5, p
     # judged on the fleet's own per-second truth, not on a window of wall-clock seconds: each
     # aircraft went into the hold mode once, stayed there while steered (most of the service's
-    # 10 s), and was handed back to its mission at the service's exit
+    # 14 s), and was handed back to its mission at the service's exit
     snaps = json.loads(truth.read_text())["positions"]
     for k in range(len(snaps[0]["mode"])):
         seq = "".join("G" if snap["mode"][k] == mode else ("A" if snap["mode"][k] == "AUTO" else "?") for snap in snaps)
@@ -525,7 +526,14 @@ def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_flee
     mav, parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1), mavlink.MAVLink(None)
     meant_for_1, total = [], 0
     try:
-        time.sleep(1.0)                                  # the real aircraft 1 is known first (3 s simulated)
+        # the real aircraft 1 is known first: the attack of the issue comes after it (a rogue
+        # heard before any aircraft is indistinguishable from one without signing). Waited for
+        # in the service's log, not slept: a fleet's start takes wall time at any clock speed
+        end = time.monotonic() + 30.0
+        while "discovered sysid 1 " not in svc.log:
+            assert time.monotonic() < end, f"aircraft 1 never discovered:\n{svc.log[-2000:]}"
+            time.sleep(0.05)
+        time.sleep(0.3)                                  # its mission download under way
         end = time.monotonic() + 5.0                     # 15 s simulated of attack
         next_hb = 0.0
         while time.monotonic() < end:
