@@ -164,6 +164,12 @@ class MissionPlace:
         self.reported: int | None = None
         self.expected: int | None = None
 
+    def set_items(self, waypoints, fix, partial: bool) -> None:
+        """The mission's waypoint items as (seq, lat, lon, alt above home), all of them or a
+        download's first ones (``partial``)."""
+        self.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, fix)) for it in waypoints]
+        self.partial = partial
+
     def on_mission_current(self, seq: int, held: bool) -> None:
         self.reported = int(seq)
         if self.expected is None or not held:
@@ -296,7 +302,7 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     heading = np.array([q[4] for q in pred])
     speed = np.array([q[5] for q in pred])
     pad = np.array([q[6] for q in pred])
-    if compensate and len(speed):
+    if compensate and avoidance == "coordinated" and len(speed):
         # coordinated: what an aircraft may do unseen before a correction lands widens the
         # separation it plans for (params.py coord_react_margin)
         p = p.replace(coord_d_safe=p.coord_d_safe + p.coord_react_margin * react * float(np.max(speed)))
@@ -606,16 +612,16 @@ class GroundStation:
         replies = v.mission.on_message(msg, now) if v.mission.busy else []
         if v.mission.done and (v.place.items is None or v.place.partial) and v.mission.mission is not None:
             wps = v.mission.mission.waypoint_items()
-            v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
-            v.place.partial = False
+            v.place.set_items(wps, v.track.fix, partial=False)
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
-        elif (v.place.items is None or v.place.partial) and (part := v.mission.received) is not None:
-            # the first items of a download still under way: the one the aircraft flies to is
-            # known long before the last arrives (a restarted download keeps what is known)
+        elif (kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and (v.place.items is None or v.place.partial)
+              and (part := v.mission.received) is not None):
+            # the first items of a download still under way (they grow only as an item comes):
+            # the one the aircraft flies to is known long before the last arrives (a restarted
+            # download keeps what is known)
             wps = part.waypoint_items()
             if len(wps) > len(v.place.items or []):
-                v.place.items = [(it.seq, it.lat, it.lon, _alt_above_home(it, v.track.fix)) for it in wps]
-                v.place.partial = True
+                v.place.set_items(wps, v.track.fix, partial=True)
         first_heard = kind == "HEARTBEAT" and own and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
         if first_heard and v.guided.modes.mode is not None:
