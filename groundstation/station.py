@@ -882,6 +882,7 @@ class GroundStation:
         waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
         goals = [_known_goal(v, waypoints[k], now) for k, v in enumerate(vehicles)]
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
+                               and t.armed                          # never an aircraft on the ground
                                and now - v.route_doubt_at > cfg.route_doubt_s      # not from a doubtful route
                                for t, v in zip(tracks, vehicles)], bool)
         rtts = [v.rtt.srtt for v in self.vehicles.values() if v.rtt.srtt is not None]

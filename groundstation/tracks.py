@@ -24,6 +24,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from .params import Params
 from .position import decode_global_position_int
 from .rtt import RttEstimator
@@ -131,6 +133,12 @@ class Track:
     @property
     def key(self) -> tuple[int, int]:
         return (self.link, self.sysid)
+
+    @property
+    def armed(self) -> bool:
+        """HEARTBEAT base_mode's MAV_MODE_FLAG_SAFETY_ARMED: an aircraft on the ground is never
+        commanded (ArduPlane would take GUIDED on the ground, and fly it at its arming)."""
+        return bool(self.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
     @property
     def name(self) -> str:

@@ -109,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "1000 m and three 8-plane 500 m courses of missions/matrix")
     e.add_argument("--avoidance", choices=apf.MODES, default=None,
                    help="--mavlink: the service's avoidance mode (default tuned; in-process runs take --modes)")
+    e.add_argument("--launch", choices=("when-active", "now"), default="when-active",
+                   help="--mavlink: when-active (default): the fleet's aircraft wait on the ground until each "
+                        "has heard the service active, then all fly the course, scored from then; now: they "
+                        "fly from the fleet's start, before the service can have heard them")
     e.add_argument("--latencies", default="0,250,500,1000", help="--mavlink: one-way ms (default 0,250,500,1000)")
     e.add_argument("--losses", default="0,0.1,0.3", help="--mavlink: packet loss (default 0,0.1,0.3)")
     e.add_argument("--speed", type=float, default=10.0, help="--mavlink: simulated seconds per real second (default 10)")
@@ -216,7 +220,7 @@ def cmd_mavlink_experiment(args) -> int:
     with _where(args) as where:
         results = link_experiment.sweep(courses, lat, loss, service, args.speed, args.duration,
                                         progress=not args.no_progress, jobs_at_once=args.jobs or 2, where=where,
-                                        avoidance=args.avoidance or "tuned")
+                                        avoidance=args.avoidance or "tuned", launch=args.launch)
     for pt, (folder, _), rows in zip(points, service, results):
         text = link_experiment.table(rows)
         if pt:

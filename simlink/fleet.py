@@ -42,6 +42,7 @@ from groundstation.clock import SimClock as SharedSimClock
 from groundstation.course import Course
 from groundstation.links import TlogWriter
 from groundstation.params import PAPER, Params
+from groundstation.peers import Role, heartbeat_sign, is_peer_heartbeat
 
 from . import airframe
 from .autopilot import PERSONALITIES, Autopilot, Mode, Packer
@@ -140,7 +141,15 @@ class FleetConfig:
     tlog_path: str | None = None
     signing_key: bytes | None = None        # every aircraft signs, and acts only on signed frames
     armed: bool = True                      # False: on the ground until armed (SETUP_SIGNING is taken)
+    # "now": every aircraft flies from the fleet's start. "when-active": every aircraft waits on the
+    # ground (disarmed) until each has heard an active collision-avoidance service, then all are
+    # armed at one instant (see Fleet._launch_gate); `duration` and the score run from then
+    launch: str = "now"
+    launch_timeout: float = 60.0            # simulated seconds a gated fleet waits before launching anyway
     params: Params = PAPER
+
+
+LAUNCHES = ("now", "when-active")
 
 
 class Endpoint:
@@ -158,6 +167,7 @@ class Endpoint:
         self.bad_data = 0
         self.send_errors = 0
         self.death_time: float | None = None
+        self.heard_active = False                   # an active service's HEARTBEAT arrived (the launch gate)
 
 
 class Fleet:
@@ -185,6 +195,11 @@ class Fleet:
         self.collisions_3d = 0
         self.sim_time = 0.0
         self.stop_reason = ""
+        if config.launch not in LAUNCHES:
+            raise FleetError(f"unknown launch {config.launch!r}; choose {', '.join(LAUNCHES)}")
+        self.gated = config.launch == "when-active"
+        self.launched_at: float | None = None if self.gated else 0.0
+        self.launch_reason = "" if self.gated else "at the fleet's start"
         self._stop = False
         self._tlog = None
         self._sel: selectors.BaseSelector | None = None
@@ -230,7 +245,7 @@ class Fleet:
                                rate_hz=cfg.rate_hz, params=cfg.params, geod=geo.WGS84, mode=mode,
                                boot_ms=rng.randint(20_000, 120_000), airframe=cfg.airframe, preset=cfg.preset,
                                airframe_params=cfg.airframe_params, signing_key=cfg.signing_key,
-                               unix_offset=self.clock.unix() - self.clock.now(), armed=cfg.armed)
+                               unix_offset=self.clock.unix() - self.clock.now(), armed=cfg.armed and not self.gated)
                 up = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:up")
                 down = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:down")
                 ep = Endpoint(pid, ap, sock, up, down)
@@ -307,8 +322,9 @@ class Fleet:
         next_sample = 0.0
         while not self._stop:
             now = clock.now()
-            if cfg.duration is not None and now >= cfg.duration:
-                now = cfg.duration
+            end = self._end()
+            if end is not None and now >= end:
+                now = end
                 self.stop_reason = self.stop_reason or "duration reached"
                 self._stop = True
             # ground truth at every whole simulated second that has passed
@@ -322,12 +338,16 @@ class Fleet:
                     self._deliver(ep, data, now)
                 self._emit(ep, ep.ap.tick(now), now)
                 self._flush(ep, now)
+            self._launch_gate(now)
             self.sim_time = now
             if self._stop:
                 break
             deadline = next_sample
-            if cfg.duration is not None:
-                deadline = min(deadline, cfg.duration)
+            end = self._end()
+            if end is not None:
+                deadline = min(deadline, end)
+            if self.launched_at is None:
+                deadline = min(deadline, cfg.launch_timeout)
             for ep in self.endpoints:
                 if ep.ap.alive:
                     deadline = min(deadline, ep.ap.next_deadline())
@@ -345,6 +365,36 @@ class Fleet:
                         pass
                     continue
                 self._receive(key.data)
+
+    def _end(self) -> float | None:
+        """When the fleet stops: `duration` after the launch (a gated fleet not yet launched
+        stops at the latest `duration` after its launch timeout)."""
+        d = self.cfg.duration
+        if d is None:
+            return None
+        return d + (self.launched_at if self.launched_at is not None else self.cfg.launch_timeout)
+
+    def _launch_gate(self, now: float) -> None:
+        """Launch a gated fleet, all at once, when every aircraft has heard an active service.
+
+        Not autopilot behaviour: the operator's. A ground service is up and watching before its
+        aircraft take off; the course's aircraft appear airborne, some of them converging 44 m
+        apart, and a fleet flying from the moment it starts would ask the service to act on
+        aircraft it cannot yet have heard (a 500 ms link, its listening for peers: peers.Presence).
+        Gated, the service has tracked every aircraft (standing disarmed where the course starts
+        it) when they launch, as the 1 Hz world's service knows every aircraft at its first tick."""
+        if self.launched_at is not None:
+            return
+        if all(ep.heard_active for ep in self.endpoints):
+            why = "every aircraft heard an active service"
+        elif now >= self.cfg.launch_timeout:
+            why = f"no active service heard by every aircraft within {self.cfg.launch_timeout:g} s"
+        else:
+            return
+        self.launched_at, self.launch_reason = now, why
+        for ep in self.endpoints:
+            ep.ap.armed = True                      # as MAV_CMD_COMPONENT_ARM_DISARM would (Autopilot.handle)
+        self.out(f"launched at t={now:.1f} s: {why}")
 
     def _receive(self, ep: Endpoint) -> None:
         while True:
@@ -368,6 +418,9 @@ class Fleet:
                 continue
             ep.msgs_in += 1
             self._log(msg.get_msgbuf())
+            if self.gated and not ep.heard_active and is_peer_heartbeat(msg) \
+                    and heartbeat_sign(msg) is not None and heartbeat_sign(msg)[1] is Role.ACTIVE:
+                ep.heard_active = True
             self._emit(ep, ep.ap.handle(msg, now), now)
 
     def _emit(self, ep: Endpoint, msgs: list, now: float) -> None:
@@ -407,7 +460,7 @@ class Fleet:
             mode=[ep.ap.mode.value if ep.ap.alive else None for ep in eps],
             alt=[round(ep.ap.alt_rel, 2) if ep.ap.alive else None for ep in eps],
         ))
-        if t <= 0:
+        if self.launched_at is None or t <= self.launched_at:
             return                                   # the start is not scored (no step flown yet)
         rows = np.flatnonzero(alive)
         if len(rows) < 2:
@@ -441,7 +494,8 @@ class Fleet:
             sysids=[ep.ap.sysid for ep in eps], personality=self.cfg.personality, seed=self.cfg.seed,
             airframe=self.cfg.airframe, airframe_params=eps[0].ap.flight.params if eps else {},
             speed=self.cfg.speed, delete_on_collision=self.cfg.delete_on_collision,
-            duration_s=round(self.sim_time, 3),
+            duration_s=round(self.sim_time, 3), launch=self.cfg.launch, launch_reason=self.launch_reason,
+            launched_at=None if self.launched_at is None else round(self.launched_at, 3),
             waypoints=int(sum(ep.ap.truth_reached for ep in eps)),
             conflicts=int(self.conflicts), collisions=int(self.collisions),
             conflicts_3d=int(self.conflicts_3d), collisions_3d=int(self.collisions_3d),
@@ -483,6 +537,8 @@ class Fleet:
             planes=len(planes), sim_time_s=round(self.sim_time, 3), wall_time_s=round(wall, 3),
             speed=self.cfg.speed, achieved_speed=round(self.sim_time / wall, 3) if wall > 0 else None,
             stop_reason=self.stop_reason, waypoints=int(sum(p["waypoints"] for p in planes)),
+            launch=self.cfg.launch, launch_reason=self.launch_reason,
+            launched_at=None if self.launched_at is None else round(self.launched_at, 3),
             conflicts=int(self.conflicts), collisions=int(self.collisions),
             conflicts_3d=int(self.conflicts_3d), collisions_3d=int(self.collisions_3d),
             ignored=int(sum(p["ignored"] for p in planes)), per_plane=planes,

@@ -19,7 +19,7 @@ from groundstation.signing import read_key
 
 from .airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
 from .autopilot import PERSONALITIES, Mode
-from .fleet import Fleet, FleetConfig, FleetError
+from .fleet import LAUNCHES, Fleet, FleetConfig, FleetError
 from .impair import Impairment
 
 PROG = "simlink fleet"
@@ -35,6 +35,8 @@ EPILOG = """examples:
       ten times real time on a clock shared with groundstation run --sim-clock 10@12345.678
   simlink fleet my.course --disarmed --gcs udpout:127.0.0.1:14551
       aircraft on the ground, to be keyed by groundstation signing setup --connect udpin:127.0.0.1:14551
+  simlink fleet my.course --launch when-active --duration 600 --truth truth.json
+      every aircraft waits on the ground until the service is active, then 600 s of flight scored
   simlink fleet my.course --airframe arduplane --preset sitl --set NAVL1_PERIOD=18 --set RLL2SRV_TCONST=0.4
       aircraft that fly as ArduPlane does (L1 navigation, rolling into turns) with SITL's
       parameters, two of them changed
@@ -88,6 +90,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start every aircraft disarmed, standing where the course starts it (as an ArduPlane on "
                         "the ground) until MAV_CMD_COMPONENT_ARM_DISARM arms it: ArduPilot takes SETUP_SIGNING "
                         "(groundstation signing setup) only while disarmed")
+    p.add_argument("--launch", choices=LAUNCHES, default="now",
+                   help="now: every aircraft flies from the start (the default). when-active: every aircraft "
+                        "stands disarmed where the course starts it until each has heard an active "
+                        "groundstation run (its HEARTBEAT), then all launch at once; --duration and the "
+                        "ground truth's score run from the launch")
+    p.add_argument("--launch-timeout", type=float, default=60.0, metavar="S",
+                   help="with --launch when-active: launch anyway after S simulated seconds (default 60)")
     p.add_argument("--delete-on-collision", action="store_true",
                    help="delete both aircraft of a collision, as the original evaluator did")
     p.add_argument("--json", action="store_true", help="print the summary at exit as one JSON object")
@@ -113,6 +122,10 @@ def _config(args) -> FleetConfig:
         raise ValueError(f"--speed {args.speed}: must be positive")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration}: must be positive")
+    if args.launch_timeout <= 0:
+        raise ValueError(f"--launch-timeout {args.launch_timeout}: must be positive")
+    if args.launch != "now" and args.disarmed:
+        raise ValueError("--disarmed and --launch when-active: a gated fleet arms itself at the launch")
     if not 0 <= args.base_port <= 65535:
         raise ValueError(f"--base-port {args.base_port}: out of range")
     if args.airframe != "arduplane" and (args.preset is not None or args.set_params):
@@ -135,6 +148,7 @@ def _config(args) -> FleetConfig:
                        preset=args.preset or ("easystar" if args.airframe == "arduplane" else None),
                        delete_on_collision=args.delete_on_collision, duration=args.duration,
                        truth_path=args.truth, tlog_path=args.tlog, armed=not args.disarmed,
+                       launch=args.launch, launch_timeout=args.launch_timeout,
                        signing_key=read_key(args.signing_key) if args.signing_key else None)
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 from groundstation.processes import last_json, stop_all
 
 REPO = Path(__file__).resolve().parents[1]
+LAUNCH_TIMEOUT_S = 60.0         # simulated seconds a gated fleet waits for the service (then flies anyway)
 
 
 @dataclass
@@ -47,6 +48,7 @@ class LinkRun:
     speed: float
     conflicts_3d: int = 0        # the fleet's ground truth, also within h_conflict / h_collision vertically
     collisions_3d: int = 0
+    launched_at: float | None = None    # the fleet's launch, simulated s since the clock's origin (truth.json)
 
 
 def _free_port() -> int:
@@ -67,21 +69,30 @@ def run_tag(course_stem: str, latency_ms: int, loss: float, compensation: bool) 
 
 def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float, compensation: bool,
             out: Path, speed: float = 20.0, duration: float = 600.0, seed: int = 1,
-            avoidance: str = "tuned", policy: str = "intervene", extra_service_args=()) -> LinkRun:
+            avoidance: str = "tuned", policy: str = "intervene", extra_service_args=(),
+            launch: str = "when-active") -> LinkRun:
     d = out / "runs" / run_tag(course.stem, latency_ms, loss, compensation)
     d.mkdir(parents=True, exist_ok=True)
     port = _free_port()
     origin = time.monotonic()
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     lead = 2.0 * speed          # simulated seconds of head start for the service to listen
+    # launch "when-active": the fleet's aircraft stand disarmed where the course starts them until
+    # every one has heard the service active (simlink.fleet.Fleet._launch_gate), then fly
+    # `duration` from that instant; the service outlives them and is stopped once they land.
+    # "now": they fly from the fleet's start, `duration + lead` in all, as before the gate.
+    gated = launch == "when-active"
+    fleet_s = duration if gated else duration + lead
+    service_s = duration + lead + LAUNCH_TIMEOUT_S + 10.0 if gated else duration + lead
     gs = [sys.executable, "-m", "groundstation.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
-          "--sim-clock", f"{speed}@{origin}", "--duration", f"{duration + lead:g}", "--json", "-q",
+          "--sim-clock", f"{speed}@{origin}", "--duration", f"{service_s:g}", "--json", "-q",
           "--avoidance", avoidance, "--policy", policy, *extra_service_args]
     if not compensation:
         gs.append("--no-compensation")
     jitter = latency_ms // 5
     fleet = [sys.executable, "-m", "simlink.fleet_cli", str(course), "--gcs", f"udpout:127.0.0.1:{port}",
-             "--clock-origin", f"{origin}", "--speed", f"{speed}", "--duration", f"{duration + lead:g}",
+             "--clock-origin", f"{origin}", "--speed", f"{speed}", "--duration", f"{fleet_s:g}",
+             "--launch", launch, "--launch-timeout", f"{LAUNCH_TIMEOUT_S:g}",
              "--latency-ms", str(latency_ms), "--jitter-ms", str(jitter), "--loss", str(loss),
              "--seed", str(seed), "--truth", str(d / "truth.json"), "--json", "--quiet"]
     t0 = time.monotonic()
@@ -91,9 +102,12 @@ def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float,
         with open(d / "fleet.out", "w") as fo, open(d / "fleet.err", "w") as fe:
             fl = subprocess.Popen(fleet, cwd=REPO, env=env, stdout=fo, stderr=fe)
             try:
-                limit = (duration + lead) / speed + 60
+                limit = (fleet_s + (LAUNCH_TIMEOUT_S if gated else 0.0)) / speed + 60
                 fl.wait(limit)
-                svc.wait(30)
+                if gated:
+                    stop_all((svc,), grace=30.0)    # SIGTERM: its summary is printed as at --duration
+                else:
+                    svc.wait(30)
             finally:
                 stop_all((fl, svc), grace=10.0)
     wall = time.monotonic() - t0
@@ -107,7 +121,7 @@ def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float,
                    round(sum(a["packet_loss"] for a in ac) / max(1, len(ac)), 4),
                    round(sum(rtts) / len(rtts), 3) if rtts else None, summary.get("missed_ticks", -1),
                    round(wall, 1), speed, truth.get("conflicts_3d", truth["conflicts"]),
-                   truth.get("collisions_3d", truth["collisions"]))
+                   truth.get("collisions_3d", truth["collisions"]), truth.get("launched_at"))
 
 
 # a run's own files shipped back from a Dask worker: the service's and fleet's output and the truth
@@ -153,7 +167,8 @@ def settings(speed: float, duration: float, kw: dict) -> dict:
     from .cluster import identity
     return {"experiment": "mavlink", "speed": speed, "duration_s": duration, "seed": kw.get("seed", 1),
             "avoidance": kw.get("avoidance", "tuned"), "policy": kw.get("policy", "intervene"),
-            "service_args": list(kw.get("extra_service_args", ())), "source": identity()["source"]}
+            "service_args": list(kw.get("extra_service_args", ())), "launch": kw.get("launch", "when-active"),
+            "source": identity()["source"]}
 
 
 def matrix(courses: list[tuple[Path, int, int]], latencies, losses, out: Path, speed: float, duration: float,

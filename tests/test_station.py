@@ -125,6 +125,25 @@ def test_head_on_each_aircraft_is_steered_off_to_its_right_and_forward_and_they_
     assert min(closest2) < 12.0
 
 
+def test_an_aircraft_on_the_ground_is_avoided_but_never_commanded():
+    """A disarmed aircraft (HEARTBEAT without MAV_MODE_FLAG_SAFETY_ARMED) stands in A's path:
+    A is steered round it; it is never sent a mode or a target (ArduPlane takes GUIDED on the
+    ground and would fly it at its arming)."""
+    a, b = head_on(gap=400.0)
+    b.armed = False
+    w = World([a, b])
+    closest = []
+    w.run(40.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+    assert w.vehicle(2).track.fix is not None and not w.vehicle(2).track.armed
+    assert w.vehicle(1).guided.interventions >= 1 and min(closest) > separation_floor()
+    assert w.vehicle(2).guided.interventions == 0 and b.mode is Mode.AUTO
+    steering = [m for t, s, m in w.sent if s == 2 and (
+        m.get_type() in ("MISSION_ITEM_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT", "MISSION_SET_CURRENT")
+        or (m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
+            and m.command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_DO_REPOSITION)))]
+    assert not steering
+
+
 def separation_floor():
     return 24.0            # the original rules' conflict distance: kept apart by more than this
 
