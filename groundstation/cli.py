@@ -170,7 +170,13 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="with --resolve vertical|both: no target above M metres above home")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
-    r.add_argument("--tick-hz", type=float, default=1.0, help="decisions per second (default 1, the paper's)")
+    r.add_argument("--tick-hz", type=float, default=1.0,
+                   help="decisions per second (default 1, the paper's); up to the telemetry rate the aircraft "
+                        "grant (--telemetry-hz): each decision sees the newest fixes")
+    r.add_argument("--command-interval", type=float, default=1.0, metavar="S",
+                   help="at most one new target per aircraft every S seconds, whatever --tick-hz (default 1): "
+                        "faster decisions refine the next command without flooding the link or superseding a "
+                        "command still on its way; the first command of an intervention goes at once")
     r.add_argument("--lookahead", type=float, default=15.0, metavar="S",
                    help="seconds of flight ahead of the aircraft to place each target (default 15: a target "
                         "within two loiter radii is circled, not flown to)")
@@ -302,7 +308,10 @@ def cmd_run(args) -> int:
     setup_logging(args.quiet)
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
-    cfg = Config(connect=args.connect, tick_hz=args.tick_hz, avoidance=args.avoidance, policy=args.policy,
+    if args.command_interval < 0:
+        raise ValueError(f"--command-interval {args.command_interval}: must not be negative")
+    cfg = Config(connect=args.connect, tick_hz=args.tick_hz, command_interval_s=args.command_interval,
+                 avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, summary=args.summary, duration=args.duration,

@@ -65,10 +65,17 @@ RESOLVE = ("horizontal", "vertical", "both")
 COMMAND_FORMS = tuple(f.value for f in CommandForm)
 
 
+TAKEOFF_SPEED = 1.0        # m/s: a track faster than this after one slower is taking off (tick_now)
+
+
 @dataclass
 class Config:
     connect: list[str]
     tick_hz: float = 1.0
+    # at most one new target per aircraft this often, whatever tick_hz (the paper's 1 Hz command
+    # rate): faster decisions refine what the next command carries, they do not flood the link
+    # or supersede a command still on its way (the start of a hold goes at once)
+    command_interval_s: float = 1.0
     avoidance: str = "tuned"
     policy: str = "intervene"
     command: str | None = None      # None: each autopilot's own default form (autopilots.py)
@@ -245,6 +252,8 @@ class Vehicle:
         self.rival = None
         self.rival_reported_at = -math.inf
         self.sense = 0                # vertical resolution while held: +1 climbs, -1 descends
+        self.target_set_at = -math.inf    # its last new target (Config.command_interval_s)
+        self.targets_held_back = 0        # new targets not sent for the command interval
 
 
 def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
@@ -591,7 +600,10 @@ class GroundStation:
         if own:
             v.track.loss.on_seq(compid, msg.get_seq())
         if kind == "HEARTBEAT" and own:
+            was_armed = v.track.armed
             v.track.on_heartbeat(msg, now)
+            if v.seen and v.track.armed and not was_armed:
+                self.tick_now = True        # armed: it flies now, decide on it before the next tick
             if not v.seen:
                 out += [Send(link, sysid, m) for m in v.params.start(now)]     # reading is not commanding
                 if self.aircraft_since is None:
@@ -633,6 +645,12 @@ class GroundStation:
             self.invalid_positions += 1
             return
         if v.adopted and v.track.fixes == 1:
+            self.tick_now = True
+        prev = v.track.prev
+        if prev is not None and math.hypot(prev.vn, prev.ve) < TAKEOFF_SPEED <= math.hypot(v.track.fix.vn, v.track.fix.ve):
+            # it was standing and now moves (launched, or armed with its HEARTBEAT still to come):
+            # an aircraft seen only standing was never predicted to fly, so its first decision
+            # cannot wait for the next tick (issue 17: aircraft launched 44 m apart, converging)
             self.tick_now = True
         v.telemetry.on_position(msg.time_boot_ms / 1000.0)
         f = v.track.fix
@@ -955,13 +973,22 @@ class GroundStation:
                 v.guided.observe_track(f.lat, f.lon, f.heading, now)
             if isinstance(a, Steer):
                 starting = not v.guided.holding
-                sent = v.guided.steer(a.target, now)
+                target, held = a.target, v.guided.want_target
+                if not starting and held is not None and held.key != target.key:
+                    if now - v.target_set_at < cfg.command_interval_s - 1e-6:
+                        target = held           # the one sent stands until the interval is up
+                        v.targets_held_back += 1
+                    else:
+                        v.target_set_at = now
+                elif starting:
+                    v.target_set_at = now
+                sent = v.guided.steer(target, now)
                 msgs += sent
                 if starting and v.guided.holding:
-                    msgs += self._announce(v, a.row, d, tracks, a.target, pic.fleet, now,
+                    msgs += self._announce(v, a.row, d, tracks, target, pic.fleet, now,
                                            vertical.early if vertical is not None else None)
-                if v.guided.holding and v.guided.want_target == a.target and (sent or starting):
-                    self._decide_target(v, a.row, d, tracks, a.target, pic.fleet, now,
+                if v.guided.holding and v.guided.want_target == target and target is a.target and (sent or starting):
+                    self._decide_target(v, a.row, d, tracks, target, pic.fleet, now,
                                         dec.INTERVENTION if starting else dec.TARGET_CHANGE)
             else:
                 msgs += v.guided.release(a.seq, now)
@@ -1242,6 +1269,7 @@ class GroundStation:
                 "autopilot": v.profile.name, "form": v.form.value, "state": g["state"],
                 "commands_sent": g["sent"], "commands_acknowledged": g["acknowledged"], "commands_failed": g["failed"],
                 "transmissions": g["transmissions"], "copies": v.guided.copies,
+                "targets_held_back": v.targets_held_back,
                 "interventions": g["interventions"], "handbacks": g["handbacks"], "held_at_exit": v.guided.holding,
                 "conflicts_seen": v.conflicts,
                 "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
