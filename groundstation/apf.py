@@ -50,6 +50,7 @@ class Decision:
     min_sep: np.ndarray | None = None     # predicted closest approach to any other row over the horizon, m
     cluster: np.ndarray | None = None     # conflict cluster of the row, -1 if none
     degraded: np.ndarray | None = None    # bool: the compute budget ran out; the row flies tuned's bearing
+    timed_out: bool = False               # the wall-clock deadline (not the work budget) degraded rows
 
     def state(self) -> APFState:
         n = len(self.bearing)
@@ -304,13 +305,16 @@ def _bearing_of(f, fallback):
     return np.where(mag > 0, compass(f[:, 0], f[:, 1]), fallback)
 
 
-def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper") -> Decision:
-    """One decision for every row of the fleet."""
+def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper",
+         deadline: float | None = None) -> Decision:
+    """One decision for every row of the fleet. ``deadline`` (a time.perf_counter() reading,
+    coordinated only): past it, clusters not yet solved fly tuned (the live service's wall-clock
+    budget; None, the default, keeps the decision a function of its inputs alone)."""
     if mode not in MODES:
         raise ValueError(f"unknown avoidance mode {mode!r}; choose one of {', '.join(MODES)}")
     if mode == "coordinated":
         from . import coordinated          # it builds on tuned's decision (its fallback)
-        return coordinated.step(fleet, state, p)
+        return coordinated.step(fleet, state, p, deadline)
     n = len(fleet)
     x, y, h = fleet.x, fleet.y, fleet.heading
     state = (state or APFState.empty(n)).resized(n)

@@ -45,6 +45,7 @@ small time step at a time in plain Python: the slow, obviously correct check the
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -454,8 +455,13 @@ class _Plan:
         return np.unique(np.array(out, dtype=np.intp))
 
 
-def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
-    """One coordinated decision for every row of the fleet (see the module's docstring)."""
+def step(fleet: Fleet, state: APFState | None, p: Params, deadline: float | None = None) -> apf.Decision:
+    """One coordinated decision for every row of the fleet (see the module's docstring).
+
+    ``deadline``: a time.perf_counter() reading; a cluster not started by then flies tuned's
+    decision, as do all after it (``Decision.timed_out``). The live service's guard against a
+    tick outrunning its period; None (every experiment, every test) leaves only the work budget,
+    which is deterministic."""
     n = len(fleet)
     state = (state or APFState.empty(n)).resized(n)
     tuned = apf.step(fleet, state, p, "tuned")
@@ -490,6 +496,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
         plan.ensure_tables(ring)               # every cluster's tables in one pass
     degraded = np.zeros(n, bool)
     solved = np.zeros(n, bool)
+    timed_out = False
     for idx, c in enumerate(order):
         members = np.flatnonzero((cluster == c) & ~solved)
         if len(members) == 0:
@@ -497,9 +504,11 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
         if not fleet.controlled[members].any():
             solved[members] = True
             continue
-        if plan.work + plan.table_work(plan.incident(members)) > p.coord_budget:
+        late = deadline is not None and time.perf_counter() > deadline
+        if late or plan.work + plan.table_work(plan.incident(members)) > p.coord_budget:
             rest = np.isin(cluster, order[idx:]) & ~solved
             degraded |= rest & fleet.controlled
+            timed_out = late
             break
         plan.solve(members)
         solved[members] = True
@@ -572,7 +581,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params) -> apf.Decision:
     threat_dist = np.where(manoeuvring, threat_dist, np.nan)
     return apf.Decision(np.mod(bearing, 360.0), turn, tuned.f_rep, threat, threat_dist, n_emit, tuned.priority,
                         tuned.deadlock, tuned.looping, tuned.mirrored, target=target, hold=hold, min_sep=min_sep,
-                        cluster=cluster, degraded=degraded)
+                        cluster=cluster, degraded=degraded, timed_out=timed_out)
 
 
 # ------------------------------------------------------------------------------------------

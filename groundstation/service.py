@@ -55,6 +55,10 @@ class Service:
                             "listening for it", meta.get("pid"), len(inherited))
                 inherited = []
         self._journaled: list | None = None
+        if cfg.decision_budget_s is None and cfg.avoidance == "coordinated":
+            # a decision may use decision_budget_share of a tick's wall time (a simulated clock
+            # at speed X gives a tick 1/X of its period): past it, coordinated degrades to tuned
+            cfg.decision_budget_s = cfg.decision_budget_share / (cfg.tick_hz * self.clock.speed)
         self.core = GroundStation(cfg, len(self.links), inherited=inherited)
         self.core.unix_offset = self.clock.unix() - self.clock()
         self.senders = {l.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for l in self.links}
@@ -394,6 +398,7 @@ class Service:
             return round(values.percentile(q), 3) if len(values) else None
         return {
             "duration_s": round(now - self.started, 2), "ticks": core.ticks, "missed_ticks": self.missed_ticks,
+            "timed_out_ticks": core.timed_out_ticks,
             "avoidance": self.cfg.avoidance, "policy": self.cfg.policy, "command": self.cfg.command,
             "compensation": self.cfg.compensate,
             "sized": {"cpa_horizon": round(core.sized_params.cpa_horizon, 2),

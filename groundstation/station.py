@@ -76,6 +76,11 @@ class Config:
     # rate): faster decisions refine what the next command carries, they do not flood the link
     # or supersede a command still on its way (the start of a hold goes at once)
     command_interval_s: float = 1.0
+    # wall seconds a decision may take before coordinated's unsolved clusters fly tuned (set by
+    # the Service from its tick period and clock speed: decision_budget_share of a period);
+    # None: no wall-clock budget, the decision a function of its inputs (the core's tests)
+    decision_budget_s: float | None = None
+    decision_budget_share: float = 0.5
     avoidance: str = "tuned"
     policy: str = "intervene"
     command: str | None = None      # None: each autopilot's own default form (autopilots.py)
@@ -494,6 +499,7 @@ class GroundStation:
         self.apf_state: dict[tuple, tuple] = {}       # APFState.row() per track key (looping, last choice)
         self.started: float | None = None
         self.ticks = 0
+        self.timed_out_ticks = 0      # decisions whose wall-clock budget degraded clusters to tuned
         self.last_rx = 0.0
         self.invalid_positions = 0
         self.interventions = 0
@@ -916,7 +922,10 @@ class GroundStation:
                       cfg.avoidance, float(np.median(rtts)) if rtts else 0.0,
                       float(np.median(losses)) if losses else 0.0, plan_alt)
         state = APFState.from_rows([self.apf_state.get(t.key) for t in tracks])
-        d = apf.step(pic.fleet, state, pic.p, cfg.avoidance)
+        d = apf.step(pic.fleet, state, pic.p, cfg.avoidance,
+                     None if cfg.decision_budget_s is None else t0 + cfg.decision_budget_s)
+        if d.timed_out:
+            self.timed_out_ticks += 1
         new_state = d.state()
         for k, t in enumerate(tracks):
             self.apf_state[t.key] = new_state.row(k)

@@ -7,6 +7,8 @@ sub-step at a time in plain Python; the tests hold the vectorised planner to it.
 
 import math
 
+import time
+
 import numpy as np
 import pytest
 
@@ -124,6 +126,23 @@ def test_budget_exhausted_degrades_to_tuned():
     # with the budget, the same clusters are solved, not degraded
     full = apf.step(f, None, P, "coordinated")
     assert not full.degraded.any()
+
+
+def test_a_passed_wall_clock_deadline_degrades_to_tuned_and_says_so():
+    f = random_fleet(20, 400.0, 5)
+    tuned = apf.step(f, None, P, "tuned")
+    late = apf.step(f, None, P, "coordinated", deadline=time.perf_counter() - 1.0)
+    clustered = late.cluster >= 0
+    assert clustered.any() and late.timed_out
+    assert (late.degraded == clustered).all()
+    np.testing.assert_allclose(late.bearing[clustered], tuned.bearing[clustered])
+    # a deadline not reached changes nothing: the same decision as none at all
+    ample = apf.step(f, None, P, "coordinated", deadline=time.perf_counter() + 60.0)
+    free = apf.step(f, None, P, "coordinated")
+    assert not ample.timed_out and not ample.degraded.any()
+    np.testing.assert_array_equal(ample.bearing, free.bearing)
+    # the work budget's degradation is not a time-out
+    assert not apf.step(f, None, P.replace(coord_budget=0.0), "coordinated").timed_out
 
 
 def test_an_aircraft_we_cannot_command_is_predicted_and_kept_clear_of():
