@@ -55,6 +55,7 @@ class World:
         self.next_tick = self.now + 1.0
         self.sent = []            # (time, sysid or None, message) from the core
         self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
+        self.extra_ticks = False  # take the decisions the core asks for off the schedule (tick_now)
 
     def _to_planes(self, sends):
         for s in sends:
@@ -78,8 +79,10 @@ class World:
                     for m in self.parser[sysid].parse_buffer(frame) or []:
                         self._to_planes(self.gs.on_message(0, m, self.now))
             self._to_planes(self.gs.poll(self.now))
+            if self.extra_ticks and self.gs.tick_now and self.now < self.next_tick - 1e-9:
+                self._to_planes(self.gs.tick(self.now))      # as Service._loop: the core asked
             if self.now >= self.next_tick - 1e-9:
-                self.next_tick += 1.0
+                self.next_tick += 1.0 / self.cfg.tick_hz
                 self._to_planes(self.gs.tick(self.now))
                 if each_tick:
                     each_tick(self)
@@ -142,6 +145,53 @@ def test_an_aircraft_on_the_ground_is_avoided_but_never_commanded():
         or (m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
             and m.command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_DO_REPOSITION)))]
     assert not steering
+
+
+@pytest.mark.parametrize("avoidance", ["tuned", "coordinated"])
+def test_decisions_at_the_telemetry_rate_send_at_most_one_new_target_a_command_interval(avoidance):
+    """--tick-hz 4 (the 4 Hz the aircraft deliver) with the 1 s --command-interval: every new
+    target of a hold at least a second after the one before it (the first at once), and the
+    pair still kept apart; with no interval the same decisions send several new targets a
+    second, each superseding one still on its way."""
+    def new_targets(interval):
+        a, b = head_on()
+        w = World([a, b], cfg=Config(connect=["sim"], download_missions=True, tick_hz=4.0,
+                                     command_interval_s=interval, avoidance=avoidance))
+        closest = []
+        w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+        out = {}
+        for sysid in (1, 2):
+            keys, times = None, []
+            for t, m in w.sent_to(sysid, "MISSION_ITEM_INT"):
+                if (m.x, m.y) != keys:           # a retry or a redundant copy repeats the same point
+                    keys = (m.x, m.y)
+                    times.append(t)
+            out[sysid] = times
+        return out, min(closest), w
+
+    limited, closest, w = new_targets(1.0)
+    assert closest > separation_floor()
+    for sysid, times in limited.items():
+        assert len(times) >= 2, (sysid, times)
+        assert min(b - a for a, b in zip(times, times[1:])) >= 1.0 - 1e-6, (sysid, times)
+    assert sum(w.vehicle(s).targets_held_back for s in (1, 2)) > 0
+    free, _, _ = new_targets(0.0)
+    assert any(min(b - a for a, b in zip(t, t[1:])) < 0.5 for t in free.values() if len(t) > 1)
+    assert sum(len(t) for t in free.values()) > sum(len(t) for t in limited.values())
+
+
+def test_an_aircraft_taking_off_is_decided_on_at_once_not_at_the_next_tick():
+    a, b = head_on(gap=300.0)
+    a.armed = b.armed = False
+    w = World([a, b])
+    w.extra_ticks = True
+    w.run(10.3)                                  # standing, tracked; the ticks fall on whole seconds
+    ticks = w.gs.ticks
+    a.armed = b.armed = True                     # both launched, 300 m apart, head-on
+    w.run(0.6)
+    assert w.gs.ticks == ticks + 1 or w.gs.ticks == ticks + 2, (ticks, w.gs.ticks)   # before t = 11
+    # and that decision saw them flying (the fix that showed it was what asked for it)
+    assert w.gs.last_tracks and all(math.hypot(t.fix.vn, t.fix.ve) > 5.0 for t in w.gs.last_tracks)
 
 
 def separation_floor():
