@@ -42,6 +42,9 @@ EPILOG = """examples:
   groundstation run --connect udpin:0.0.0.0:14550 --resolve both --alt-floor 60 --alt-ceiling 150
       resolve by turning and by climbing or descending (one of a pair climbs, the other
       descends), never below 60 m nor above 150 m above home
+  groundstation run --connect udpin:0.0.0.0:14550 --avoidance coordinated --tick-hz 4 --command-interval 1
+      a joint plan per conflict cluster, decided on every 4 Hz fix, at most one new target per
+      aircraft a second; a decision past half its tick's wall time leaves the rest to tuned
 
 Altitude: a pair is a threat only if it is also within d_vertical (40 m, --param d_vertical=)
 vertically, predicted at its vertical closure rate; aircraft stacked in layers further apart

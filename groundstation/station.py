@@ -984,7 +984,9 @@ class GroundStation:
                 starting = not v.guided.holding
                 target, held = a.target, v.guided.want_target
                 if not starting and held is not None and held.key != target.key:
-                    if now - v.target_set_at < cfg.command_interval_s - 1e-6:
+                    # (within half a tick: a tick that runs late must not make the next one wait
+                    # a whole period more)
+                    if now - v.target_set_at < cfg.command_interval_s - 0.5 / cfg.tick_hz:
                         target = held           # the one sent stands until the interval is up
                         v.targets_held_back += 1
                     else:

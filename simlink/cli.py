@@ -47,6 +47,9 @@ EXPERIMENT_EPILOG = """examples:
   simlink experiment --mavlink --latencies 0,500 --losses 0.1 --duration 120 --jobs 1
   simlink experiment --mavlink --avoidance coordinated --latencies 500,1000 --losses 0.3 --out results/coord
       the same loop with the service deciding by the coordinated mode
+  simlink experiment --mavlink --launch now --latencies 500 --losses 0.3 --out results/launch-now
+      the aircraft fly from the fleet's start, before the service can have heard them (by default
+      each waits on the ground until the service is active, then all launch together)
   simlink experiment --courses ../shared/courses/au2011 --dask local:2 --out results/au2011
       the same runs as Dask tasks on a LocalCluster of two single-threaded worker processes
   simlink experiment --mavlink --dask tcp://10.0.0.5:8786 --out results/links

@@ -56,6 +56,7 @@ class World:
         self.sent = []            # (time, sysid or None, message) from the core
         self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
         self.extra_ticks = False  # take the decisions the core asks for off the schedule (tick_now)
+        self.late_every_other = False   # every other tick a step late, as a loaded service's are
 
     def _to_planes(self, sends):
         for s in sends:
@@ -81,7 +82,7 @@ class World:
             self._to_planes(self.gs.poll(self.now))
             if self.extra_ticks and self.gs.tick_now and self.now < self.next_tick - 1e-9:
                 self._to_planes(self.gs.tick(self.now))      # as Service._loop: the core asked
-            if self.now >= self.next_tick - 1e-9:
+            if self.now >= self.next_tick - 1e-9 + (self.dt if self.late_every_other and self.gs.ticks % 2 else 0.0):
                 self.next_tick += 1.0 / self.cfg.tick_hz
                 self._to_planes(self.gs.tick(self.now))
                 if each_tick:
@@ -173,11 +174,20 @@ def test_decisions_at_the_telemetry_rate_send_at_most_one_new_target_a_command_i
     assert closest > separation_floor()
     for sysid, times in limited.items():
         assert len(times) >= 2, (sysid, times)
-        assert min(b - a for a, b in zip(times, times[1:])) >= 1.0 - 1e-6, (sysid, times)
+        assert min(b - a for a, b in zip(times, times[1:])) >= 1.0 - 0.125 - 1e-6, (sysid, times)
     assert sum(w.vehicle(s).targets_held_back for s in (1, 2)) > 0
     free, _, _ = new_targets(0.0)
     assert any(min(b - a for a, b in zip(t, t[1:])) < 0.5 for t in free.values() if len(t) > 1)
     assert sum(len(t) for t in free.values()) > sum(len(t) for t in limited.values())
+
+
+def test_at_one_decision_a_second_a_late_tick_holds_no_target_back():
+    a, b = head_on()
+    w = World([a, b])
+    w.late_every_other = True                    # ticks 0.95 and 1.05 s apart
+    w.run(60.0)
+    assert w.vehicle(1).guided.interventions >= 1
+    assert w.vehicle(1).targets_held_back == w.vehicle(2).targets_held_back == 0
 
 
 def test_an_aircraft_taking_off_is_decided_on_at_once_not_at_the_next_tick():
