@@ -263,7 +263,8 @@ class _Plan:
         d_end = np.where(reached, 0.0, np.hypot(np.where(has, f.wx, 0.0)[:, None] - end_x,
                                                  np.where(has, f.wy, 0.0)[:, None] - end_y))
         v = p.d_onesec if f.speed is None else np.asarray(f.speed, float)
-        flight = np.broadcast_to(v * p.coord_horizon, (len(f),))[:, None]
+        # (an aircraft standing still, on the ground, has no flight to make progress along)
+        flight = np.maximum(np.broadcast_to(v * p.coord_horizon, (len(f),)), 1e-6)[:, None]
         progress = np.where(has[:, None], (d_end - d_end[:, :1]) / flight, 0.0)
         attr = np.where(has, compass(np.where(has, f.wx, 0.0) - f.x, np.where(has, f.wy, 0.0) - f.y), f.heading)
         ref = np.where(np.isfinite(state.target), state.target, attr)

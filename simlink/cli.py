@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--mavlink: when-active (default): the fleet's aircraft wait on the ground until each "
                         "has heard the service active, then all fly the course, scored from then; now: they "
                         "fly from the fleet's start, before the service can have heard them")
+    e.add_argument("--tick-hz", type=float, default=None, metavar="HZ",
+                   help="--mavlink: the service's decisions per second (groundstation run --tick-hz; default 1)")
     e.add_argument("--latencies", default="0,250,500,1000", help="--mavlink: one-way ms (default 0,250,500,1000)")
     e.add_argument("--losses", default="0,0.1,0.3", help="--mavlink: packet loss (default 0,0.1,0.3)")
     e.add_argument("--speed", type=float, default=10.0, help="--mavlink: simulated seconds per real second (default 10)")
@@ -218,7 +220,8 @@ def cmd_mavlink_experiment(args) -> int:
     loss = [float(v) for v in args.losses.split(",")]
     points = _points(args)
     # --param and the sweep's values reach the service: the APF runs there, not here
-    service = [(point_folder(args.out, pt), [a for kv in args.param + pt for a in ("--param", kv)])
+    rate = [] if args.tick_hz is None else ["--tick-hz", f"{args.tick_hz:g}"]
+    service = [(point_folder(args.out, pt), rate + [a for kv in args.param + pt for a in ("--param", kv)])
                for pt in points]
     with _where(args) as where:
         results = link_experiment.sweep(courses, lat, loss, service, args.speed, args.duration,
@@ -239,6 +242,8 @@ def cmd_mavlink_experiment(args) -> int:
 def cmd_experiment(args) -> int:
     if args.mavlink:
         return cmd_mavlink_experiment(args)
+    if args.tick_hz is not None:
+        raise ValueError("--tick-hz is for --mavlink runs (the in-process world decides once a simulated second)")
     if args.avoidance is not None:
         raise ValueError("--avoidance is for --mavlink runs (one service, one mode); in-process runs take "
                          f"--modes {args.avoidance}")

@@ -128,6 +128,17 @@ def test_budget_exhausted_degrades_to_tuned():
     assert not full.degraded.any()
 
 
+def test_an_aircraft_standing_in_the_path_is_kept_clear_of():
+    # B stands still (on the ground, not commanded) 150 m north of A, which flies at it: a
+    # standing aircraft is a point, not an undefined prediction (its progress once divided by 0)
+    with np.errstate(all="raise"):
+        f = fleet((0, 0, 0, 0, FAR), (0, 150, 180, 0, -FAR), controlled=[True, False], speed=[12.0, 0.0])
+        d = apf.step(f, None, P, "coordinated")
+    assert d.cluster[0] >= 0 and d.turn[1] == 0.0
+    assert abs(d.turn[0]) > 0 or np.isfinite(d.target[0])
+    assert np.isfinite(d.min_sep[0])
+
+
 def test_a_passed_wall_clock_deadline_degrades_to_tuned_and_says_so():
     f = random_fleet(20, 400.0, 5)
     tuned = apf.step(f, None, P, "tuned")
