@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--mavlink: when-active (default): the fleet's aircraft wait on the ground until each "
                         "has heard the service active, then all fly the course, scored from then; now: they "
                         "fly from the fleet's start, before the service can have heard them")
+    e.add_argument("--compensation", choices=("both", "on", "off"), default="both",
+                   help="--mavlink: the service's link compensation in each cell: both (default), on, off")
     e.add_argument("--tick-hz", type=float, default=None, metavar="HZ",
                    help="--mavlink: the service's decisions per second (groundstation run --tick-hz; default 1)")
     e.add_argument("--latencies", default="0,250,500,1000", help="--mavlink: one-way ms (default 0,250,500,1000)")
@@ -226,7 +228,8 @@ def cmd_mavlink_experiment(args) -> int:
     with _where(args) as where:
         results = link_experiment.sweep(courses, lat, loss, service, args.speed, args.duration,
                                         progress=not args.no_progress, jobs_at_once=args.jobs or 2, where=where,
-                                        avoidance=args.avoidance or "tuned", launch=args.launch)
+                                        avoidance=args.avoidance or "tuned", launch=args.launch,
+                                        compensation={"both": (True, False), "on": (True,), "off": (False,)}[args.compensation])
     for pt, (folder, _), rows in zip(points, service, results):
         text = link_experiment.table(rows)
         if pt:
