@@ -118,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "fly from the fleet's start, before the service can have heard them")
     e.add_argument("--compensation", choices=("both", "on", "off"), default="both",
                    help="--mavlink: the service's link compensation in each cell: both (default), on, off")
+    e.add_argument("--link-seed", type=int, default=1, metavar="N",
+                   help="--mavlink: seed of the links' losses and delays and the aircraft's boot clocks (default 1): "
+                        "another seed is another draw of the same cell")
     e.add_argument("--tick-hz", type=float, default=None, metavar="HZ",
                    help="--mavlink: the service's decisions per second (groundstation run --tick-hz; default 1)")
     e.add_argument("--latencies", default="0,250,500,1000", help="--mavlink: one-way ms (default 0,250,500,1000)")
@@ -228,7 +231,7 @@ def cmd_mavlink_experiment(args) -> int:
     with _where(args) as where:
         results = link_experiment.sweep(courses, lat, loss, service, args.speed, args.duration,
                                         progress=not args.no_progress, jobs_at_once=args.jobs or 2, where=where,
-                                        avoidance=args.avoidance or "tuned", launch=args.launch,
+                                        avoidance=args.avoidance or "tuned", launch=args.launch, seed=args.link_seed,
                                         compensation={"both": (True, False), "on": (True,), "off": (False,)}[args.compensation])
     for pt, (folder, _), rows in zip(points, service, results):
         text = link_experiment.table(rows)
