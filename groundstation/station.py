@@ -652,15 +652,15 @@ class GroundStation:
             return
         if v.adopted and v.track.fixes == 1:
             self.tick_now = True
-        prev = v.track.prev
-        if prev is not None and math.hypot(prev.vn, prev.ve) < TAKEOFF_SPEED <= math.hypot(v.track.fix.vn, v.track.fix.ve):
+        v.telemetry.on_position(msg.time_boot_ms / 1000.0)
+        f, prev = v.track.fix, v.track.prev
+        speed = math.hypot(f.vn, f.ve)
+        if prev is not None and math.hypot(prev.vn, prev.ve) < TAKEOFF_SPEED <= speed:
             # it was standing and now moves (launched, or armed with its HEARTBEAT still to come):
             # an aircraft seen only standing was never predicted to fly, so its first decision
             # cannot wait for the next tick (issue 17: aircraft launched 44 m apart, converging)
             self.tick_now = True
-        v.telemetry.on_position(msg.time_boot_ms / 1000.0)
-        f = v.track.fix
-        v.params.perf.observe_speed(math.hypot(f.vn, f.ve))
+        v.params.perf.observe_speed(speed)
         if v.guided.holding:
             v.place.advance_past(f.lat, f.lon, self.p.d_thres)
 
@@ -982,17 +982,7 @@ class GroundStation:
                 v.guided.observe_track(f.lat, f.lon, f.heading, now)
             if isinstance(a, Steer):
                 starting = not v.guided.holding
-                target, held = a.target, v.guided.want_target
-                if not starting and held is not None and held.key != target.key:
-                    # (within half a tick: a tick that runs late must not make the next one wait
-                    # a whole period more)
-                    if now - v.target_set_at < cfg.command_interval_s - 0.5 / cfg.tick_hz:
-                        target = held           # the one sent stands until the interval is up
-                        v.targets_held_back += 1
-                    else:
-                        v.target_set_at = now
-                elif starting:
-                    v.target_set_at = now
+                target = self._rate_limited(v, a.target, starting, now)
                 sent = v.guided.steer(target, now)
                 msgs += sent
                 if starting and v.guided.holding:
@@ -1010,6 +1000,21 @@ class GroundStation:
             out += [Send(v.link, v.sysid, m) for m in msgs]
             self._log_events(v, now)
         return out
+
+    def _rate_limited(self, v: Vehicle, target: Target, starting: bool, now: float) -> Target:
+        """The target to send: ``target``, or the one already sent while the command interval
+        since it runs (within half a tick: a late tick must not make the next one wait a whole
+        period more); the first target of a hold goes at once."""
+        held = v.guided.want_target
+        if starting or held is None or held.key == target.key:
+            if starting:
+                v.target_set_at = now
+            return target
+        if now - v.target_set_at < self.cfg.command_interval_s - 0.5 / self.cfg.tick_hz:
+            v.targets_held_back += 1
+            return held                  # the one sent stands until the interval is up
+        v.target_set_at = now
+        return target
 
     def _announce(self, v: Vehicle, k: int, d: apf.Decision, tracks, target: Target, fleet: Fleet, now: float,
                   early: apf.Decision | None = None) -> list:

@@ -418,9 +418,8 @@ class Fleet:
                 continue
             ep.msgs_in += 1
             self._log(msg.get_msgbuf())
-            if self.gated and not ep.heard_active and is_peer_heartbeat(msg) \
-                    and heartbeat_sign(msg) is not None and heartbeat_sign(msg)[1] is Role.ACTIVE:
-                ep.heard_active = True
+            if self.gated and not ep.heard_active and is_peer_heartbeat(msg):
+                ep.heard_active = (heartbeat_sign(msg) or (None, None))[1] is Role.ACTIVE
             self._emit(ep, ep.ap.handle(msg, now), now)
 
     def _emit(self, ep: Endpoint, msgs: list, now: float) -> None:
