@@ -160,8 +160,11 @@ class Handover:
         self._mode_answered_at = -math.inf
         self._mode_refusal: str | None = None       # the last mode command's failure, if any
         self._pt_target: Target | None = None       # last point sent as position-target
-        self._pt_first_sent_at = -math.inf          # when that point was first sent
         self._pt_sent_at = -math.inf
+        # this hold's new targets, oldest first, as (first sent, target): what believed_target
+        # takes the aircraft to fly once one has had a one-way delay to arrive (a failed one is
+        # dropped)
+        self._sent_targets: list[tuple[float, Target]] = []
         self._events: list[str] = []
         # refused and failed commands, for the decision log: (kind, what, result, attempts)
         self._failures: list[tuple[str, str, str, int]] = []
@@ -284,18 +287,29 @@ class Handover:
         return True
 
     def believed_target(self, now: float) -> Target | None:
-        """The target the aircraft is taken to fly, for its prediction: the acknowledged one,
-        or, for a position-target stream, the point streamed for at least one one-way delay
-        (half the smoothed round trip). SET_POSITION_TARGET_GLOBAL_INT has no answer, and PX4
-        flies each setpoint on arrival (MavlinkReceiver::handle_message_set_position_target_global_int
-        publishes it as the offboard setpoint at once), so waiting for the track to swing within
-        ``track_tolerance_deg`` of it, as the acknowledgement does, would predict the old
-        target all through the turn toward the new one."""
-        t = self.want_target
-        if (self.form is CommandForm.POSITION_TARGET and t is not None and self.state is State.HOLDING
-                and self._pt_target is not None and self._pt_target.key == t.key
-                and now - self._pt_first_sent_at >= 0.5 * (self.rtt.srtt or 0.0)):
-            return t
+        """The target the aircraft is taken to fly, for its prediction: the newest one sent in
+        this hold that has had one one-way delay (half the smoothed round trip) to arrive, or
+        the one it acknowledged (or was seen following) if that is newer; a command that failed
+        is never believed.
+
+        PX4 flies each SET_POSITION_TARGET_GLOBAL_INT setpoint on arrival
+        (MavlinkReceiver::handle_message_set_position_target_global_int publishes it as the
+        offboard setpoint at once), and ArduPlane each guided MISSION_ITEM_INT or DO_REPOSITION
+        (GCS_MAVLINK_Plane::handle_guided_request sets guided_WP_loc before it answers), so the
+        answer, a further one-way delay behind and on a lossy link a retry or more, tells the
+        prediction only later what the aircraft has been flying since. Waiting for it predicted
+        the old target (or, at the start of a hold, the mission's turn) all through a round trip
+        of the turn toward the new one, and the next decision answered a turn the aircraft was
+        no longer making (issue 17: a launched pair 27 m apart sent into each other on the
+        second decision). The command goes in copies on a lossy link (copies_for_loss: at 30 %
+        three, all three lost 3 % of the time), and a lost one is found by its retry."""
+        if self.state is not State.HOLDING:
+            return self.flying_target
+        owd = 0.5 * (self.rtt.srtt or 0.0)
+        flying = self.flying_target.key if self.flying_target is not None else None
+        for at, t in reversed(self._sent_targets):
+            if now - at >= owd or t.key == flying:
+                return t
         return self.flying_target
 
     def confirm_target(self, now: float) -> None:
@@ -348,6 +362,7 @@ class Handover:
     # FREE -> HOLDING
     def _take(self, before: State, now: float, target: Target) -> list:
         self.interventions += 1
+        self._sent_targets.clear()
         return self._hold(target, now, reassert=False)
 
     # HOLDING -> HOLDING
@@ -438,6 +453,7 @@ class Handover:
     def _adopted(self, before: State, now: float, target: Target | None) -> list:
         self.want_target = target
         self._flying(target, now)
+        self._sent_targets.clear()
         self._event("adopted: held by a previous run of ours (journal) or by the service we replace")
         return []
 
@@ -497,6 +513,8 @@ class Handover:
             self._event(f"{a.cmd.label} failed: {a.result} after {a.cmd.attempts} attempt(s)")
             self._failures.append(("failed", a.cmd.label, str(a.result), int(a.cmd.attempts)))
         if kind is Kind.TARGET:
+            if not a.ok:
+                self._sent_targets = [(at, t) for at, t in self._sent_targets if t.key != a.cmd.target.key]
             if a.ok:
                 self._flying(a.cmd.target, now)
             elif a.cmd.ack_command is None and a.code == mavlink.MAV_MISSION_ERROR:
@@ -547,7 +565,8 @@ class Handover:
             # no ack exists: re-sent on every steer; a new point is a new command
             if self._pt_target is None or self._pt_target.key != t.key:
                 self.channel.stats.sent += 1
-                self._pt_target, self._pt_first_sent_at = t, now
+                self._pt_target = t
+                self._sent(t, now)
             self.channel.stats.transmissions += 1
             self._pt_sent_at = now
             return [encode_position_target(t, ts, tc, int(now * 1000))]
@@ -563,7 +582,13 @@ class Handover:
             cmd = PendingCommand(Kind.TARGET, "COMMAND_INT DO_REPOSITION",
                                  lambda a, t=t: encode_reposition(t, ts, tc), target=t,
                                  ack_command=mavlink.MAV_CMD_DO_REPOSITION)
+        self._sent(t, now)
         return self.channel.issue(cmd, now)
+
+    def _sent(self, target: Target, now: float) -> None:
+        self._sent_targets.append((now, target))
+        if len(self._sent_targets) > 8:
+            del self._sent_targets[:-4]
 
     def _ensure_mode(self, wanted: int, now: float) -> list:
         pending = self.channel.get(Kind.MODE)

@@ -95,6 +95,9 @@ class Config:
     compensate: bool = True
     hold_s: float = 3.0             # intervene: stay in GUIDED this long after the last repulsion
     lookahead_s: float = 15.0      # s of flight to the target: far beyond the loiter capture (2 r_turn)
+    # m/s: a fix this fast newer than a disarmed HEARTBEAT says airborne (Track.flying); below
+    # any fixed wing's stall, above a walk or a taxi
+    flying_speed: float = 6.0
     lost_timeout: float = 3.0       # MAVSDK declares a vehicle lost ~3 s after its last HEARTBEAT
     forget_after: float = 20.0      # a lost track is still avoided this long at its prediction
     params: Params = field(default_factory=lambda: PAPER)
@@ -906,7 +909,7 @@ class GroundStation:
         waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
         goals = [_known_goal(v, waypoints[k], now) for k, v in enumerate(vehicles)]
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
-                               and t.armed                          # never an aircraft on the ground
+                               and t.flying(cfg.flying_speed)       # never an aircraft on the ground
                                and now - v.route_doubt_at > cfg.route_doubt_s      # not from a doubtful route
                                for t, v in zip(tracks, vehicles)], bool)
         rtts = [v.rtt.srtt for v in self.vehicles.values() if v.rtt.srtt is not None]
@@ -1315,8 +1318,8 @@ def _alt_above_home(item, fix) -> float | None:
 
 def _known_goal(v: Vehicle | None, waypoint, now: float):
     """Where a cooperative aircraft is known to be flying: while held, the guided target it
-    acknowledged or, streamed, has had time to receive (Handover.believed_target; None if
-    neither yet), else its mission waypoint."""
+    has had time to receive or acknowledged (Handover.believed_target; None if neither yet),
+    else its mission waypoint."""
     if v is None:
         return None
     if v.guided.holding:

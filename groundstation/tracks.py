@@ -140,6 +140,19 @@ class Track:
         commanded (ArduPlane would take GUIDED on the ground, and fly it at its arming)."""
         return bool(self.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
+    def flying(self, flying_speed: float) -> bool:
+        """Armed by its HEARTBEAT, or seen flying since its last one: a fix received after the
+        last HEARTBEAT (which said disarmed) at ``flying_speed`` m/s or more. A disarmed
+        ArduPlane holds its throttle at zero (Plane::set_servos: no throttle unless
+        arming.is_armed_and_safety_off()), so an aircraft at flying speed has been armed, and its
+        next HEARTBEAT, up to a second and a lost packet away, will say so (issue 17: an
+        aircraft launched beside another must be commandable from its first moving fix)."""
+        if self.armed:
+            return True
+        f = self.fix
+        return (f is not None and self.last_heartbeat is not None and f.rx > self.last_heartbeat
+                and math.hypot(f.vn, f.ve) >= flying_speed)
+
     @property
     def name(self) -> str:
         return self.label or (f"sysid {self.sysid}" + (f" on link {self.link}" if self.link else ""))

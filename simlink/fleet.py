@@ -375,20 +375,27 @@ class Fleet:
         return d + (self.launched_at if self.launched_at is not None else self.cfg.launch_timeout)
 
     def _launch_gate(self, now: float) -> None:
-        """Launch a gated fleet, all at once, when every aircraft has heard an active service.
+        """Launch a gated fleet, all at once, when every aircraft has heard an active service and
+        that service has read the waypoint the aircraft flies to first.
 
         Not autopilot behaviour: the operator's. A ground service is up and watching before its
-        aircraft take off; the course's aircraft appear airborne, some of them converging 44 m
+        aircraft take off, and shows where each is going (a ground station downloads the mission
+        on connecting); the course's aircraft appear airborne, some of them converging 44 m
         apart, and a fleet flying from the moment it starts would ask the service to act on
-        aircraft it cannot yet have heard (a 500 ms link, its listening for peers: peers.Presence).
-        Gated, the service has tracked every aircraft (standing disarmed where the course starts
-        it) when they launch, as the 1 Hz world's service knows every aircraft at its first tick."""
+        aircraft it cannot yet have heard (a 500 ms link, its listening for peers:
+        peers.Presence), nor know which way they turn. Gated, the service has tracked every
+        aircraft (standing disarmed where the course starts it) and read its mission up to its
+        first waypoint (MissionServer.read_through: the item after it asked for; the rest of a
+        51-item mission follows item by item, a minute or more at 500 ms and 30 % loss) when they
+        launch, as the 1 Hz world's service knows every aircraft and its waypoint at its first
+        tick."""
         if self.launched_at is not None:
             return
-        if all(ep.heard_active for ep in self.endpoints):
-            why = "every aircraft heard an active service"
+        if all(ep.heard_active and ep.ap.mission.read_through > (ep.ap.current_seq or 0) for ep in self.endpoints):
+            why = "every aircraft heard an active service that has read its first waypoint"
         elif now >= self.cfg.launch_timeout:
-            why = f"no active service heard by every aircraft within {self.cfg.launch_timeout:g} s"
+            why = (f"no active service heard by every aircraft, with its first waypoint read, within "
+                   f"{self.cfg.launch_timeout:g} s")
         else:
             return
         self.launched_at, self.launch_reason = now, why

@@ -24,7 +24,7 @@ from pathlib import Path
 from groundstation.processes import last_json, stop_all
 
 REPO = Path(__file__).resolve().parents[1]
-LAUNCH_TIMEOUT_S = 60.0         # simulated seconds a gated fleet waits for the service (then flies anyway)
+LAUNCH_TIMEOUT_S = 120.0        # simulated seconds a gated fleet waits for the service (then flies anyway)
 
 
 @dataclass

@@ -153,6 +153,10 @@ class MissionServer:
         self._last_receive = 0.0
         self._last_request = 0.0
         self.uploads = 0          # completed uploads, for the summary
+        # how much of the mission a GCS has read: every item below the highest it has asked for
+        # (it asks in order), all of them once it closes a download with MISSION_ACK(ACCEPTED).
+        # Bookkeeping only (the launch gate's: simlink.fleet), nothing is sent for it
+        self.read_through = 0
 
     # -- the transfer state machine -------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -182,11 +186,15 @@ class MissionServer:
                         mavlink.MAV_MISSION_TYPE_MISSION)] + refuse
                 return refuse
             item = self.items[msg.seq]
+            self.read_through = max(self.read_through, int(msg.seq))
             if kind == "MISSION_REQUEST_INT":
                 return [item.to_int_msg(msg.get_srcSystem(), msg.get_srcComponent())]
             return [item.to_float_msg(msg.get_srcSystem(), msg.get_srcComponent())]
         if kind == "MISSION_ACK":
-            return []          # the GCS closing a download: nothing is pending on our side
+            # the GCS closing a download: nothing is pending on our side
+            if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                self.read_through = len(self.items)
+            return []
         return []
 
     def _count_msg(self, msg, now: float) -> list:
@@ -256,6 +264,7 @@ class MissionServer:
     # -- the store -----------------------------------------------------------------------
     def _replace(self, items: list[Item]) -> None:
         self.items = [replace(it, seq=i) for i, it in enumerate(items)]
+        self.read_through = 0
         if self.on_change is not None:
             self.on_change(self.items)
 

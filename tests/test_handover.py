@@ -716,10 +716,11 @@ def test_letting_go_drops_every_pending_command_and_sends_nothing_more(state):
     assert c.want_target is None and c.flying_target is None
 
 
-def test_a_streamed_point_is_believed_after_one_way_delay_and_a_commanded_one_only_when_acknowledged():
-    """Handover.believed_target, what the prediction flies a held aircraft toward: for a
-    position-target stream, a new point once half the smoothed round trip has passed since it
-    was first sent; for a command with an answer, only what was acknowledged."""
+def test_a_target_is_believed_after_one_way_delay_answered_or_not_and_a_failed_one_never():
+    """Handover.believed_target, what the prediction flies a held aircraft toward: a new point
+    once half the smoothed round trip has passed since it was first sent, whether streamed
+    (position-target, no answer) or a command whose answer is still to come; the acknowledged
+    one if that is newer; never a command that failed."""
     ap = Autopilot(1, (LAT0, LON0, 100.0), WAYPOINTS, 0.0, personality=PX4, mode=Mode.AUTO, heading=0.0)
     c = Handover(1, 1, profile=PX4_PROFILE, form=CommandForm.POSITION_TARGET,
                  own_system=GCS_ID[0], own_component=GCS_ID[1])
@@ -733,15 +734,36 @@ def test_a_streamed_point_is_believed_after_one_way_delay_and_a_commanded_one_on
     assert srtt and srtt > 0.2
     c.steer(T2, h.now)                            # a new point, first sent now
     t0 = h.now
-    assert c.believed_target(t0) == T1 or c.believed_target(t0) is None
-    assert c.believed_target(t0 + 0.5 * srtt - 0.01) != T2
+    assert c.believed_target(t0) == T1
+    assert c.believed_target(t0 + 0.5 * srtt - 0.01) == T1
     assert c.believed_target(t0 + 0.5 * srtt + 0.01) == T2
-    # DO_REPOSITION has an answer: nothing is believed before it comes
+    # DO_REPOSITION has an answer, a round trip after it is sent: the aircraft flies the point
+    # from its arrival, half of that
     ap2 = plane(Mode.AUTO)
     c2 = controller(form=CommandForm.REPOSITION)
     h2 = started(c2, ap2)
-    out = c2.steer(T1, h2.now)
-    assert out and c2.believed_target(h2.now + 5.0) is None      # sent, not yet answered
+    for _ in range(60):
+        c2.rtt.sample(0.8, clean=True)
+    owd = 0.5 * c2.rtt.srtt
+    t1 = h2.now
+    out = c2.steer(T1, t1)
+    assert out and c2.flying_target is None
+    assert c2.believed_target(t1 + owd - 0.01) is None          # not yet arrived
+    assert c2.believed_target(t1 + owd + 0.01) == T1            # arrived, its answer on its way
     h2.send("up", out)
     h2.advance(0.5)
     assert c2.believed_target(h2.now) == T1 == c2.flying_target
+    # a second point whose every transmission is lost: believed once it could have arrived,
+    # and no longer once its retries have run out (the aircraft flies T1 still)
+    t2 = h2.now
+    owd = 0.5 * c2.rtt.srtt                       # (the answer was timed too)
+    assert owd > 0.1
+    c2.steer(T2, t2)
+    assert c2.believed_target(t2 + owd - 0.01) == T1
+    assert c2.believed_target(t2 + owd + 0.01) == T2
+    t = t2
+    while c2.channel.get(Kind.TARGET) is not None and t < t2 + 120.0:
+        t += 0.25
+        c2.poll(t)                                # retries sent into the void, then given up
+    assert c2.channel.get(Kind.TARGET) is None and c2.stats.failed >= 1
+    assert c2.believed_target(t) == T1

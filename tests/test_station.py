@@ -57,6 +57,7 @@ class World:
         self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
         self.extra_ticks = False  # take the decisions the core asks for off the schedule (tick_now)
         self.late_every_other = False   # every other tick a step late, as a loaded service's are
+        self.lose = lambda w, sysid, m: False   # a message from an aircraft lost on its way down
 
     def _to_planes(self, sends):
         for s in sends:
@@ -78,7 +79,8 @@ class World:
                     self.down[sysid].send(self.pack[sysid].pack(r), self.now)
                 for frame in self.down[sysid].due(self.now):
                     for m in self.parser[sysid].parse_buffer(frame) or []:
-                        self._to_planes(self.gs.on_message(0, m, self.now))
+                        if not self.lose(self, sysid, m):
+                            self._to_planes(self.gs.on_message(0, m, self.now))
             self._to_planes(self.gs.poll(self.now))
             if self.extra_ticks and self.gs.tick_now and self.now < self.next_tick - 1e-9:
                 self._to_planes(self.gs.tick(self.now))      # as Service._loop: the core asked
@@ -146,6 +148,24 @@ def test_an_aircraft_on_the_ground_is_avoided_but_never_commanded():
         or (m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
             and m.command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_DO_REPOSITION)))]
     assert not steering
+
+
+def test_an_aircraft_seen_flying_before_its_armed_heartbeat_arrives_is_commanded():
+    """B stands disarmed, then launches (armed) with every HEARTBEAT of its from then on lost:
+    its fixes at flying speed, newer than the last HEARTBEAT (which said disarmed), make it
+    commandable (Track.flying), and it is steered; by the HEARTBEAT alone it would never be."""
+    a, b = head_on(gap=500.0)
+    b.armed = False
+    w = World([a, b])
+    w.run(5.0)
+    assert w.vehicle(2).track.fix is not None and not w.vehicle(2).track.flying(w.cfg.flying_speed)
+    b.armed = True
+    w.lose = lambda w, sysid, m: sysid == 2 and m.get_type() == "HEARTBEAT"
+    closest = []
+    w.run(40.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+    assert not w.vehicle(2).track.armed                 # no armed HEARTBEAT ever came
+    assert w.vehicle(2).guided.interventions >= 1 and w.sent_to(2, "MISSION_ITEM_INT")
+    assert min(closest) > separation_floor()
 
 
 @pytest.mark.parametrize("avoidance", ["tuned", "coordinated"])

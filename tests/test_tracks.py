@@ -143,3 +143,29 @@ def test_adsb_report_without_valid_coordinates_is_not_a_position():
     t = Track(-1, 1, cooperative=False)
     assert not t.on_adsb_vehicle(adsb(flags=ALL_VALID & ~mavlink.ADSB_FLAGS_VALID_COORDS), 1.0)
     assert t.fix is None
+
+
+def hb(armed: bool):
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 10, 3, 3)
+
+
+def test_an_aircraft_at_flying_speed_since_its_disarmed_heartbeat_is_taken_as_flying():
+    """Track.flying: armed by its HEARTBEAT, or a fix received after a disarmed one at flying
+    speed (a disarmed ArduPlane holds zero throttle; its armed HEARTBEAT is up to a second and
+    a lost packet behind the first moving fix). Standing, or moving only before the HEARTBEAT
+    that says disarmed: not flying."""
+    t = Track(0, 1)
+    assert not t.flying(6.0)                                    # nothing heard
+    t.on_heartbeat(hb(False), 10.0)
+    t.on_global_position_int(gpi(1.0, vn=0.0), 10.2)
+    assert not t.armed and not t.flying(6.0)                    # on the ground, standing
+    t.on_global_position_int(gpi(1.2, vn=3.0), 10.4)
+    assert not t.flying(6.0)                                    # a walk, a taxi
+    t.on_global_position_int(gpi(1.4, vn=12.0), 10.6)
+    assert not t.armed and t.flying(6.0)                        # launched: its HEARTBEAT to come
+    t.on_heartbeat(hb(False), 10.7)
+    assert not t.flying(6.0)                                    # a newer HEARTBEAT says disarmed
+    t.on_heartbeat(hb(True), 11.0)
+    t.on_global_position_int(gpi(1.9, vn=0.0), 11.1)
+    assert t.armed and t.flying(6.0)                            # armed: flying whatever its speed

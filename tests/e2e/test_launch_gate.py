@@ -1,10 +1,11 @@
 """`simlink fleet --launch when-active` (issue 17): the fleet holds its aircraft on the ground until
-every one has heard an active collision-avoidance service, then launches them all at once.
+every one has heard an active collision-avoidance service that has read its mission up to its
+first waypoint, then launches them all at once.
 
 The gate is the harness's, not an autopilot's: what must hold is that nothing flies (or is
-scored) before it opens, that only an *active* service's HEARTBEAT heard by *every* aircraft
-opens it, that it opens for all at one instant, and that a fleet never heard by a service
-launches anyway at its timeout, saying so.
+scored) before it opens, that only an *active* service's HEARTBEAT heard by *every* aircraft,
+each with its first waypoint read, opens it, that it opens for all at one instant, and that a
+fleet never heard by a service launches anyway at its timeout, saying so.
 """
 
 from __future__ import annotations
@@ -61,12 +62,20 @@ def test_a_gated_fleet_flies_only_once_every_aircraft_has_heard_an_active_servic
     for s in (1, 2):                                               # active, but heard by two of three
         gcs.send(s, heartbeat_message(Role.ACTIVE, 7))
     assert settle(1.0) == {1: False, 2: False, 3: False}
-    sent = time.monotonic()
-    gcs.send(3, heartbeat_message(Role.ACTIVE, 7))
+    gcs.send(3, heartbeat_message(Role.ACTIVE, 7))                 # by all three, no mission read
+    assert settle(1.0) == {1: False, 2: False, 3: False}
+    for s in (1, 2):                  # read up to the first waypoint (seq 1, behind HOME): asked for 2
+        for seq in (0, 1, 2):
+            gcs.send(s, mavlink.MAVLink_mission_request_int_message(s, 1, seq, 0))
+    for seq in (0, 1):                # the third: its first waypoint asked for, not yet known held
+        gcs.send(3, mavlink.MAVLink_mission_request_int_message(3, 1, seq, 0))
+    assert settle(1.0) == {1: False, 2: False, 3: False}
+    sent = time.monotonic()           # a download closed by its MISSION_ACK: all of it read
+    gcs.send(3, mavlink.MAVLink_mission_ack_message(3, 1, mavlink.MAV_MISSION_ACCEPTED, 0))
     assert settle(1.0) == {1: True, 2: True, 3: True}
     assert fp.wait(15) == 0
     t = json.loads(truth.read_text())
-    assert t["launch_reason"] == "every aircraft heard an active service"
+    assert t["launch_reason"] == "every aircraft heard an active service that has read its first waypoint"
     # the flight (and its score) runs --duration from the launch; nothing before it is scored
     assert t["duration_s"] == pytest.approx(t["launched_at"] + 3.0, abs=0.05)
     assert t["launched_at"] >= 3.0
@@ -88,7 +97,8 @@ def test_a_gated_fleet_no_service_hears_launches_at_its_timeout_and_says_so(tmp_
     assert fp.wait(20) == 0
     t = json.loads(truth.read_text())
     assert t["launched_at"] == pytest.approx(1.5, abs=0.1)
-    assert t["launch_reason"].startswith("no active service heard by every aircraft within 1.5 s")
+    assert t["launch_reason"].startswith("no active service heard by every aircraft, with its first waypoint "
+                                          "read, within 1.5 s")
     assert all(e["t"] > t["launched_at"] for e in t["encounters"])     # nothing scored on the ground
     assert any(p["t"] < t["launched_at"] for p in t["positions"])      # (though it was sampled)
     summary = json.loads(fp.stdout.strip().splitlines()[-1])
