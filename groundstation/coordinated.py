@@ -93,8 +93,8 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     """Fly every candidate of every row over the horizon.
 
     ``target``, ``hold``: (n, M) as ``candidates``. ``pre`` (n,): a bearing flown for the first
-    ``pre_s`` seconds whatever the candidate (a lost command: the last one stays in force).
-    Returns x, y, heading, each (n, M, K + 1), index 0 being now, and ``reached`` (n, M): the
+    ``pre_s`` seconds whatever the candidate (a lost command: the last one stays in force;
+    nan: none yet, the row flies to its waypoint). Returns x, y, heading, each (n, M, K + 1), index 0 being now, and ``reached`` (n, M): the
     waypoint reached within the horizon.
     """
     n, m = target.shape
@@ -123,7 +123,8 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
         want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~reached, p)
         want = np.where(free | (t >= hold - 1e-9), want_wp, target)
         if pre is not None and t < pre_s - 1e-9:
-            want = np.where(np.isfinite(pre)[:, None], pre[:, None], want)
+            # the last command stays in force; nan: none yet, the row flies to its waypoint
+            want = np.where(np.isfinite(pre)[:, None], pre[:, None], want_wp)
         if lagged:
             x, y, h, rate = predict.lagged_turn(x, y, h, rate, want, v / dt, dt, p)
         else:
@@ -211,7 +212,12 @@ class _Plan:
         self.target, self.hold = candidates(fleet, state, tuned.bearing, p)
         self.m = self.target.shape[1]
         self.lost = p.coord_w_lost > 0
-        self.pre = np.where(np.isfinite(state.commanded), state.commanded, fleet.heading)
+        # what a row flies if this decision's command is lost: its last commanded bearing; one
+        # never commanded (nan: a new track, the first decision of a launch) keeps flying its
+        # mission, as an aircraft in AUTO does when the GUIDED change never arrives (holding
+        # its heading instead planned the launched pair of apf_8_500m_2, turning into each
+        # other, as if a lost command stopped the turn)
+        self.pre = state.commanded.astype(float)
         # every row's own flight first (column 0), copied to every column: a row's other
         # candidates are flown only once it is in or beside a cluster (expand)
         x, y, h, r = rollout(fleet, self.target[:, :1], self.hold[:, :1], p)
@@ -596,7 +602,8 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
     The plan: each controlled row holds compass bearing ``target[k]`` for ``hold[k]`` seconds
     (nan: from the start) and then flies to its waypoint; an uncontrolled row flies to its
     waypoint (straight on if it has none). ``pre[k]`` (optional): the bearing flown for the
-    first ``pre_s`` seconds instead (a lost command). The flight model is the 1 Hz world's
+    first ``pre_s`` seconds instead (a lost command), nan: the waypoint (a row never
+    commanded stays on its mission). The flight model is the 1 Hz world's
     (``simlink.airframe.step``): at the start of each ``coord_dt`` step the heading turns
     toward the wanted bearing by at most ``dtheta_max * coord_dt`` (snapping onto it within
     reach), then the aircraft flies straight at its speed; flying to the waypoint keeps
@@ -646,6 +653,9 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
             h = hdg[k]
             tk = target[k] if fleet.controlled[k] else math.nan
             goal = (not math.isfinite(tk)) or t >= hold[k] - 1e-9
+            lost = pre is not None and t < pre_s - 1e-9
+            if lost and not math.isfinite(pre[k]):
+                goal = True             # never commanded: a lost command leaves it on its mission
             if goal:
                 if has_wp(k) and not reached[k]:
                     want = math.degrees(math.atan2(fleet.wx[k] - x, fleet.wy[k] - y)) % 360.0
@@ -660,8 +670,8 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
                     want = h
             else:
                 want = tk
-            if pre is not None and math.isfinite(pre[k]) and t < pre_s - 1e-9:
-                want = pre[k]
+            if lost and math.isfinite(pre[k]):
+                want = pre[k]           # the last command stays in force
             if not lagged:
                 delta = wrap(want - h)
                 lim = p.dtheta_max * dt

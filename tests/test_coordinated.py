@@ -203,6 +203,31 @@ def test_lost_command_variant_is_planned_for():
     assert worst[P.coord_w_lost] >= P.d_conflict
 
 
+@pytest.mark.parametrize("gap,turn", [(30.0, 90.0), (60.0, 90.0), (60.0, 45.0)])
+def test_a_lost_first_command_is_planned_as_the_mission_flown_on(gap, turn):
+    # a launched pair (issue 17, apf_8_500m_2's 4 and 5): side by side ``gap`` m apart, both
+    # heading north at 12 m/s, wings level, their first waypoints turning them ``turn`` deg
+    # into each other; the live turn law, and a lost command in force for 2.5 s (coord_t_lost
+    # plus a 500 ms link's reaction). Neither was ever commanded, so an aircraft whose first
+    # command is lost stays in AUTO and turns on into the other: the plan must hold if either
+    # one's is. (Measured, planned as if a lost command held the heading: 9.3, 2.2 and 15.7 m.)
+    p = LIVE.replace(coord_t_lost=2.5)
+    ha, hb = math.radians(turn), math.radians(-turn)
+    f = fleet((0, 0, 0, 300 * math.sin(ha), 300 * math.cos(ha)),
+              (gap, 0, 0, gap + 300 * math.sin(hb), 300 * math.cos(hb)), speed=[12.0, 12.0])
+    d = apf.step(f, APFState.empty(2), p, "coordinated")
+    t, h = d.target, d.hold
+    assert np.all(np.isfinite(t)) and np.all(h >= p.coord_t_lost)     # both steered off their mission
+    worst = min(coordinated.oracle_min_separation(f, t, h, p, pre=pre, pre_s=p.coord_t_lost)[0]
+                for pre in (np.array([np.nan, t[1]]), np.array([t[0], np.nan])))
+    assert worst >= P.d_conflict
+    # the rollout flies a never-commanded row's lost command as the oracle does: to its waypoint
+    x, y, _, _ = coordinated.rollout(f, t[:, None], h[:, None], p, pre=np.array([np.nan, t[1]]), pre_s=2.5)
+    xn, yn, _, _ = coordinated.rollout(f, np.full((2, 1), np.nan), np.zeros((2, 1)), p)
+    k = int(round(2.5 / p.coord_dt))
+    assert (x[0, 0, k], y[0, 0, k]) == pytest.approx((xn[0, 0, k], yn[0, 0, k]))
+
+
 def test_step_cost_zones():
     p = P
     ramp = lambda d: p.coord_w_sep * ((p.coord_d_safe - d) / p.coord_d_safe) ** 2
