@@ -49,7 +49,8 @@ EXPERIMENT_EPILOG = """examples:
       the same loop with the service deciding by the coordinated mode
   simlink experiment --mavlink --launch now --latencies 500 --losses 0.3 --out results/launch-now
       the aircraft fly from the fleet's start, before the service can have heard them (by default
-      each waits on the ground until the service is active, then all launch together)
+      each waits on the ground until the service is active and has read its first waypoint,
+      then all launch together)
   simlink experiment --courses ../shared/courses/au2011 --dask local:2 --out results/au2011
       the same runs as Dask tasks on a LocalCluster of two single-threaded worker processes
   simlink experiment --mavlink --dask tcp://10.0.0.5:8786 --out results/links
@@ -114,8 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--mavlink: the service's avoidance mode (default tuned; in-process runs take --modes)")
     e.add_argument("--launch", choices=("when-active", "now"), default="when-active",
                    help="--mavlink: when-active (default): the fleet's aircraft wait on the ground until each "
-                        "has heard the service active, then all fly the course, scored from then; now: they "
-                        "fly from the fleet's start, before the service can have heard them")
+                        "has heard the service active and the service has read its mission up to its first "
+                        "waypoint, then all fly the course, scored from then; now: they fly from the fleet's "
+                        "start, before the service can have heard them")
     e.add_argument("--compensation", choices=("both", "on", "off"), default="both",
                    help="--mavlink: the service's link compensation in each cell: both (default), on, off")
     e.add_argument("--link-seed", type=int, default=1, metavar="N",

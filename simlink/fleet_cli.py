@@ -93,8 +93,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--launch", choices=LAUNCHES, default="now",
                    help="now: every aircraft flies from the start (the default). when-active: every aircraft "
                         "stands disarmed where the course starts it until each has heard an active "
-                        "groundstation run (its HEARTBEAT), then all launch at once; --duration and the "
-                        "ground truth's score run from the launch")
+                        "groundstation run (its HEARTBEAT) and that service has read its mission up to its "
+                        "first waypoint (asked for the item after it, or closed the download with "
+                        "MISSION_ACK), then all launch at once; --duration and the ground truth's score run "
+                        "from the launch")
     p.add_argument("--launch-timeout", type=float, default=60.0, metavar="S",
                    help="with --launch when-active: launch anyway after S simulated seconds (default 60)")
     p.add_argument("--delete-on-collision", action="store_true",
