@@ -94,8 +94,8 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
 
     ``target``, ``hold``: (n, M) as ``candidates``. ``pre`` (n,): a bearing flown for the first
     ``pre_s`` seconds whatever the candidate (a lost command: the last one stays in force;
-    nan: none yet, the row flies to its waypoint). Returns x, y, heading, each (n, M, K + 1), index 0 being now, and ``reached`` (n, M): the
-    waypoint reached within the horizon.
+    nan: none yet, the row flies to its waypoint). Returns x, y, heading, each (n, M, K + 1),
+    index 0 being now, and ``reached`` (n, M): the waypoint reached within the horizon.
     """
     n, m = target.shape
     k_steps = n_steps(p)
@@ -647,13 +647,13 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
     rates = [0.0] * n if fleet.turn_rate is None else [float(r) for r in fleet.turn_rate]
     for s in range(k_steps):
         t = s * dt
+        lost = pre is not None and t < pre_s - 1e-9
         new_pos, new_hdg, wants = [], [], []
         for k in range(n):
             x, y = pos[k]
             h = hdg[k]
             tk = target[k] if fleet.controlled[k] else math.nan
             goal = (not math.isfinite(tk)) or t >= hold[k] - 1e-9
-            lost = pre is not None and t < pre_s - 1e-9
             if lost and not math.isfinite(pre[k]):
                 goal = True             # never commanded: a lost command leaves it on its mission
             if goal:

@@ -513,11 +513,11 @@ class Handover:
             self._event(f"{a.cmd.label} failed: {a.result} after {a.cmd.attempts} attempt(s)")
             self._failures.append(("failed", a.cmd.label, str(a.result), int(a.cmd.attempts)))
         if kind is Kind.TARGET:
-            if not a.ok:
-                self._sent_targets = [(at, t) for at, t in self._sent_targets if t.key != a.cmd.target.key]
             if a.ok:
                 self._flying(a.cmd.target, now)
-            elif a.cmd.ack_command is None and a.code == mavlink.MAV_MISSION_ERROR:
+                return []
+            self._sent_targets = [(at, t) for at, t in self._sent_targets if t.key != a.cmd.target.key]
+            if a.cmd.ack_command is None and a.code == mavlink.MAV_MISSION_ERROR:
                 # ArduPlane's answer outside GUIDED (GCS_MAVLINK::handle_mission_item, when
                 # handle_guided_request refuses): whatever the last heartbeat said, it is not in
                 # GUIDED now, and it may be a pilot or a failsafe that took it: send nothing
