@@ -41,6 +41,7 @@ def _flying(gcs, since: int) -> dict[int, bool]:
     return {s: bool(hb[s].base_mode & ARMED) and (gpi[s].vx, gpi[s].vy) != (0, 0) for s in hb if s in gpi}
 
 
+@pytest.mark.xdist_group("busy")
 def test_a_gated_fleet_flies_only_once_every_aircraft_has_heard_an_active_service(tmp_path, gcs, start_fleet):
     course = write_course(tmp_path / "three.course", 3, 500.0, seed=4)
     truth = tmp_path / "truth.json"

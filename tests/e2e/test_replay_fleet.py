@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from groundstation import replay
 from replay_truth import assert_replay_agrees_with_truth
 
@@ -40,6 +42,7 @@ def _layered_course(path, vertical: float):
     return path
 
 
+@pytest.mark.xdist_group("busy")
 def test_a_layered_fleet_counts_no_3d_collision_and_its_log_replays_to_that(tmp_path, gcs, start_fleet):
     """Issue 19: the fleet's ground truth and the replay of its log count 3-D beside 2-D."""
     for vertical, collides_3d in ((70.0, False), (0.0, True)):

@@ -139,6 +139,7 @@ def until(fn, timeout: float, what: str, step: float = 0.1):
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
+@pytest.mark.xdist_group("busy")
 def test_live_page_draws_8_aircraft_and_a_head_on_alert_that_escalates_and_clears(tmp_path, procs, browser):
     course = head_on_course(tmp_path / "head_on.course")
     port = free_udp_port()
