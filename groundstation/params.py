@@ -141,6 +141,15 @@ class Params:
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
     coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
 
+    # --- the hand-back (not in the paper: it has no AUTO; station.plan, coordinated.
+    # mission_separation). A held aircraft with nothing acting on it for hold_s goes back to its
+    # mission only if that mission, flown from where it is predicted to be, stays this far from
+    # every other aircraft's predicted flight over this horizon. Released into a conflict it is
+    # re-taken a mode change later, a round trip and more on a lossy link, while its AUTO leg
+    # turns it; at 500 ms / 30 % half of all hand-backs were re-taken within 10 s (issue 17).
+    handback_horizon: float = 12.0    # s of mission flight checked (coord_horizon's; 0: no check)
+    handback_d_safe: float = 34.0     # m: the separation it must keep (coord_d_safe's: conflict zone 24 + margin)
+
     # --- the live airframe's turn (not in the paper; groundstation/predict.py) ---------------
     # 0 in the 1 Hz world, whose heading snaps up to dtheta_max at once; set by
     # performance.sized from the parameters the aircraft report. ArduPlane's L1 controller asks

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import alerts as alerts_mod, apf, decisions as dec, geo, predict, separation
+from . import alerts as alerts_mod, apf, coordinated, decisions as dec, geo, predict, separation
 from .autopilots import AutopilotProfile, profile_for
 from .channel import CommandChannel
 from .commands import CommandForm, RetryPolicy, Target, copies_for_loss
@@ -442,13 +442,18 @@ def target_alt(pic: Picture, v: Vertical, sense, lookahead_s: float) -> np.ndarr
 
 def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_seq, alt,
          now: float, policy: str, hold_s: float, lookahead_s: float,
-         vertical: Vertical | None = None) -> tuple[np.ndarray, list]:
+         vertical: Vertical | None = None, check_mission: bool = True) -> tuple[np.ndarray, list]:
     """The APF's decision to actions: returns the new last-repelled times and the actions.
 
     A repelled aircraft is steered ``lookahead_s`` of flight ahead on the APF's bearing. The
     hold is hysteretic: a repulsion that flickers off for a tick is no reason to hand back;
     the aircraft stays in GUIDED until ``hold_s`` has passed with nothing acting on it, then is
-    released at ``resume_seq``. Under ``steer`` every controlled aircraft is steered.
+    released at ``resume_seq`` if its mission, flown from there, is predicted clear of every
+    other aircraft (``coordinated.mission_separation`` at least ``handback_d_safe`` over
+    ``handback_horizon``); until then it is steered on the decision's bearing, which with
+    nothing acting on it is its waypoint's (``check_mission`` False, as when the service stops:
+    no such test; what it holds then goes back at exit_grace_s anyway, better before it has
+    gone). Under ``steer`` every controlled aircraft is steered.
 
     ``vertical`` (its ``resolve`` vertical or both): the target's altitude climbs or descends
     (``senses``, ``target_alt``); under ``vertical`` its bearing is the one to the waypoint,
@@ -471,6 +476,12 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         alts = target_alt(pic, vertical, sense, lookahead_s)
         if vertical.resolve == "vertical":
             bearing = vertical.attract
+    held = np.asarray(held, bool)
+    releasing = held & ~steer & controlled
+    if check_mission and releasing.any():
+        # a hand-back into a conflict is re-taken a mode change later, while its AUTO leg turns it
+        clear = coordinated.mission_separation(pic.fleet, bearing, repelled & controlled, pic.p) >= pic.p.handback_d_safe
+        steer = steer | (releasing & ~clear)
     actions: list = []
     for k in np.flatnonzero(controlled):
         if steer[k]:
@@ -969,7 +980,7 @@ class GroundStation:
         # stopping, even the steer policy lets each aircraft go once nothing repels it
         policy = "intervene" if self.role is Role.STOPPING else cfg.policy
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy, cfg.hold_s,
-                             cfg.lookahead_s, vertical)
+                             cfg.lookahead_s, vertical, check_mission=self.role is not Role.STOPPING)
         for k in range(n):
             if vehicles[k] is not None:
                 vehicles[k].last_repelled = float(last[k])

@@ -433,3 +433,54 @@ def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_tu
     flat = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, False,
                            "coordinated", rtt=1.0, loss=0.3)
     assert flat.p.coord_d_safe == 34.0
+
+
+# ------------------------------------------------------------------------------------------
+# the hand-back's test: the mission flown from here, against everyone's predicted flight
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_mission_separation_is_the_oracles_with_everyone_on_their_missions(seed):
+    f = random_fleet(10, 400.0, seed)
+    p = P.replace(handback_horizon=20.0)
+    got = coordinated.mission_separation(f, f.heading, np.zeros(10, bool), p)
+    nan = np.full(10, np.nan)
+    _, per_row = coordinated.oracle_min_separation(f, nan, np.zeros(10), p, horizon=20.0)
+    fin = np.isfinite(got)
+    assert fin.any()
+    assert got[fin] == pytest.approx(per_row[fin], abs=0.3)
+    assert (per_row[~fin] >= p.handback_d_safe).all()
+
+
+def crossing_after_the_turn(b_start_y):
+    """A (row 0) flies north with its waypoint 400 m east: its mission turns it right across the
+    track of B (row 1), 200 m east, flying north too. B starting at y = -184 m reaches the
+    crossing when A does; nothing acts on either now (parallel, 272 m apart)."""
+    return fleet((0.0, 0.0, 0.0, 400.0, 0.0), (200.0, b_start_y, 0.0, 200.0, 5000.0))
+
+
+def test_mission_separation_sees_the_turn_into_the_other_that_the_field_does_not():
+    p = P.replace(handback_horizon=25.0)
+    f = crossing_after_the_turn(-184.0)
+    d = apf.step(f, None, p, "tuned")
+    assert not d.repelled.any()                      # the field sees nothing: parallel tracks
+    got = coordinated.mission_separation(f, d.bearing, d.repelled, p)
+    _, truth = coordinated.oracle_min_separation(f, np.full(2, np.nan), np.zeros(2), p, horizon=25.0)
+    assert truth[0] < p.d_conflict                   # A's mission really flies it into B
+    assert got[0] == pytest.approx(truth[0], abs=0.3)
+    # B far behind: the same mission is clear
+    far = crossing_after_the_turn(-2000.0)
+    assert coordinated.mission_separation(far, far.heading, np.zeros(2, bool), p)[0] >= p.handback_d_safe
+
+
+def test_mission_separation_takes_a_manoeuvring_aircraft_on_its_commanded_bearing():
+    # B's own mission (due north, 350 m east) clears A's turn east; B commanded north-west on
+    # bearing 330 flies into it
+    p = P.replace(handback_horizon=25.0)
+    f = fleet((0.0, 0.0, 0.0, 400.0, 0.0), (350.0, -200.0, 0.0, 350.0, 5000.0))
+    free = coordinated.mission_separation(f, np.array([0.0, 0.0]), np.zeros(2, bool), p)
+    turned = coordinated.mission_separation(f, np.array([0.0, 330.0]), np.array([False, True]), p)
+    target = np.array([np.nan, 330.0])
+    _, truth = coordinated.oracle_min_separation(f, target, np.array([0.0, np.inf]), p, horizon=25.0)
+    assert free[0] >= p.handback_d_safe
+    assert turned[0] == pytest.approx(min(free[0], truth[0]), abs=0.3)
+    assert turned[0] < p.d_collision < p.handback_d_safe <= free[0]

@@ -268,6 +268,38 @@ def test_an_aircraft_is_held_hold_s_past_its_last_repulsion_and_resumes_at_the_i
         assert msg.seq == want and resumed[s] == (want, Mode.AUTO), (s, msg.seq, resumed[s], passed[s])
 
 
+@pytest.mark.parametrize("b_start_y, released", [(-184.0, False), (-2000.0, True)])
+def test_a_held_aircraft_is_handed_back_only_when_its_mission_is_predicted_clear(b_start_y, released):
+    """A (held, nothing acting on it for longer than hold_s) has its waypoint 400 m east, across
+    the track of B, 200 m east, both flying north: the field sees nothing. B timed to meet A's
+    turn: A is kept and steered toward its waypoint (station.plan); B far behind: released."""
+    import numpy as np
+    from groundstation import apf, coordinated
+    from groundstation.fleet import Fleet
+    from groundstation.params import PAPER
+    from groundstation.station import Picture, Release, Steer, plan
+    p = PAPER.replace(handback_horizon=25.0)
+    f = Fleet.make(np.array([0.0, 200.0]), np.array([0.0, b_start_y]), np.zeros(2), np.array([400.0, 200.0]),
+                   np.array([0.0, 5000.0]))
+    d = apf.step(f, None, p, "tuned")
+    assert not d.repelled.any()
+    _, truth = coordinated.oracle_min_separation(f, np.full(2, np.nan), np.zeros(2), p, horizon=25.0)
+    assert (truth[0] >= p.handback_d_safe) == released          # the oracle's own verdict on A's mission
+    pic = Picture(f, p, np.array([-35.0, -35.0]), np.array([149.0, 149.002]), np.full(2, p.d_onesec))
+    ctl, held = np.array([True, True]), np.array([True, False])
+    _, actions = plan(d, pic, ctl, held, np.full(2, -100.0), [3, 1], [100.0, 100.0], 0.0, "intervene", 3.0, 15.0)
+    a = [x for x in actions if x.row == 0]
+    assert len(a) == 1
+    if released:
+        assert isinstance(a[0], Release) and a[0].seq == 3
+    else:
+        assert isinstance(a[0], Steer)
+        brg = geo.bearing(-35.0, 149.0, a[0].target.lat, a[0].target.lon)
+        # on the decision's bearing, which (nothing acting on it) turns toward the waypoint east
+        assert abs(apf.wrap180(brg - d.bearing[0])) < 0.5 and 0.0 < d.bearing[0] <= 90.0
+    assert not [x for x in actions if x.row == 1]                # B was never held: nothing for it
+
+
 def _stopped_mid_encounter(stop):
     """A head-on pair, and a second pair 3 km north timed to meet later. The service is stopped
     (``stop(world)``) the tick both of the first pair are first held; the run goes on 60 s.

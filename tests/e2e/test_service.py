@@ -91,6 +91,7 @@ def final_modes(truth: dict) -> list[str]:
     return truth["positions"][-1]["mode"]
 
 
+@pytest.mark.xdist_group("busy")
 @pytest.mark.e2e
 @pytest.mark.parametrize("personality, form", [("arduplane", None), ("px4", "reposition"), ("px4", "position-target")])
 def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet, start_service, personality, form):
@@ -109,15 +110,16 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     svc.wait_listening()                              # listening before the aircraft speak
     with_truth, without_truth = tmp_path / "with.json", tmp_path / "without.json"
     fclock = (*fclock, "--personality", personality)
-    # the fleets outlive the service by 10 s: the hand-back at its exit must find them flying
-    f_with = start_fleet(DEMO, f"udpout:127.0.0.1:{port}", "--duration", 82, "--truth", with_truth, "--json", *fclock)
-    f_without = start_fleet(DEMO, gcs.url, "--duration", 82, "--truth", without_truth, *fclock)
+    # the fleets outlive the service's whole exit (72 s, 5 s of grace, 10 s to confirm what it
+    # then hands back at once) by 5 s: the hand-back must find them flying
+    f_with = start_fleet(DEMO, f"udpout:127.0.0.1:{port}", "--duration", 92, "--truth", with_truth, "--json", *fclock)
+    f_without = start_fleet(DEMO, gcs.url, "--duration", 92, "--truth", without_truth, *fclock)
     assert svc.wait(100) == 0, svc.log[-3000:]
     assert f_with.wait(30) == 0 and f_without.wait(30) == 0
     s = svc.summary()
     without, with_ = json.loads(without_truth.read_text()), json.loads(with_truth.read_text())
     assert without["collisions"] >= 1, "the course must have a collision without the service"
-    # the fleets fly on 10 s after the service has handed them back: score its 72 s only
+    # the fleets fly on after the service has handed them back: score its 72 s only
     guarded = [e for e in with_["encounters"] if e["t"] <= 72.0]
     fleet = last_json(f_with.stdout)
     # PX4's setpoint stream must never have lapsed for COM_OF_LOSS_T: a lapse drops the aircraft
@@ -127,7 +129,7 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     assert len(s["aircraft"]) == 8 and all(a["seen"] for a in s["aircraft"])
     assert {a["form"] for a in s["aircraft"]} == {form or "guided-item"}
     assert s["interventions"] > 0
-    assert all(not a["held_at_exit"] for a in s["aircraft"]), s["aircraft"]
+    assert all(not a["held_at_exit"] for a in s["aircraft"]), (s["exit"], [a for a in s["aircraft"] if a["held_at_exit"]])
     assert s["exit"]["wait_s"] <= 5.5 + 1.0, s["exit"]
     assert sum(a["handbacks"] for a in s["aircraft"]) >= sum(a["interventions"] for a in s["aircraft"]) - 0
     assert all(m == "AUTO" for m in final_modes(with_)), final_modes(with_)
@@ -245,7 +247,7 @@ def test_sigterm_hands_every_held_aircraft_back_to_auto(tmp_path, start_fleet, s
     # all three aircraft, or all() below holds over whatever subset was discovered
     assert sorted(a["sysid"] for a in s["aircraft"]) == [1, 2, 3], s["aircraft"]
     assert all(a["interventions"] > 0 for a in s["aircraft"])
-    assert all(not a["held_at_exit"] for a in s["aircraft"]), s["aircraft"]
+    assert all(not a["held_at_exit"] for a in s["aircraft"]), (s["exit"], [a for a in s["aircraft"] if a["held_at_exit"]])
     fp.finish()
     t = json.loads(truth.read_text())
     assert final_modes(t) == ["AUTO"] * 3, final_modes(t)
@@ -428,6 +430,7 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     assert len(json.loads(state.read_text())["held"]) == 3
     time.sleep(5.0)                                   # the outage: they circle in GUIDED
     restart = start_service("--connect", f"udpin:127.0.0.1:{port}", "--state", state, "--duration", 6, *clock)
+    restart.wait_listening()                          # timed from its link opening: its imports are no hand-back
     restarted_at = time.monotonic() - origin
     assert restart.wait(40) == 0, restart.log[-3000:]
     time.sleep(1.5)                                   # the truth samples once a second: one more after the exit
