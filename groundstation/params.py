@@ -147,8 +147,11 @@ class Params:
     # every other aircraft's predicted flight over this horizon. Released into a conflict it is
     # re-taken a mode change later, a round trip and more on a lossy link, while its AUTO leg
     # turns it; at 500 ms / 30 % half of all hand-backs were re-taken within 10 s (issue 17).
-    handback_horizon: float = 12.0    # s of mission flight checked (coord_horizon's; 0: no check)
-    handback_d_safe: float = 34.0     # m: the separation it must keep (coord_d_safe's: conflict zone 24 + margin)
+    # Both exceed what takes an aircraft (coordinated: a conflict inside coord_d_safe within
+    # coord_horizon), so a released aircraft is not taken again by the next decision or the one
+    # after; live, handback_d_safe grows with the link as coord_d_safe does (station.picture).
+    handback_horizon: float = 20.0    # s of mission flight checked (0: no check)
+    handback_d_safe: float = 40.0     # m: the separation it must keep (coord_d_safe 34 + 6 of hysteresis)
 
     # --- the live airframe's turn (not in the paper; groundstation/predict.py) ---------------
     # 0 in the 1 Hz world, whose heading snaps up to dtheta_max at once; set by

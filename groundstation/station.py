@@ -319,10 +319,14 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     heading = np.array([q[4] for q in pred])
     speed = np.array([q[5] for q in pred])
     pad = np.array([q[6] for q in pred])
-    if compensate and avoidance == "coordinated" and len(speed):
-        # coordinated: what an aircraft may do unseen before a correction lands widens the
-        # separation it plans for (params.py coord_react_margin)
-        p = p.replace(coord_d_safe=p.coord_d_safe + p.coord_react_margin * react * float(np.max(speed)))
+    if compensate and len(speed):
+        # what an aircraft may do unseen before a correction lands widens the separation
+        # coordinated plans for (params.py coord_react_margin), and the one a hand-back must
+        # keep in either mode: the release stays the wider of the two (hysteresis)
+        grow = p.coord_react_margin * react * float(np.max(speed))
+        p = p.replace(handback_d_safe=p.handback_d_safe + grow)
+        if avoidance == "coordinated":
+            p = p.replace(coord_d_safe=p.coord_d_safe + grow)
     if compensate and avoidance == "paper":
         pad = pad + speed * react          # the paper's field has no horizon: widen it instead
     wx, wy = _local(frame, waypoints)

@@ -423,6 +423,12 @@ def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_tu
                           "coordinated", rtt=1.0, loss=0.3)
     react = 1.0 * (1 + 2 * 0.3)
     assert pic.p.coord_d_safe == pytest.approx(34.0 + LIVE.coord_react_margin * react * 12.0)
+    # the hand-back's separation grows by as much, in either mode (it stays the wider)
+    grown = LIVE.handback_d_safe + LIVE.coord_react_margin * react * 12.0
+    assert pic.p.handback_d_safe == pytest.approx(grown)
+    tuned = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, True,
+                            "tuned", rtt=1.0, loss=0.3)
+    assert tuned.p.handback_d_safe == pytest.approx(grown) and tuned.p.coord_d_safe == 34.0
     # one second on toward the goal 90 deg right, from a 20 deg/s turn, by the lagged law
     _, _, want_h, want_r = predict.toward_goals_turning(np.zeros(1), np.zeros(1), np.zeros(1), np.array([20.0]),
                                                         np.array([12.0]), np.array([5000.0]), np.zeros(1),
@@ -432,7 +438,7 @@ def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_tu
     assert 20.0 < pic.fleet.heading[0] < 45.0          # neither the at-once 45 nor wings level
     flat = station.picture(tracks, [None, None], goals, np.array([True, True]), frame, 11.0, p, False,
                            "coordinated", rtt=1.0, loss=0.3)
-    assert flat.p.coord_d_safe == 34.0
+    assert flat.p.coord_d_safe == 34.0 and flat.p.handback_d_safe == LIVE.handback_d_safe
 
 
 # ------------------------------------------------------------------------------------------
