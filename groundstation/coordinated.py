@@ -591,7 +591,8 @@ def step(fleet: Fleet, state: APFState | None, p: Params, deadline: float | None
                         cluster=cluster, degraded=degraded, timed_out=timed_out)
 
 
-def mission_separation(fleet: Fleet, bearing: np.ndarray, manoeuvring: np.ndarray, p: Params) -> np.ndarray:
+def mission_separation(fleet: Fleet, bearing: np.ndarray, manoeuvring: np.ndarray, p: Params,
+                       rows: np.ndarray | None = None) -> np.ndarray:
     """Per row, the closest it is predicted to come to any other aircraft over
     ``handback_horizon`` if it flies its mission from now (the hand-back's test, station.plan),
     less both aircraft's uncertainty pads.
@@ -600,31 +601,42 @@ def mission_separation(fleet: Fleet, bearing: np.ndarray, manoeuvring: np.ndarra
     taken both ways: flying its own mission too (it may be handed back as well), and, where
     ``manoeuvring``, holding ``bearing`` (this decision's command to it) over the horizon. Only
     pairs within reach, and close enough vertically (``apf.vertical_threat``), are compared;
-    inf where no pair is."""
+    inf where no pair is. ``rows`` (a boolean mask): only these rows are asked about (the ones
+    being released), and only they and the aircraft in their reach are flown; inf elsewhere."""
     n = len(fleet)
     out = np.full(n, np.inf)
     if n < 2 or p.handback_horizon <= 0:
         return out
+    ask = np.ones(n, bool) if rows is None else np.asarray(rows, bool)
     q = p.replace(coord_horizon=p.handback_horizon)
-    held_brg = np.where(np.asarray(manoeuvring, bool) & fleet.controlled, np.asarray(bearing, float), np.nan)
-    target = np.column_stack([np.full(n, np.nan), held_brg])
-    hold = np.column_stack([np.zeros(n), np.full(n, np.inf)])
-    x, y, _, _ = rollout(fleet, target, hold, q)
     v = p.d_onesec if fleet.speed is None else float(np.max(fleet.speed, initial=p.d_onesec))
     reach = 2.0 * v * n_steps(q) * q.coord_dt + p.handback_d_safe + 2.0 * float(np.max(fleet.pad, initial=0.0))
     i, j = apf.candidate_pairs(fleet.x, fleet.y, reach)
-    keep = (i < j) & apf.vertical_threat(fleet, i, j, p)
+    keep = (i < j) & (ask[i] | ask[j])
+    i, j = i[keep], j[keep]
+    keep = apf.vertical_threat(fleet, i, j, p)
     i, j = i[keep], j[keep]
     if len(i) == 0:
         return out
+    flown = np.unique(np.concatenate([i, j]))
+    at = np.full(n, -1, dtype=np.intp)
+    at[flown] = np.arange(len(flown))
+    sub = fleet.subset(flown)
+    held_brg = np.where(np.asarray(manoeuvring, bool)[flown] & sub.controlled, np.asarray(bearing, float)[flown], np.nan)
+    m = len(flown)
+    target = np.column_stack([np.full(m, np.nan), held_brg])
+    hold = np.column_stack([np.zeros(m), np.full(m, np.inf)])
+    x, y, _, _ = rollout(sub, target, hold, q)
     pad = fleet.pad[i] + fleet.pad[j]
+    a, b = at[i], at[j]
 
-    def closest(a, ca, b, cb):
+    def closest(ca, cb):
         return np.min(step_separation(x[a, ca], y[a, ca], x[b, cb], y[b, cb], q.coord_continuous), axis=1) - pad
 
-    both = closest(i, 0, j, 0)
-    np.minimum.at(out, i, np.minimum(both, closest(i, 0, j, 1)))
-    np.minimum.at(out, j, np.minimum(both, closest(i, 1, j, 0)))
+    both = closest(0, 0)
+    np.minimum.at(out, i, np.minimum(both, closest(0, 1)))
+    np.minimum.at(out, j, np.minimum(both, closest(1, 0)))
+    out[~ask] = np.inf
     return out
 
 

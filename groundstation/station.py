@@ -484,7 +484,8 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     releasing = held & ~steer & controlled
     if check_mission and releasing.any():
         # a hand-back into a conflict is re-taken a mode change later, while its AUTO leg turns it
-        clear = coordinated.mission_separation(pic.fleet, bearing, repelled & controlled, pic.p) >= pic.p.handback_d_safe
+        clear = coordinated.mission_separation(pic.fleet, bearing, repelled & controlled, pic.p,
+                                               rows=releasing) >= pic.p.handback_d_safe
         steer = steer | (releasing & ~clear)
     actions: list = []
     for k in np.flatnonzero(controlled):

@@ -457,6 +457,17 @@ def test_mission_separation_is_the_oracles_with_everyone_on_their_missions(seed)
     assert (per_row[~fin] >= p.handback_d_safe).all()
 
 
+def test_mission_separation_asked_of_some_rows_is_the_whole_fleets_for_them():
+    f = random_fleet(60, 1500.0, 4)
+    d = apf.step(f, None, P, "tuned")
+    whole = coordinated.mission_separation(f, d.bearing, d.repelled, P)
+    ask = np.zeros(60, bool)
+    ask[::7] = True
+    part = coordinated.mission_separation(f, d.bearing, d.repelled, P, rows=ask)
+    assert np.isfinite(whole[ask]).any()
+    assert np.array_equal(part[ask], whole[ask]) and np.isinf(part[~ask]).all()
+
+
 def crossing_after_the_turn(b_start_y):
     """A (row 0) flies north with its waypoint 400 m east: its mission turns it right across the
     track of B (row 1), 200 m east, flying north too. B starting at y = -184 m reaches the
