@@ -1015,7 +1015,11 @@ class GroundStation:
                 if msgs:
                     log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
                     msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
-                    self._decide_handback(v, a.seq, now, "clear of every field for the hold time")
+                    why = "clear of every field for the hold time"
+                    if self.role is not Role.STOPPING and pic.p.handback_horizon > 0:
+                        why += (f", its mission predicted {pic.p.handback_d_safe:.0f} m clear for "
+                                f"{pic.p.handback_horizon:g} s")
+                    self._decide_handback(v, a.seq, now, why)
             out += [Send(v.link, v.sysid, m) for m in msgs]
             self._log_events(v, now)
         return out

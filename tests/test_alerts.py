@@ -164,6 +164,7 @@ def test_head_on_pair_alerts_escalate_resolve_and_clear_with_collision_and_decis
         assert first["range_m"] > 0 and first["miss_m"] is not None and first["t_cpa_s"] is not None
         assert first["target"]["lat"] and first["avoidance"] == "tuned/intervene"
         assert mine[-1]["kind"] == "hand-back" and mine[-1]["ack"].startswith("AUTO seen")
+        assert mine[-1]["detail"].endswith("its mission predicted 40 m clear for 20 s")   # no link delay here
         assert any(r["kind"] == "target-change" for r in mine)
 
 
