@@ -63,6 +63,13 @@ def n_steps(p: Params) -> int:
     return max(1, int(math.ceil(p.coord_horizon / p.coord_dt - 1e-9)))
 
 
+def pair_reach(fleet: Fleet, p: Params, d_safe: float) -> float:
+    """The farthest apart two aircraft can be now and still come within ``d_safe`` (plus both
+    uncertainty pads) over the horizon: both closing head-on at the fleet's top speed."""
+    v = p.d_onesec if fleet.speed is None else float(np.max(fleet.speed, initial=p.d_onesec))
+    return 2.0 * v * n_steps(p) * p.coord_dt + d_safe + 2.0 * float(np.max(fleet.pad, initial=0.0))
+
+
 def offsets(p: Params) -> np.ndarray:
     return p.coord_offset_step * np.arange(-p.coord_offset_n, p.coord_offset_n + 1, dtype=float)
 
@@ -228,9 +235,7 @@ class _Plan:
             self.lx, self.ly = np.repeat(lx, self.m, axis=1), np.repeat(ly, self.m, axis=1)
         self.active = np.zeros(n, bool)
         self.unary = None
-        v = p.d_onesec if fleet.speed is None else float(np.max(fleet.speed, initial=p.d_onesec))
-        pad_max = float(np.max(fleet.pad, initial=0.0))
-        self.reach = 2.0 * v * n_steps(p) * p.coord_dt + p.coord_d_safe + 2.0 * pad_max
+        self.reach = pair_reach(fleet, p, p.coord_d_safe)
         i, j = apf.candidate_pairs(fleet.x, fleet.y, self.reach)
         # only pairs that can come close vertically too (issue 19; every pair in the flat world)
         keep = (i < j) & apf.vertical_threat(fleet, i, j, p)
@@ -609,9 +614,7 @@ def mission_separation(fleet: Fleet, bearing: np.ndarray, manoeuvring: np.ndarra
         return out
     ask = np.ones(n, bool) if rows is None else np.asarray(rows, bool)
     q = p.replace(coord_horizon=p.handback_horizon)
-    v = p.d_onesec if fleet.speed is None else float(np.max(fleet.speed, initial=p.d_onesec))
-    reach = 2.0 * v * n_steps(q) * q.coord_dt + p.handback_d_safe + 2.0 * float(np.max(fleet.pad, initial=0.0))
-    i, j = apf.candidate_pairs(fleet.x, fleet.y, reach)
+    i, j = apf.candidate_pairs(fleet.x, fleet.y, pair_reach(fleet, q, p.handback_d_safe))
     keep = (i < j) & (ask[i] | ask[j])
     i, j = i[keep], j[keep]
     keep = apf.vertical_threat(fleet, i, j, p)

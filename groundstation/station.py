@@ -984,8 +984,10 @@ class GroundStation:
                          "tuned" if cfg.avoidance == "coordinated" else cfg.avoidance))
         # stopping, even the steer policy lets each aircraft go once nothing repels it
         policy = "intervene" if self.role is Role.STOPPING else cfg.policy
+        # stopping, what is held goes back at exit_grace_s anyway: no test of its mission
+        check_mission = self.role is not Role.STOPPING and pic.p.handback_horizon > 0
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy, cfg.hold_s,
-                             cfg.lookahead_s, vertical, check_mission=self.role is not Role.STOPPING)
+                             cfg.lookahead_s, vertical, check_mission=check_mission)
         for k in range(n):
             if vehicles[k] is not None:
                 vehicles[k].last_repelled = float(last[k])
@@ -1016,7 +1018,7 @@ class GroundStation:
                     log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
                     msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
                     why = "clear of every field for the hold time"
-                    if self.role is not Role.STOPPING and pic.p.handback_horizon > 0:
+                    if check_mission:
                         why += (f", its mission predicted {pic.p.handback_d_safe:.0f} m clear for "
                                 f"{pic.p.handback_horizon:g} s")
                     self._decide_handback(v, a.seq, now, why)

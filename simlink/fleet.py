@@ -391,8 +391,7 @@ class Fleet:
         tick."""
         if self.launched_at is not None:
             return
-        ready = [ep.heard_active and ep.ap.mission.read_through > (ep.ap.current_seq or 0) for ep in self.endpoints]
-        if all(ready):
+        if all(ep.heard_active and ep.ap.mission.read_through > (ep.ap.current_seq or 0) for ep in self.endpoints):
             why = "every aircraft heard an active service that has read its first waypoint"
         elif now >= self.cfg.launch_timeout:
             why = (f"no active service heard by every aircraft, with its first waypoint read, within "
