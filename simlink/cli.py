@@ -13,12 +13,13 @@ import json
 import sys
 from pathlib import Path
 
-from groundstation import apf
-from groundstation.course import CourseError
-from groundstation.params import PAPER
+from groundstation.avoid import apf
+from groundstation.shell.course import CourseError
+from groundstation.avoid.params import PAPER
 
-from . import experiment, published, sim
-from .runs import RunsFailed
+from simlink.experiments import experiment, published
+from simlink.world import sim
+from simlink.experiments.runs import RunsFailed
 
 EPILOG = """examples:
   simlink score ../shared/courses/au2011/final_8_500m_1.course --avoidance none
@@ -161,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Every aircraft of a course as its own MAVLink endpoint (own UDP socket).",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     try:
-        from . import fleet_cli
+        from simlink import fleet_cli
     except ImportError:  # pragma: no cover - while the fleet is being built
         fleet_cli = None
     if fleet_cli is not None:
@@ -173,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_score(args) -> int:
     params = PAPER.with_overrides(args.param)
-    from groundstation import course
+    from groundstation.shell import course
     courses = [course.load(p) for p in args.courses]     # all read and checked before flying
     for c, path in zip(courses, args.courses):
         r = sim.score(c, args.avoidance, params, duration=args.duration, ghost=args.ghost)
@@ -195,13 +196,13 @@ def _where(args):
     if args.jobs is not None:
         raise ValueError("--jobs is for runs on this machine; on Dask each worker's MAVLINK resource "
                          "(dask worker --resources MAVLINK=K) says how many MAVLink runs it takes at once")
-    from . import cluster
+    from simlink.experiments import cluster
     return cluster.connect(args.dask)
 
 
 def _points(args) -> list[list[str]]:
     """The sweep's points as NAME=VALUE lists (one empty point without --sweep)."""
-    from .runs import parse_sweeps, sweep_points
+    from simlink.experiments.runs import parse_sweeps, sweep_points
     base = PAPER.with_overrides(args.param)        # a bad --param fails here, before anything flies
     return sweep_points(parse_sweeps(args.sweep, base))
 
@@ -211,14 +212,14 @@ def _point_header(point: list[str]) -> str:
 
 
 def cmd_mavlink_experiment(args) -> int:
-    from . import link_experiment
-    from .runs import point_folder
+    from simlink.experiments import link_experiment
+    from simlink.experiments.runs import point_folder
     if args.courses:
         paths = experiment.course_files(args.courses)
     else:
         root = experiment.default_courses()
         paths = sorted(root.glob("apf_16_1000m_*.course")) + sorted(root.glob("apf_8_500m_*.course"))
-    from groundstation import course as course_mod
+    from groundstation.shell import course as course_mod
     courses = []
     for p in paths:
         c = course_mod.load(p)
@@ -255,7 +256,7 @@ def cmd_experiment(args) -> int:
     if args.avoidance is not None:
         raise ValueError("--avoidance is for --mavlink runs (one service, one mode); in-process runs take "
                          f"--modes {args.avoidance}")
-    from .runs import point_folder
+    from simlink.experiments.runs import point_folder
     points = _points(args)
     folder = args.courses or experiment.default_courses()
     paths = experiment.course_files(folder)
@@ -282,7 +283,7 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_course(args) -> int:
-    from groundstation import course
+    from groundstation.shell import course
     if args.course_command == "generate":
         c = course.generate(args.planes, args.field, args.seed, waypoints=args.waypoints,
                             name=args.output.stem)

@@ -13,14 +13,14 @@ import json
 import os
 import sys
 
-from groundstation import course as course_mod
-from groundstation.course import CourseError
-from groundstation.signing import read_key
+from groundstation.shell import course as course_mod
+from groundstation.shell.course import CourseError
+from groundstation.mav.signing import read_key
 
-from .airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
-from .autopilot import PERSONALITIES, Mode
-from .fleet import LAUNCHES, Fleet, FleetConfig, FleetError
-from .impair import Impairment
+from simlink.fake.airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
+from simlink.fake.autopilot import PERSONALITIES, Mode
+from simlink.world.fleet import LAUNCHES, Fleet, FleetConfig, FleetError
+from simlink.world.impair import Impairment
 
 PROG = "simlink fleet"
 

@@ -64,7 +64,7 @@ def _flying(pgid: int) -> dict | None:
     compensation switch (None while it flies none)."""
     procs = _session(pgid)
     fleet = next((a for _, a in procs if "simlink.fleet_cli" in a), None)
-    service = next((a for _, a in procs if "groundstation.cli" in a), None)
+    service = next((a for _, a in procs if "groundstation.tools.cli" in a), None)
     if not fleet or not service:
         return None
     return dict(course=Path(fleet[fleet.index("simlink.fleet_cli") + 1]).name,

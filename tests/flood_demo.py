@@ -44,9 +44,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from groundstation import course as course_mod          # noqa: E402  (sets MAVLINK20 for mavutil)
-from groundstation.demo import free_udp_port            # noqa: E402
-from groundstation.processes import last_json           # noqa: E402
+from groundstation.shell import course as course_mod  # noqa: E402  (sets MAVLINK20 for mavutil)
+from groundstation.tools.demo import free_udp_port            # noqa: E402
+from groundstation.shell.processes import last_json           # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 DEMO = REPO / "missions" / "demo_8_500m.course"
@@ -149,7 +149,7 @@ def run_once(course: Path, duration: float, rate: float, garbage: float, workdir
     samples: dict[int, list[float]] = {}
     worst_age: dict[int, float] = {}
     try:
-        svc = start("service", [sys.executable, "-m", "groundstation.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+        svc = start("service", [sys.executable, "-m", "groundstation.tools.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
                                 "--duration", f"{duration:g}", "--json", "--status", str(status),
                                 "--state", str(workdir / "journal.json"), *service_args])
         end = time.monotonic() + 30

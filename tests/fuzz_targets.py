@@ -23,19 +23,19 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import fuzzgen
-from groundstation import course as course_mod
-from groundstation.autopilots import ARDUPLANE, PX4
-from groundstation.channel import CommandChannel, Kind, PendingCommand
-from groundstation.commands import RetryPolicy, Target
-from groundstation.handover import Handover
-from groundstation.links import Link, TcpLink, UdpInLink, new_parser
-from groundstation.mission import MissionClient, waypoint_mission
-from groundstation.performance import ParamReader
-from groundstation.position import decode_global_position_int
-from groundstation.replay import read_tlog
-from groundstation.rtt import RttEstimator
-from groundstation.station import Config, GroundStation
-from groundstation.telemetry import TelemetryRequest
+from groundstation.shell import course as course_mod
+from groundstation.mav.autopilots import ARDUPLANE, PX4
+from groundstation.mav.channel import CommandChannel, Kind, PendingCommand
+from groundstation.mav.commands import RetryPolicy, Target
+from groundstation.mav.handover import Handover
+from groundstation.shell.links import Link, TcpLink, UdpInLink, new_parser
+from groundstation.mav.mission import MissionClient, waypoint_mission
+from groundstation.mav.performance import ParamReader
+from groundstation.mav.position import decode_global_position_int
+from groundstation.tools.replay import read_tlog
+from groundstation.mav.rtt import RttEstimator
+from groundstation.core.station import Config, GroundStation
+from groundstation.mav.telemetry import TelemetryRequest
 
 OWN_SYS, OWN_COMP = 255, 190
 
@@ -432,7 +432,7 @@ def _station() -> GroundStation:
     # transformer costs more than the rest of an input)
     global _FRAME
     if _FRAME is None:
-        from groundstation import geo
+        from groundstation.avoid import geo
         _FRAME = geo.LocalFrame.around(np.array([v.track.fix.lat for v in gs.vehicles.values()]),
                                        np.array([v.track.fix.lon for v in gs.vehicles.values()]))
     gs.frame = _FRAME

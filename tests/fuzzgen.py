@@ -20,7 +20,7 @@ import struct
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.links import new_parser
+from groundstation.shell.links import new_parser
 
 INT_RANGES = {
     "int8_t": (-2**7, 2**7 - 1), "uint8_t": (0, 2**8 - 1),

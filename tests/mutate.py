@@ -42,6 +42,9 @@ MODULES = {
     "channel": ["tests/test_handover.py"],
     "peers": ["tests/test_peers.py", "tests/test_station.py"],
 }
+# module -> its path under groundstation/ (the layer folder it lives in)
+MODULE_PATH = {"apf": "avoid/apf", "predict": "avoid/predict", "separation": "avoid/separation",
+               **{m: f"mav/{m}" for m in ("mission", "tracks", "commands", "handover", "channel", "peers")}}
 COPY = ["groundstation", "simlink", "tests", "missions", "pyproject.toml"]
 
 
@@ -55,7 +58,7 @@ def scratch_copy(dest: Path) -> None:
 
 
 def run_module(name: str, budget: float, work: Path, env: dict) -> dict:
-    module = f"groundstation/{name}.py"
+    module = f"groundstation/{MODULE_PATH[name]}.py"
     tests = MODULES[name]
     started = time.monotonic()
     # how long the tests take unmutated sets the per-mutant timeout (an infinite loop is a kill)

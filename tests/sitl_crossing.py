@@ -19,7 +19,7 @@ fix is logged as (wall time, time_boot_ms, lat, lon, relative alt, mode). Scorin
 second of wall time over the scored window (``seconds`` from the moment every aircraft is
 airborne in AUTO), each aircraft's position interpolated to that second; a pair closer than 24 m
 horizontally (WGS84 geodesic) is a conflict, closer than 12 m a potential collision (the
-original evaluator's rules, groundstation/separation.py). Closest approach is also taken on a
+original evaluator's rules, groundstation/avoid/separation.py). Closest approach is also taken on a
 10 Hz grid. Waypoints: MISSION_ITEM_REACHED messages per aircraft in the window (and
 MISSION_CURRENT changes). Modes: the last HEARTBEAT of each aircraft, 10 s after the service
 has handed back (or after the window without the service).
@@ -59,9 +59,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))            # tests/, for sitl
 import sitl                                                          # noqa: E402
-from groundstation import geo                                        # noqa: E402
-from groundstation.params import PAPER                              # noqa: E402
-from groundstation.processes import last_json                       # noqa: E402
+from groundstation.avoid import geo  # noqa: E402
+from groundstation.avoid.params import PAPER                              # noqa: E402
+from groundstation.shell.processes import last_json                       # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SERVICE = REPO / ".venv" / "bin" / "groundstation"

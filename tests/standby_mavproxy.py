@@ -55,10 +55,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from groundstation import replay                                   # noqa: E402
-from groundstation.demo import free_udp_port                       # noqa: E402
-from groundstation.peers import Beacon                             # noqa: E402
-from groundstation.processes import last_json                      # noqa: E402
+from groundstation.tools import replay  # noqa: E402
+from groundstation.tools.demo import free_udp_port                       # noqa: E402
+from groundstation.mav.peers import Beacon                             # noqa: E402
+from groundstation.shell.processes import last_json                      # noqa: E402
 
 sys.path.insert(0, str(REPO / "tests"))
 from test_replay_mavproxy import find_mavproxy                     # noqa: E402,F401  (also sm.find_mavproxy)
@@ -172,7 +172,7 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
     files = {k: {f: work / f"gs{k}.{f}" for f in ("tlog", "status.json", "summary.json")} for k in (1, 2)}
 
     def service(k: int, duration: float) -> subprocess.Popen:
-        return procs.start(f"gs{k}", [sys.executable, "-m", "groundstation.cli", "run", "--json",
+        return procs.start(f"gs{k}", [sys.executable, "-m", "groundstation.tools.cli", "run", "--json",
                                       "--connect", f"udpin:127.0.0.1:{port[k]}", "--state", str(work / "held.json"),
                                       "--tlog", str(files[k]["tlog"]), "--status", str(files[k]["status.json"]),
                                       "--summary", str(files[k]["summary.json"]), "--duration", f"{duration:.1f}",

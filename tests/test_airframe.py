@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import geo
-from groundstation.params import PAPER
-from simlink import airframe
-from simlink.airframe import ARDUPLANE_PRESETS, ArduPlane, Circle, Easystar, Leg
-from simlink.autopilot import PX4, STEP_MS, Autopilot, Mode
+from groundstation.avoid import geo
+from groundstation.avoid.params import PAPER
+from simlink.fake import airframe
+from simlink.fake.airframe import ARDUPLANE_PRESETS, ArduPlane, Circle, Easystar, Leg
+from simlink.fake.autopilot import PX4, STEP_MS, Autopilot, Mode
 
 DT = STEP_MS / 1000.0
 LAT0, LON0 = -35.36, 149.16

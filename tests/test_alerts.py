@@ -1,4 +1,4 @@
-"""The operator's alerts (groundstation/alerts.py): levels, hysteresis, dwell; the decision log's
+"""The operator's alerts (groundstation/avoid/alerts.py): levels, hysteresis, dwell; the decision log's
 records; the core's COLLISION and STATUSTEXT for a forwarded GCS."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from groundstation import decisions
-from groundstation.alerts import TRANSITIONS, AlertBoard, Edge, Level, Measure, PairAlert, assess, raw_level, thresholds
-from groundstation.params import PAPER
+from groundstation.shell import decision_log as decisions
+from groundstation.avoid.alerts import TRANSITIONS, AlertBoard, Edge, Level, Measure, PairAlert, assess, raw_level, thresholds
+from groundstation.avoid.params import PAPER
 
 P = PAPER
 
@@ -125,7 +125,7 @@ def test_decision_records_and_log(tmp_path):
 # ------------------------------------------------------------------------------------------
 def test_head_on_pair_alerts_escalate_resolve_and_clear_with_collision_and_decisions():
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
-    from groundstation.station import FORWARD
+    from groundstation.core.station import FORWARD
     from test_station import World, head_on
 
     class Watched(World):

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import apf
-from groundstation.fleet import APFState, Fleet
-from groundstation.params import PAPER as P
+from groundstation.avoid import apf
+from groundstation.avoid.fleet import APFState, Fleet
+from groundstation.avoid.params import PAPER as P
 
 FAR = 5000.0
 

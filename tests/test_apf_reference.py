@@ -8,9 +8,9 @@ pads and per-aircraft speeds.
 import numpy as np
 import pytest
 
-from groundstation import apf, reference
-from groundstation.fleet import APFState, Fleet
-from groundstation.params import PAPER as P
+from groundstation.avoid import apf, reference
+from groundstation.avoid.fleet import APFState, Fleet
+from groundstation.avoid.params import PAPER as P
 
 
 def random_fleet(rng, n, side, near_wp_fraction=0.3, pad=False, speed=False):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import geo
-from groundstation.params import PAPER
-from simlink.autopilot import ARDUPLANE, PX4, STEP_MS, Autopilot, Mode, Packer, px4_custom_mode
-from simlink.mission_server import REQUEST_RETRY_S, UPLOAD_TIMEOUT_S, Item
+from groundstation.avoid import geo
+from groundstation.avoid.params import PAPER
+from simlink.fake.autopilot import ARDUPLANE, PX4, STEP_MS, Autopilot, Mode, Packer, px4_custom_mode
+from simlink.fake.mission_server import REQUEST_RETRY_S, UPLOAD_TIMEOUT_S, Item
 
 GCS_SYS, GCS_COMP = 255, 190
 START = (32.600000, -85.490000, 400.0)
@@ -173,7 +173,7 @@ def test_timesync_reply_copies_any_ts1_back_to_everyone_as_arduplane_does():
     """GCS_MAVLINK::handle_timesync: rsync.ts1 = tsync.ts1, sent on the channel with no target
     (ArduPlane 4.7's TIMESYNC has only tc1 and ts1): a service's beacon in ts1 comes back whole,
     to whoever shares the channel (behind MAVProxy: every --out)."""
-    from groundstation.peers import Beacon, Role
+    from groundstation.mav.peers import Beacon, Role
     ap = make()
     ts1 = Beacon.at(0xABCD, Role.ACTIVE, 12.25).ts1()
     reply = only(ap.handle(gcs(mavlink.MAVLink_timesync_message(0, ts1)), 101.5), "TIMESYNC")

@@ -1,5 +1,5 @@
 """The fake ArduPlane against real ArduPlane SITL: each recording of tests/data/sitl/ replayed
-through ``simlink.autopilot.Autopilot(airframe="arduplane")``, its track held to SITL's.
+through ``simlink.fake.autopilot.Autopilot(airframe="arduplane")``, its track held to SITL's.
 
 Each recording (tests/data/sitl/README.md) is one command sent to ArduPlane 4.7 SITL in level
 cruise: GUIDED and a guided MISSION_ITEM_INT to a point 15 s of flight away at 90 or 180 deg
@@ -15,7 +15,7 @@ SITL's ground speed at t = 0 (5-6 % above its AIRSPEED_CRUISE: that is an equiva
 684 m AMSL, and SITL's plane speeds up a little in the turn). RLL2SRV_RMAX is not in the
 sidecars: it is plane.parm's (90), the ``sitl`` preset's. So is SIM_TURN_EFF, the one thing
 tuned here: SITL's airframe turns at about 0.74 of g tan(roll) / v for the roll it reports
-(simlink.airframe.ARDUPLANE_PRESETS); with 1 (a coordinated turn) the worst deviations are
+(simlink.fake.airframe.ARDUPLANE_PRESETS); with 1 (a coordinated turn) the worst deviations are
 9.8-64 m (18.7 m on guided_90_22, 64 m on guided_180_22). ArduPlane's own parameters are SITL's as read back.
 
 With the target straight behind, which way the aircraft turns is L1's memory of its last
@@ -34,8 +34,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import geo
-from simlink.autopilot import Autopilot, Mode
+from groundstation.avoid import geo
+from simlink.fake.autopilot import Autopilot, Mode
 
 DATA = Path(__file__).resolve().parent / "data" / "sitl"
 NAMES = ["guided_90_22", "guided_180_22", "leg_90_22", "guided_90_12", "guided_180_12", "leg_90_12"]

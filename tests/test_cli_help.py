@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation import cli as gs_cli
+from groundstation.tools import cli as gs_cli
 from simlink import cli as sl_cli
 from simlink import fleet_cli
 
@@ -63,7 +63,7 @@ def readme_paths() -> list[str]:
             elif name.endswith("/"):
                 paths.append(name)
             else:
-                paths.append(folder + name)       # `simlink/fleet.py`, `impair.py`: the same folder
+                paths.append(folder + name)       # `simlink/world/fleet.py`, `impair.py`: the same folder
     return paths
 
 
@@ -71,7 +71,7 @@ def test_readme_table_names_every_module_and_only_real_paths():
     named = readme_paths()
     missing = [p for p in named if not (REPO / p).exists()]
     assert not missing, f"README names paths that do not exist: {missing}"
-    modules = sorted(str(p.relative_to(REPO)) for d in ("groundstation", "simlink") for p in (REPO / d).glob("*.py")
+    modules = sorted(str(p.relative_to(REPO)) for d in ("groundstation", "simlink") for p in (REPO / d).rglob("*.py")
                      if p.name != "__init__.py")
     unnamed = [m for m in modules if m not in named]
     assert not unnamed, f"README's table does not name: {unnamed}"

@@ -9,8 +9,8 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.autopilots import ARDUPLANE, PX4, PX4_AUTO_MISSION
-from groundstation.commands import (POSITION_ONLY_TYPE_MASK, RetryPolicy, Target, copies_for_loss,
+from groundstation.mav.autopilots import ARDUPLANE, PX4, PX4_AUTO_MISSION
+from groundstation.mav.commands import (POSITION_ONLY_TYPE_MASK, RetryPolicy, Target, copies_for_loss,
                                     encode_do_set_mode, encode_guided_item, encode_position_target,
                                     encode_reposition, encode_set_mode)
 

@@ -1,4 +1,4 @@
-"""The coordinated mode (groundstation/coordinated.py), checked against its oracle.
+"""The coordinated mode (groundstation/avoid/coordinated.py), checked against its oracle.
 
 Frame: metres east (x) and north (y); bearings are compass degrees; speed d_onesec = 11.176
 m/s unless a fleet says otherwise. ``oracle_min_separation`` replays a plan one aircraft and one
@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from groundstation import apf, coordinated, predict
-from groundstation.fleet import APFState, Fleet
-from groundstation.params import PAPER as P
+from groundstation.avoid import apf, coordinated, predict
+from groundstation.avoid.fleet import APFState, Fleet
+from groundstation.avoid.params import PAPER as P
 
 FAR = 5000.0
 V = P.d_onesec
@@ -34,7 +34,7 @@ def random_fleet(n, side, seed, wp_far=400.0):
 
 
 def fly(f: Fleet, bearing, p=P) -> Fleet:
-    """One second of the 1 Hz world (simlink.airframe.step): snap onto the bearing within the
+    """One second of the 1 Hz world (simlink.fake.airframe.step): snap onto the bearing within the
     turn limit, then fly d_onesec."""
     h = np.mod(f.heading + np.clip(apf.wrap180(np.asarray(bearing) - f.heading), -p.dtheta_max, p.dtheta_max), 360)
     b = np.radians(h)
@@ -58,7 +58,7 @@ def closed_loop(f: Fleet, seconds: int, mode="coordinated", p=P):
 
 
 def test_registered_wherever_avoidance_is():
-    from groundstation.station import Config
+    from groundstation.core.station import Config
     assert "coordinated" in apf.MODES
     Config(connect=["udpin:127.0.0.1:1"], avoidance="coordinated").check()
     d = apf.step(fleet((0, 0, 0, 0, FAR), (0, 200, 180, 0, -FAR)), None, P, "coordinated")
@@ -274,11 +274,11 @@ def test_dense_closed_loop_has_no_collision_and_fewer_conflicts_than_tuned():
 
 
 # ------------------------------------------------------------------------------------------
-# in the live core (groundstation.station) with fake ArduPlanes on simulated links
+# in the live core (groundstation.core.station) with fake ArduPlanes on simulated links
 # ------------------------------------------------------------------------------------------
 def test_the_service_flies_coordinated_head_on_apart():
-    from groundstation import geo
-    from groundstation.station import Config
+    from groundstation.avoid import geo
+    from groundstation.core.station import Config
     from test_station import World, head_on
     a, b = head_on()
     w = World([a, b], cfg=Config(connect=["sim"], avoidance="coordinated"))
@@ -291,8 +291,8 @@ def test_the_service_flies_coordinated_head_on_apart():
 
 
 def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
-    from groundstation import geo
-    from groundstation.station import Config
+    from groundstation.avoid import geo
+    from groundstation.core.station import Config
     from test_station import World, crossing
     planes = crossing(4, "sitl")
     w = World(planes, cfg=Config(connect=["sim"], avoidance="coordinated"))
@@ -303,7 +303,7 @@ def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
 
 
 # -- the live airframe's turn (nav_gain, roll_tc) -----------------------------------
-# The Easystar preset of the fake ArduPlane (simlink/airframe.py): NAVL1_PERIOD 17, DAMPING 0.75,
+# The Easystar preset of the fake ArduPlane (simlink/fake/airframe.py): NAVL1_PERIOD 17, DAMPING 0.75,
 # RLL2SRV_TCONST 0.5, 12 m/s, 45 deg bank (46.8 deg/s, capped by sizing at 45)
 LIVE = P.replace(nav_gain=4.0 * math.pi * 0.75 / 17.0, roll_tc=0.5, dtheta_max=45.0)
 
@@ -332,10 +332,10 @@ def test_lagged_rollout_is_the_oracles(seed):
 
 def test_lagged_turn_follows_the_fake_arduplane():
     # one aircraft given a bearing 45 / 90 deg off: the planner's heading each second beside
-    # the fake ArduPlane's (simlink.airframe.ArduPlane, Easystar preset) flying to a guided
+    # the fake ArduPlane's (simlink.fake.airframe.ArduPlane, Easystar preset) flying to a guided
     # point 15 s ahead on that bearing, from wings level
-    from groundstation import geo
-    from simlink import airframe
+    from groundstation.avoid import geo
+    from simlink.fake import airframe
     for off in (45.0, 90.0):
         f = fleet((0, 0, 0, 0, FAR), speed=[12.0])
         _, _, h, _ = coordinated.rollout(f, np.array([[off]]), np.array([[np.inf]]), LIVE.replace(coord_horizon=4.0))
@@ -370,7 +370,7 @@ def test_a_head_on_pair_planned_with_the_lag_stays_clear_under_it():
 
 
 def test_sized_gives_the_slowest_aircrafts_turn_law():
-    from groundstation.performance import Performance, sized
+    from groundstation.mav.performance import Performance, sized
     a = Performance(cruise_mps=12.0, bank_limit_deg=45.0, nav_period_s=17.0, nav_damping=0.75, roll_tc_s=0.5)
     b = Performance(cruise_mps=22.0, bank_limit_deg=65.0, nav_period_s=15.0, nav_damping=0.75, roll_tc_s=0.25)
     p = sized(P, [a, b])
@@ -383,8 +383,9 @@ def test_sized_gives_the_slowest_aircrafts_turn_law():
 
 @pytest.mark.parametrize("given,sent", [(["--avoidance", "coordinated"], "coordinated"), ([], "tuned")])
 def test_mavlink_experiment_passes_its_avoidance_to_the_service(monkeypatch, tmp_path, given, sent):
-    # the matrix itself is not flown here (simlink.link_experiment.sweep is): only what it is asked
-    from simlink import cli, link_experiment
+    # the matrix itself is not flown here (simlink.experiments.link_experiment.sweep is): only what it is asked
+    from simlink import cli
+    from simlink.experiments import link_experiment
     seen = {}
 
     def sweep(courses, lat, loss, points, speed, duration, **kw):
@@ -405,8 +406,9 @@ def test_avoidance_without_mavlink_is_a_clear_error(capsys):
 
 def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_turn():
     # two tracks 12 m/s north, the first seen turning right at 20 deg/s toward a goal due east
-    from groundstation import geo, station
-    from groundstation.tracks import Fix, Track
+    from groundstation.avoid import geo
+    from groundstation.core import station
+    from groundstation.mav.tracks import Fix, Track
     frame = geo.LocalFrame(35.0, -117.0)
     tracks = []
     for k, (x, rate) in enumerate(((0.0, 20.0), (300.0, 0.0))):

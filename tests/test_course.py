@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from groundstation import course, geo
-from groundstation.course import CourseError
+from groundstation.shell import course
+from groundstation.avoid import geo
+from groundstation.shell.course import CourseError
 
 GOOD = """# a comment
 0 32.606510 -85.486022 400.000000

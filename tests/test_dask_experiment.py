@@ -18,9 +18,10 @@ import pytest
 
 pytest.importorskip("distributed", reason="the dask extra is not installed (pip install -e '.[dask]')")
 
-from groundstation.params import PAPER                      # noqa: E402
-from simlink import cli, cluster, experiment, link_experiment  # noqa: E402
-from simlink.runs import Local, Run, RunLog, RunsFailed, carry_out, parse_sweeps, sweep_points  # noqa: E402
+from groundstation.avoid.params import PAPER                      # noqa: E402
+from simlink import cli  # noqa: E402
+from simlink.experiments import cluster, experiment, link_experiment  # noqa: E402
+from simlink.experiments.runs import Local, Run, RunLog, RunsFailed, carry_out, parse_sweeps, sweep_points  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MATRIX = REPO / "missions" / "matrix"

@@ -4,8 +4,8 @@ import json
 import threading
 from types import SimpleNamespace
 
-from groundstation import demo
-from groundstation.service import Config, Service
+from groundstation.tools import demo
+from groundstation.shell.service import Config, Service
 
 
 class OnceEvent:
@@ -76,7 +76,7 @@ def test_progress_line_reads_what_the_service_writes(tmp_path):
 
 
 def test_the_demo_scores_only_its_own_duration_of_a_fleet_that_flew_on():
-    from groundstation.demo import within
+    from groundstation.tools.demo import within
     truth = {"encounters": [{"t": 10.0, "collision": False}, {"t": 20.0, "collision": True},
                             {"t": 130.0, "collision": True}],
              "per_plane": [{"reached_at": [5.0, 119.0, 121.0]}, {"reached_at": [140.0]}],

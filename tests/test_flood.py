@@ -18,8 +18,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.links import UdpInLink
-from groundstation.service import Config, Service
+from groundstation.shell.links import UdpInLink
+from groundstation.shell.service import Config, Service
 
 GOOD, FLOOD = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
 
@@ -76,7 +76,7 @@ def test_a_flooding_source_is_read_within_budget_and_its_excess_counted():
     # (but the one frame each cuts off at 1400 bytes, which its successor's bytes garble)
     while link.pending:
         out += link.read()
-    per_datagram = len(UdpInLink(1, "x", "", 0)._decode(__import__("groundstation.links").links.new_parser(), flood))
+    per_datagram = len(UdpInLink(1, "x", "", 0)._decode(__import__("groundstation.shell.links").shell.links.new_parser(), flood))
     assert sum(1 for _, a in out if a == FLOOD) >= kept * (per_datagram - 1)
 
 
@@ -100,7 +100,7 @@ def test_a_tcp_peer_streaming_is_read_a_bounded_amount_per_call():
     try:
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         stream = b"".join(heartbeat(mav) for _ in range(20000))        # 420 kB
-        from groundstation.links import TcpLink
+        from groundstation.shell.links import TcpLink
         link = TcpLink(0, "tcp:test", "127.0.0.1", 0)
         b.setblocking(False)
         link.sock, link.up = b, True

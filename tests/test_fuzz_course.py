@@ -1,4 +1,4 @@
-"""Fuzzing the course parser (issue 14, part 3): groundstation.course.parse returns a Course or
+"""Fuzzing the course parser (issue 14, part 3): groundstation.shell.course.parse returns a Course or
 raises CourseError naming the line, for any text; properties in tests/fuzz_targets.py."""
 
 from hypothesis import given, strategies as st

@@ -7,8 +7,8 @@ import math
 
 from hypothesis import given, strategies as st
 
-from groundstation import journal
-from groundstation.journal import HELD_STATES, JournalError
+from groundstation.shell import journal
+from groundstation.shell.journal import HELD_STATES, JournalError
 
 scalar = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True),
                    st.text(max_size=8), st.sampled_from(sorted(HELD_STATES)))

@@ -1,4 +1,4 @@
-"""Fuzzing the .tlog reader (issue 14, part 3): groundstation.replay.read_tlog on damaged,
+"""Fuzzing the .tlog reader (issue 14, part 3): groundstation.tools.replay.read_tlog on damaged,
 truncated and random logs; properties in tests/fuzz_targets.py (check_tlog)."""
 
 import struct
@@ -7,7 +7,7 @@ from hypothesis import given, strategies as st
 
 import fuzzgen
 import fuzz_targets as ft
-from groundstation.replay import read_tlog
+from groundstation.tools.replay import read_tlog
 
 logs = st.one_of(st.binary(max_size=400), st.builds(ft.gen_tlog, st.randoms(use_true_random=False)),
                  st.lists(fuzzgen.st_message(raw_share=0).map(fuzzgen.frame_of), max_size=6).map(ft._tlog_bytes))

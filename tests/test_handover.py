@@ -1,6 +1,6 @@
 """The GUIDED/AUTO hand-over machine against simlink's autopilot, over encoded bytes.
 
-Every aircraft here is ``simlink.autopilot.Autopilot``: the same fake the fleet flies, with a
+Every aircraft here is ``simlink.fake.autopilot.Autopilot``: the same fake the fleet flies, with a
 5-waypoint mission (items 1..5, home at 0, as ArduPlane numbers them), its own 1 Hz HEARTBEAT
 and MISSION_CURRENT and 4 Hz GLOBAL_POSITION_INT. Where a test needs an aircraft that misbehaves
 (refuses AUTO, never echoes MISSION_SET_CURRENT, an older dialect), it is a subclass that
@@ -16,13 +16,13 @@ import itertools
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import geo
-from groundstation.autopilots import PX4 as PX4_PROFILE
-from groundstation.autopilots import PX4_AUTO_LOITER, PX4_AUTO_MISSION
-from groundstation.commands import CommandForm, RetryPolicy, Target
-from groundstation.handover import TRANSITIONS, Event, Handover, State
-from groundstation.links import pack_frame
-from simlink.autopilot import PX4, Autopilot, Mode
+from groundstation.avoid import geo
+from groundstation.mav.autopilots import PX4 as PX4_PROFILE
+from groundstation.mav.autopilots import PX4_AUTO_LOITER, PX4_AUTO_MISSION
+from groundstation.mav.commands import CommandForm, RetryPolicy, Target
+from groundstation.mav.handover import TRANSITIONS, Event, Handover, State
+from groundstation.shell.links import pack_frame
+from simlink.fake.autopilot import PX4, Autopilot, Mode
 
 GCS_ID = (255, 190)
 LAT0, LON0 = -35.3600, 149.1600
@@ -606,8 +606,8 @@ def test_a_standby_taking_over_adopts_what_it_saw_held_elsewhere():
 # ------------------------------------------------------------------------------------------
 # the command channel on its own (pure): what the mutation run found untested
 # ------------------------------------------------------------------------------------------
-from groundstation.channel import CommandChannel, Kind, PendingCommand  # noqa: E402
-from groundstation.rtt import RttEstimator  # noqa: E402
+from groundstation.mav.channel import CommandChannel, Kind, PendingCommand  # noqa: E402
+from groundstation.mav.rtt import RttEstimator  # noqa: E402
 
 
 def channel(retry=RetryPolicy(base=0.5, cap=4.0, max_attempts=5), srtt=None):
@@ -693,7 +693,7 @@ def test_an_ack_sooner_than_most_of_the_minimum_round_trip_is_the_superseded_one
 
 @pytest.mark.parametrize("state", [State.HOLDING, State.SETTING_CURRENT, State.RETURNING])
 def test_letting_go_drops_every_pending_command_and_sends_nothing_more(state):
-    """Two services were active at once and this one yields (groundstation.peers): in whatever
+    """Two services were active at once and this one yields (groundstation.mav.peers): in whatever
     held state, with a retry pending, nothing more goes up."""
     ap = plane(cls=NoEcho if state is State.SETTING_CURRENT else Autopilot)
     deaf = {"kinds": set()}

@@ -6,7 +6,7 @@ from collections import Counter
 
 import pytest
 
-from simlink.impair import Impairment, Link
+from simlink.world.impair import Impairment, Link
 
 
 def packets(n):

@@ -8,8 +8,8 @@ import os
 
 import pytest
 
-from groundstation import journal
-from groundstation.journal import Held, JournalError
+from groundstation.shell import journal
+from groundstation.shell.journal import Held, JournalError
 
 H1 = Held(0, 1, "holding", (-35.36, 149.16, 100.0), 3, 12.5)
 H2 = Held(1, 7, "returning", None, 1, 13.0)
@@ -79,7 +79,7 @@ def test_the_default_journal_is_one_per_link_set(monkeypatch, tmp_path):
 
 
 def test_the_service_sets_a_bad_journal_aside_and_starts_holding_nothing(tmp_path):
-    from groundstation.service import Config, Service
+    from groundstation.shell.service import Config, Service
     p = tmp_path / "j.json"
     p.write_text('{"version": 1, "held": [')
     svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
@@ -101,7 +101,7 @@ def test_a_kill_9_at_any_moment_of_a_rewrite_loop_leaves_a_whole_file(tmp_path):
     import sys
     import time
     p = tmp_path / "s.json"
-    loop = ("import json, sys\nfrom groundstation.journal import write_atomic\ni = 0\n"
+    loop = ("import json, sys\nfrom groundstation.shell.journal import write_atomic\ni = 0\n"
             "while True:\n    i += 1\n    write_atomic(sys.argv[1], json.dumps({'i': i, 'pad': [i] * 5000}))\n")
     rnd = random.Random(3)
     for trial in range(10):
@@ -123,7 +123,7 @@ def test_a_journal_kept_by_a_running_service_is_its_own_and_a_dead_one_s_is_ours
     after the writer is gone (a crash), the same file is a restart's, taken back at once."""
     import subprocess
     import sys
-    from groundstation.service import Config, Service
+    from groundstation.shell.service import Config, Service
     p = tmp_path / "j.json"
     writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
@@ -152,7 +152,7 @@ def test_two_writers_sharing_one_file_never_rename_each_other_s_temporary_away(t
     import subprocess
     import sys
     p = tmp_path / "shared.json"
-    loop = ("import json, sys, time\nfrom groundstation.journal import write_atomic\nend = time.monotonic() + 1.5\n"
+    loop = ("import json, sys, time\nfrom groundstation.shell.journal import write_atomic\nend = time.monotonic() + 1.5\n"
             "while time.monotonic() < end:\n    write_atomic(sys.argv[1], json.dumps({'who': sys.argv[2], 'pad': [1] * 2000}))\n")
     writers = [subprocess.Popen([sys.executable, "-c", loop, str(p), who], stderr=subprocess.PIPE, text=True)
                for who in ("a", "b")]
@@ -167,9 +167,9 @@ def test_after_every_tick_the_tlog_on_disk_holds_every_frame_so_far(tmp_path):
     (the e2e kill test counts that against the fleet's own log; this one cannot miss a writer
     that relies on its buffer, whatever the traffic)."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
-    from groundstation import replay
-    from groundstation.links import pack_frame
-    from groundstation.service import Config, Service
+    from groundstation.tools import replay
+    from groundstation.shell.links import pack_frame
+    from groundstation.shell.service import Config, Service
     tlog = tmp_path / "run.tlog"
     svc = Service(Config(connect=["udpin:127.0.0.1:0"], tlog=str(tlog), journal=False))
     ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)

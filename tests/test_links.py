@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from groundstation import clock as clock_mod
-from groundstation.links import TlogWriter
+from groundstation.shell import clock as clock_mod
+from groundstation.shell.links import TlogWriter
 
 
 def stamps(path):
@@ -42,7 +42,7 @@ def test_writer_needs_the_callers_clock(tmp_path):
 
 
 def test_the_service_stamps_its_tlog_with_its_own_clock(tmp_path):
-    from groundstation.service import Config, Service
+    from groundstation.shell.service import Config, Service
 
     class Fixed(clock_mod.Clock):
         def unix(self):
@@ -74,4 +74,4 @@ def test_no_other_tlog_writer():
     root = Path(__file__).resolve().parents[1]
     hits = [str(p.relative_to(root)) for d in ("groundstation", "simlink") for p in (root / d).rglob("*.py")
             if 'struct.pack(">Q"' in p.read_text()]
-    assert hits == ["groundstation/links.py"]
+    assert hits == ["groundstation/shell/links.py"]

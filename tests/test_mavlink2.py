@@ -24,9 +24,9 @@ print(mavutil.mavlink.WIRE_PROTOCOL_VERSION, hex(frame[0]))
 """
 
 
-# groundstation.commands is the case that was broken: it imports mavutil and set nothing
-@pytest.mark.parametrize("module", ["groundstation", "groundstation.commands", "groundstation.links",
-                                    "simlink", "simlink.autopilot", "simlink.fleet"])
+# groundstation.mav.commands is the case that was broken: it imports mavutil and set nothing
+@pytest.mark.parametrize("module", ["groundstation", "groundstation.mav.commands", "groundstation.shell.links",
+                                    "simlink", "simlink.fake.autopilot", "simlink.world.fleet"])
 def test_mavutil_packs_mavlink2_without_the_env_var(module):
     env = {k: v for k, v in os.environ.items() if k not in ("MAVLINK20", "MAVLINK09", "MAVLINK_DIALECT")}
     env["PYTHONPATH"] = str(REPO)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.mission import (Mission, MissionClient, MissionItem, Operation,
+from groundstation.mav.mission import (Mission, MissionClient, MissionItem, Operation,
                                    mission_result_name, waypoint_mission)
 
 GCS_ID = (255, 190)
@@ -536,8 +536,8 @@ def test_mission_item_from_message_in_mission_frame_keeps_raw_params():
 # ------------------------------------------------------------------------------------------
 # against simlink's vehicle side: the same client, the fake ArduPlane the e2e tests fly
 # ------------------------------------------------------------------------------------------
-from simlink.autopilot import ARDUPLANE, PX4, Autopilot       # noqa: E402
-from simlink.mission_server import Item, MissionServer        # noqa: E402
+from simlink.fake.autopilot import ARDUPLANE, PX4, Autopilot       # noqa: E402
+from simlink.fake.mission_server import Item, MissionServer        # noqa: E402
 
 
 def simlink_server(waypoints, cls=MissionServer, **kw):

@@ -1,4 +1,4 @@
-"""One active service per airspace: the role machine (groundstation.peers) on its own, the
+"""One active service per airspace: the role machine (groundstation.mav.peers) on its own, the
 TIMESYNC beacon, and what the core does on each change (let go, adopt), against simlink's
 autopilots. The machine behind routers (mavlink-router, MAVProxy) is in tests/test_station.py."""
 
@@ -10,11 +10,11 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.links import pack_frame
-from groundstation.peers import (TRANSITIONS, Action, Beacon, Event, Presence, Role, heartbeat_message,
+from groundstation.shell.links import pack_frame
+from groundstation.mav.peers import (TRANSITIONS, Action, Beacon, Event, Presence, Role, heartbeat_message,
                                  heartbeat_sign)
-from groundstation.station import Config
-from simlink.autopilot import Mode
+from groundstation.core.station import Config
+from simlink.fake.autopilot import Mode
 
 from test_station import World, head_on
 
@@ -193,7 +193,7 @@ def test_a_peer_s_timesync_answers_are_its_sign_of_life_never_our_round_trip():
 
 
 def test_active_after_listening_it_takes_back_only_what_the_journal_says_never_by_mode_alone():
-    from groundstation.journal import Held
+    from groundstation.shell.journal import Held
     a, b = head_on(gap=3000.0)
     a.set_mode(Mode.GUIDED, 0.0)
     b.set_mode(Mode.GUIDED, 0.0)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.percentiles import Percentiles
+from groundstation.core.percentiles import Percentiles
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -5,11 +5,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from groundstation import replay
-from groundstation.links import TlogWriter, mavlink
-from groundstation.position import (INT32_MAX, INT32_MIN, UINT16_MAX, Invalid, Position,
+from groundstation.tools import replay
+from groundstation.shell.links import TlogWriter, mavlink
+from groundstation.mav.position import (INT32_MAX, INT32_MIN, UINT16_MAX, Invalid, Position,
                                     decode_global_position_int)
-from groundstation.tracks import Track
+from groundstation.mav.tracks import Track
 
 T0 = 1_800_000_000.0
 
@@ -103,9 +103,9 @@ def test_replay_refuses_what_the_track_refuses(tmp_path):
 
 
 def test_simlink_autopilot_encodes_what_the_decoder_reads():
-    # simlink only encodes GLOBAL_POSITION_INT (simlink.autopilot); the decoder reads its
+    # simlink only encodes GLOBAL_POSITION_INT (simlink.fake.autopilot); the decoder reads its
     # message back to the autopilot's own state, in the same units
-    from simlink.autopilot import Autopilot
+    from simlink.fake.autopilot import Autopilot
     ap = Autopilot(1, (32.6, -85.49, 400.0), [(32.61, -85.49, 400.0)], 100.0, heading=45.0, boot_ms=50_000)
     m = [m for m in ap.tick(100.0) if m.get_type() == "GLOBAL_POSITION_INT"][0]
     p = decode_global_position_int(m)

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import predict
-from groundstation.params import PAPER as P
+from groundstation.avoid import predict
+from groundstation.avoid.params import PAPER as P
 
 V = 11.176                                   # Easystar cruise, m/s (25 mph)
 OMEGA = math.radians(P.dtheta_max)           # rad/s

@@ -11,11 +11,11 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.links import pack_frame
-from groundstation.provision import Provisioner, SetupTimes, State, setup_signing_message
-from groundstation.signing import (NEW_STREAM_WINDOW, Verdict, Verifier, frame_is_signed, key_from_passphrase,
+from groundstation.shell.links import pack_frame
+from groundstation.mav.provision import Provisioner, SetupTimes, State, setup_signing_message
+from groundstation.mav.signing import (NEW_STREAM_WINDOW, Verdict, Verifier, frame_is_signed, key_from_passphrase,
                                    sign_outgoing, timestamp_at)
-from simlink.autopilot import Autopilot, Mode, Packer
+from simlink.fake.autopilot import Autopilot, Mode, Packer
 
 UNIX = 1_800_000_000.0                   # the aircraft's and our Unix clock at t = 0
 KEY, OTHER = key_from_passphrase("fleet passphrase"), key_from_passphrase("someone else's")

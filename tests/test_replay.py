@@ -5,10 +5,11 @@ import math
 
 import pytest
 
-from groundstation import geo, replay
-from groundstation.cli import main as gs_main
-from groundstation.links import TlogWriter, mavlink
-from groundstation.params import PAPER as P
+from groundstation.avoid import geo
+from groundstation.tools import replay
+from groundstation.tools.cli import main as gs_main
+from groundstation.shell.links import TlogWriter, mavlink
+from groundstation.avoid.params import PAPER as P
 
 T0 = 1_800_000_000.0
 LAT0, LON0 = 32.6, -85.49

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation import replay
+from groundstation.tools import replay
 
 from replay_truth import assert_replay_agrees_with_truth
 
@@ -162,7 +162,7 @@ def test_live_capture_through_mavproxy(tmp_path):
         return p
 
     try:
-        start("gcs", [sys.executable, "-m", "groundstation.cli", "run", "--connect", f"udpin:127.0.0.1:{gcs}",
+        start("gcs", [sys.executable, "-m", "groundstation.tools.cli", "run", "--connect", f"udpin:127.0.0.1:{gcs}",
                       "--avoidance", "none", "--duration", str(duration + 30), "-q"])
         (tmp_path / "state").mkdir()
         mp = start("mavproxy", [find_mavproxy(), f"--master=udpin:127.0.0.1:{master}", f"--out=udpout:127.0.0.1:{gcs}",

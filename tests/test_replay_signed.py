@@ -19,9 +19,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.replay import read_tlog
-from groundstation.service import Config, Service
-from groundstation.signing import Resigner, Verdict, Verifier, frame_is_signed, key_from_passphrase
+from groundstation.tools.replay import read_tlog
+from groundstation.shell.service import Config, Service
+from groundstation.mav.signing import Resigner, Verdict, Verifier, frame_is_signed, key_from_passphrase
 
 REPO = Path(__file__).resolve().parents[1]
 LOG = REPO / "tests" / "data" / "mavproxy_fleet.tlog"
@@ -63,7 +63,7 @@ def replay_into_service(tmp_path, signed: bool, require: bool = True):
     try:
         svc.open_links()
         port = svc.links[0].bound_port
-        args = [sys.executable, "-m", "groundstation.cli", "replay", str(LOG), "--forward",
+        args = [sys.executable, "-m", "groundstation.tools.cli", "replay", str(LOG), "--forward",
                 f"udpout:127.0.0.1:{port}", "--speed", "50"] + (["--signing-key", str(key_file)] if signed else [])
         proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         end = time.monotonic() + 30
@@ -97,6 +97,6 @@ def test_a_keyed_service_takes_the_signed_replay_and_ignores_the_unsigned_one(tm
 
 def test_signing_key_without_forward_is_refused(tmp_path):
     (tmp_path / "key").write_text(PASS)
-    r = subprocess.run([sys.executable, "-m", "groundstation.cli", "replay", str(LOG), "--signing-key",
+    r = subprocess.run([sys.executable, "-m", "groundstation.tools.cli", "replay", str(LOG), "--signing-key",
                         str(tmp_path / "key")], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "--signing-key is for --forward" in r.stderr

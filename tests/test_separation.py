@@ -1,4 +1,4 @@
-"""groundstation.separation by hand-worked geometry: the original evaluator's thresholds.
+"""groundstation.avoid.separation by hand-worked geometry: the original evaluator's thresholds.
 
 Points are placed with pyproj's own geodesic (Geod.fwd), not with the code under test, at
 distances chosen a tenth of a metre either side of the thresholds: d_collision = 12 m and
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from pyproj import Geod
 
-from groundstation import geo, separation
-from groundstation.params import PAPER as P
+from groundstation.avoid import geo, separation
+from groundstation.avoid.params import PAPER as P
 
 WGS84 = Geod(ellps="WGS84")
 LAT0, LON0 = 32.6, -85.49

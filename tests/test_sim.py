@@ -3,9 +3,12 @@
 import numpy as np
 import pytest
 
-from groundstation import course, geo
-from groundstation.params import PAPER as P
-from simlink import airframe, scorefile, sim
+from groundstation.shell import course
+from groundstation.avoid import geo
+from groundstation.avoid.params import PAPER as P
+from simlink.fake import airframe
+from simlink.experiments import scorefile
+from simlink.world import sim
 
 from shared_data import au2011_or_skip
 

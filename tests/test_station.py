@@ -1,6 +1,6 @@
 """The ground station's sans-IO core against simlink's autopilots: no socket, simulated time.
 
-A :class:`World` holds ``simlink.autopilot.Autopilot`` aircraft and a ``simlink.impair.Link``
+A :class:`World` holds ``simlink.fake.autopilot.Autopilot`` aircraft and a ``simlink.world.impair.Link``
 each way per aircraft; every message is packed to bytes and parsed back, as the shell would.
 The core's ``on_message``/``poll``/``tick`` are called on the world's clock, and what they
 return is delivered to the aircraft it names. Nothing here is a hand-written plane.
@@ -13,15 +13,15 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import geo
-from groundstation.commands import copies_for_loss
-from groundstation.handover import State
-from groundstation.links import pack_frame
-from groundstation.service import Config, Service
-from groundstation.peers import Beacon
-from groundstation.station import GroundStation, MissionPlace, heartbeat_message
-from simlink.autopilot import Autopilot, Mode, Packer
-from simlink.impair import Impairment, Link
+from groundstation.avoid import geo
+from groundstation.mav.commands import copies_for_loss
+from groundstation.mav.handover import State
+from groundstation.shell.links import pack_frame
+from groundstation.shell.service import Config, Service
+from groundstation.mav.peers import Beacon
+from groundstation.core.station import GroundStation, MissionPlace, heartbeat_message
+from simlink.fake.autopilot import Autopilot, Mode, Packer
+from simlink.world.impair import Impairment, Link
 
 LAT0, LON0 = -35.36, 149.16
 
@@ -274,10 +274,10 @@ def test_a_held_aircraft_is_handed_back_only_when_its_mission_is_predicted_clear
     the track of B, 200 m east, both flying north: the field sees nothing. B timed to meet A's
     turn: A is kept and steered toward its waypoint (station.plan); B far behind: released."""
     import numpy as np
-    from groundstation import apf, coordinated
-    from groundstation.fleet import Fleet
-    from groundstation.params import PAPER
-    from groundstation.station import Picture, Release, Steer, plan
+    from groundstation.avoid import apf, coordinated
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.avoid.params import PAPER
+    from groundstation.core.station import Picture, Release, Steer, plan
     p = PAPER.replace(handback_horizon=25.0)
     f = Fleet.make(np.array([0.0, 200.0]), np.array([0.0, b_start_y]), np.zeros(2), np.array([400.0, 200.0]),
                    np.array([0.0, 5000.0]))
@@ -502,7 +502,7 @@ def test_an_aircraft_that_forgets_the_rate_is_asked_again():
 # the aircraft's own performance
 # ------------------------------------------------------------------------------------------
 def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
-    from simlink.autopilot import PX4
+    from simlink.fake.autopilot import PX4
     a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0, airframe="arduplane", preset="sitl")
     b = Autopilot(2, wp(-500.0), [wp(-3000.0)], 0.0, heading=270.0, personality=PX4, airframe="arduplane",
                   preset="stock")
@@ -533,7 +533,7 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
 
 
 def test_a_parameter_nobody_answers_is_retried_then_given_up():
-    from simlink.autopilot import PX4
+    from simlink.fake.autopilot import PX4
     # PX4 (param_error_replies False) says nothing about a name it does not have
     b = Autopilot(2, wp(-500.0), [wp(-3000.0)], 0.0, heading=270.0, personality=PX4)    # Easystar: no NPFG_*
     w = World([b])
@@ -585,8 +585,8 @@ def test_after_a_crash_the_restarted_core_hands_back_what_its_journal_says_withi
 # sized to the aircraft it flies
 # ------------------------------------------------------------------------------------------
 def test_the_apf_is_sized_to_the_aircraft_s_own_response_and_turn():
-    from groundstation.params import PAPER
-    from groundstation.performance import Performance, sized
+    from groundstation.avoid.params import PAPER
+    from groundstation.mav.performance import Performance, sized
     easystar = Performance(cruise_mps=11.176, bank_limit_deg=24.11, loiter_radius_m=28.5)
     e = sized(PAPER, [easystar])
     assert e.cpa_horizon == PAPER.cpa_horizon and e.dtheta_max == pytest.approx(22.5, abs=0.01)   # the paper's
@@ -840,7 +840,7 @@ class SignedWorld(World):
     def __init__(self, planes, cfg, key):
         super().__init__(planes, cfg=cfg)
         self.gs.unix_offset = 1_800_000_000.0
-        from groundstation.signing import sign_outgoing
+        from groundstation.mav.signing import sign_outgoing
         sign_outgoing(self.gcs, key, 0, 1_800_000_000.0)
         for s, ap in self.planes.items():
             ap.unix_offset = 1_800_000_000.0
@@ -862,7 +862,7 @@ class _SigningPacker:
         return self.packer.pack(msg, self.ap.key, 1_800_000_000.0 + self.ap.now_of(self.ap.t_ms))
 
 
-KEY = __import__("groundstation.signing", fromlist=["x"]).key_from_passphrase("fleet passphrase")
+KEY = __import__("groundstation.mav.signing", fromlist=["x"]).key_from_passphrase("fleet passphrase")
 
 
 def test_a_signed_fleet_under_a_signed_service_is_kept_apart():
@@ -876,7 +876,7 @@ def test_a_signed_fleet_under_a_signed_service_is_kept_apart():
 
 
 def test_unsigned_commands_to_a_keyed_aircraft_are_all_rejected():
-    from groundstation.commands import Target, encode_do_set_mode, encode_guided_item, encode_reposition
+    from groundstation.mav.commands import Target, encode_do_set_mode, encode_guided_item, encode_reposition
     a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0), wp(4000.0)], 0.0, heading=90.0, signing_key=KEY,
                   unix_offset=1_800_000_000.0)
     rogue = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -890,7 +890,7 @@ def test_unsigned_commands_to_a_keyed_aircraft_are_all_rejected():
     assert a.stats["unsigned_rejected"] == 100 and a.mode is Mode.AUTO and len(a.mission.items) == items
     assert a.current_seq == 1
     # signed with our key, the same commands are obeyed; replayed, they are not
-    from groundstation.signing import sign_outgoing
+    from groundstation.mav.signing import sign_outgoing
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     sign_outgoing(gcs, KEY, 0, 1_800_000_011.0)
     frame = pack_frame(gcs, encode_do_set_mode(15, 1))

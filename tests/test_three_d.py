@@ -9,13 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation import apf, geo, replay, separation
-from groundstation.fleet import Fleet
-from groundstation.links import TlogWriter, mavlink
-from groundstation.params import PAPER
-from groundstation.service import Config
-from groundstation.tracks import Track
-from simlink.autopilot import Autopilot
+from groundstation.avoid import apf, geo, separation
+from groundstation.tools import replay
+from groundstation.avoid.fleet import Fleet
+from groundstation.shell.links import TlogWriter, mavlink
+from groundstation.avoid.params import PAPER
+from groundstation.shell.service import Config
+from groundstation.mav.tracks import Track
+from simlink.fake.autopilot import Autopilot
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_station import LAT0, LON0, World, east, wp          # noqa: E402
@@ -184,7 +185,7 @@ def test_bad_resolve_options_are_clear_errors():
 
 # --- the fake's height channel ------------------------------------------------------------------
 def test_the_fake_climbs_at_most_at_tecs_clmb_max_and_the_easystar_flies_level():
-    from simlink.airframe import ArduPlane, Easystar
+    from simlink.fake.airframe import ArduPlane, Easystar
     m = ArduPlane(P, {"TECS_CLMB_MAX": 3.0})
     alt, rates = 100.0, []
     for _ in range(int(40 / 0.05)):
@@ -197,7 +198,7 @@ def test_the_fake_climbs_at_most_at_tecs_clmb_max_and_the_easystar_flies_level()
 def test_a_mission_in_msl_is_read_above_home():
     from types import SimpleNamespace as NS
 
-    from groundstation.station import _alt_above_home
+    from groundstation.core.station import _alt_above_home
     fix = NS(alt=100.0, alt_amsl=684.0)                    # home at 584 m MSL
     assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, alt=120.0), fix) == 120.0
     assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_INT, alt=704.0), fix) == 120.0

@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from groundstation.links import mavlink
-from groundstation.params import PAPER as P
-from groundstation.tracks import ClockOffset, SeqLoss, Track
+from groundstation.shell.links import mavlink
+from groundstation.avoid.params import PAPER as P
+from groundstation.mav.tracks import ClockOffset, SeqLoss, Track
 
 
 def gpi(t_boot_s, lat=32.6, lon=-85.49, vn=11.176, ve=0.0, hdg=0):

@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation import apf, course
-from groundstation.fleet import Fleet
-from groundstation.params import PAPER as P
-from simlink import sim
+from groundstation.avoid import apf
+from groundstation.shell import course
+from groundstation.avoid.fleet import Fleet
+from groundstation.avoid.params import PAPER as P
+from simlink.world import sim
 
 FAR = 5000.0
 V = P.d_onesec

@@ -32,9 +32,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
-from groundstation.params import PAPER  # noqa: E402
-from simlink import cluster, experiment  # noqa: E402
-from simlink.runs import Run, RunLog, carry_out  # noqa: E402
+from groundstation.avoid.params import PAPER  # noqa: E402
+from simlink.experiments import cluster, experiment  # noqa: E402
+from simlink.experiments.runs import Run, RunLog, carry_out  # noqa: E402
 
 
 @dataclass

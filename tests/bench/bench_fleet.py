@@ -27,7 +27,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
-from groundstation import course as course_mod  # noqa: E402  (groundstation sets MAVLINK20)
+from groundstation.shell import course as course_mod  # noqa: E402  (groundstation sets MAVLINK20)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 

@@ -33,8 +33,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
-from groundstation import course as course_mod  # noqa: E402
-from groundstation.processes import last_json, stop_all  # noqa: E402
+from groundstation.shell import course as course_mod  # noqa: E402
+from groundstation.shell.processes import last_json, stop_all  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:
@@ -74,7 +74,7 @@ def main() -> int:
         courses.append(path)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     svc_cmd = [sys.executable] + (["-m", "cProfile", "-o", args.profile] if args.profile else [])
-    svc_cmd += ["-m", "groundstation.cli", "run", "--json", "-q", "--duration", f"{args.seconds + 5:g}",
+    svc_cmd += ["-m", "groundstation.tools.cli", "run", "--json", "-q", "--duration", f"{args.seconds + 5:g}",
                 "--policy", args.policy]
     for p in ports:
         svc_cmd += ["--connect", f"udpin:127.0.0.1:{p}"]

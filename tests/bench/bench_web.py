@@ -33,8 +33,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
-from groundstation import course as course_mod  # noqa: E402
-from groundstation.processes import stop_all  # noqa: E402
+from groundstation.shell import course as course_mod  # noqa: E402
+from groundstation.shell.processes import stop_all  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:
@@ -61,7 +61,7 @@ def browser():
 def run(variant: str, course: Path, seconds: float, warmup: float, work: Path) -> dict:
     port = free_port()
     err = open(work / f"{variant}.err", "w+")
-    args = [sys.executable, "-m", "groundstation.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+    args = [sys.executable, "-m", "groundstation.tools.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
             "--duration", str(warmup + seconds + 20), "--json"]
     if variant != "no-web":
         args += ["--web", "127.0.0.1:0"]

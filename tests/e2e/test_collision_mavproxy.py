@@ -18,7 +18,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.replay import read_tlog
+from groundstation.tools.replay import read_tlog
 
 from .conftest import REPO, free_udp_port
 from .test_web import HEAD_ON, head_on_course
@@ -62,7 +62,7 @@ def test_mavproxy_logs_our_collision_messages_through_forward(tmp_path):
             assert mp.poll() is None, (tmp_path / "mavproxy.out").read_text()
             assert time.monotonic() < end, "MAVProxy did not start listening in 60 s"
             time.sleep(0.1)
-        svc = start("gs", [sys.executable, "-m", "groundstation.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+        svc = start("gs", [sys.executable, "-m", "groundstation.tools.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
                            "--forward", f"udpout:127.0.0.1:{gcs}", "--duration", "60",
                            "--sim-clock", f"{speed}@{origin}"], cwd=REPO)
         end = time.monotonic() + 20

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import course as course_mod
-from groundstation import geo
-from groundstation.params import PAPER
+from groundstation.shell import course as course_mod
+from groundstation.avoid import geo
+from groundstation.avoid.params import PAPER
 
 from .conftest import GCS_COMPID, GCS_SYSID, Gcs, FleetProcess, write_course
 

@@ -17,8 +17,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation import course as course_mod
-from groundstation.peers import Role, heartbeat_message
+from groundstation.shell import course as course_mod
+from groundstation.mav.peers import Role, heartbeat_message
 
 from .conftest import write_course
 

@@ -1,4 +1,4 @@
-"""The full loop on an impaired link (issue 5): ``simlink.link_experiment.run_one`` starts a
+"""The full loop on an impaired link (issue 5): ``simlink.experiments.link_experiment.run_one`` starts a
 fleet with its links delayed and lossy under ``groundstation run`` on a shared simulated clock,
 both on 127.0.0.1 with a free port, and stops both even on failure (its ``finally``).
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import pytest
 
-from groundstation.commands import copies_for_loss
-from simlink.link_experiment import run_one, service_summary
+from groundstation.mav.commands import copies_for_loss
+from simlink.experiments.link_experiment import run_one, service_summary
 
 from .conftest import REPO
 

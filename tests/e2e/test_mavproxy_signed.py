@@ -35,7 +35,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.processes import last_json
+from groundstation.shell.processes import last_json
 
 from .conftest import REPO, free_udp_port, write_course
 
@@ -76,7 +76,7 @@ def run_chain(tmp_path, service_keyed: bool, mavproxy_cmds: list[str], mavproxy_
             assert mp.poll() is None, (tmp_path / "mavproxy.out").read_text()
             assert time.monotonic() < end, "MAVProxy never said 'Setup signing key' in 60 s"
             time.sleep(0.1)
-        svc = start("gs", [sys.executable, "-m", "groundstation.cli", "run", "--connect", f"udpin:127.0.0.1:{out_port}",
+        svc = start("gs", [sys.executable, "-m", "groundstation.tools.cli", "run", "--connect", f"udpin:127.0.0.1:{out_port}",
                            "--policy", "steer", "--course", str(course), "--duration", str(FLIGHT_S), "--json",
                            "--state", str(tmp_path / "journal.json"), *sign])
         fleet = start("fleet", [sys.executable, "-m", "simlink.fleet_cli", str(course), "--gcs",

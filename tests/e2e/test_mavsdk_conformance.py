@@ -18,8 +18,8 @@ except Exception as exc:  # ImportError, or the native library failing to load
     pytest.skip(f"MAVSDK-Python 4.x (mavsdk.asyncio) is not importable: {exc}; "
                 "install the test extra: pip install -e '.[test,peers]'", allow_module_level=True)
 
-from groundstation import course as course_mod
-from groundstation import geo
+from groundstation.shell import course as course_mod
+from groundstation.avoid import geo
 
 from .conftest import free_udp_port, write_course
 

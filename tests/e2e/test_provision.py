@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.signing import Verdict, Verifier, frame_is_signed, key_from_passphrase
+from groundstation.mav.signing import Verdict, Verifier, frame_is_signed, key_from_passphrase
 
 from .conftest import REPO, free_udp_port, write_course
 
@@ -28,7 +28,7 @@ PASS = "provisioned passphrase"
 
 
 def signing(action, url, sysid, *extra, timeout=30):
-    return subprocess.run([sys.executable, "-m", "groundstation.cli", "signing", action, "--connect", url,
+    return subprocess.run([sys.executable, "-m", "groundstation.tools.cli", "signing", action, "--connect", url,
                            "--sysid", str(sysid), *map(str, extra)], cwd=REPO, capture_output=True, text=True,
                           timeout=timeout)
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from groundstation import replay
+from groundstation.tools import replay
 from replay_truth import assert_replay_agrees_with_truth
 
 from .conftest import REPO
@@ -27,7 +27,7 @@ def test_fleet_log_replays_to_its_ground_truth(tmp_path, gcs, start_fleet):
 def _layered_course(path, vertical: float):
     """Two Easystars head-on over one point (plane 0 flying east, plane 1 west), ``vertical`` m
     apart: they meet after about 22 s."""
-    from groundstation import geo
+    from groundstation.avoid import geo
     lat0, lon0 = 32.6045, -85.4880
 
     def east(m):

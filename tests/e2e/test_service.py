@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.links import mavlink, pack_frame
-from groundstation.processes import last_json
+from groundstation.shell.links import mavlink, pack_frame
+from groundstation.shell.processes import last_json
 
 from .conftest import REPO, free_udp_port, shared_clock, write_course
 
@@ -29,7 +29,7 @@ class ServiceProcess:
     def __init__(self, args, workdir: Path):
         self.out_path, self.err_path = workdir / "gs.out", workdir / "gs.err"
         self._out, self._err = open(self.out_path, "w"), open(self.err_path, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--json", *map(str, args)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "groundstation.tools.cli", "run", "--json", *map(str, args)],
                                      cwd=REPO, stdout=self._out, stderr=self._err)
 
     def wait(self, timeout: float) -> int:
@@ -358,7 +358,7 @@ def test_every_command_form_steers_the_aircraft(tmp_path, start_fleet, start_ser
 def test_forward_tlog_and_status_keep_a_gcs_in_the_picture(tmp_path, gcs, start_fleet, start_service):
     """--forward: a GCS behind the service hears the aircraft and can talk to them; --tlog
     records both directions; --status keeps every track's state."""
-    from groundstation import replay
+    from groundstation.tools import replay
     course = write_course(tmp_path / "two.course", 2, 500, seed=11)
     port = free_udp_port()
     tlog, status = tmp_path / "svc.tlog", tmp_path / "status.json"
@@ -448,7 +448,7 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     assert all(not a["held_at_exit"] for a in s["aircraft"]) and json.loads(state.read_text())["held"] == []
     assert "adopted" in restart.log
     # the tlog of the killed run reads to its last complete frame
-    from groundstation import replay
+    from groundstation.tools import replay
     rec = replay.read_tlog(str(tmp_path / "a.tlog"))
     assert len(rec.records) > 100
     # frames lost to the kill: at most one tick's worth (the tlog is flushed every tick). Its

@@ -17,7 +17,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/, for sitl
 import sitl                                                            # noqa: E402
 import sitl_crossing                                                   # noqa: E402
-from groundstation.position import decode_global_position_int          # noqa: E402
+from groundstation.mav.position import decode_global_position_int          # noqa: E402
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300),
               pytest.mark.skipif(sitl.missing() is not None, reason=sitl.missing() or "")]

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation import course as course_mod
-from groundstation import geo
+from groundstation.shell import course as course_mod
+from groundstation.avoid import geo
 
 from .conftest import REPO, free_udp_port
 
@@ -145,7 +145,7 @@ def test_live_page_draws_8_aircraft_and_a_head_on_alert_that_escalates_and_clear
     port = free_udp_port()
     speed, origin = 4.0, time.monotonic()
     decisions = tmp_path / "decisions.jsonl"
-    svc = procs(["-m", "groundstation.cli", "run", "--json", "--connect", f"udpin:127.0.0.1:{port}", "--web", "127.0.0.1:0",
+    svc = procs(["-m", "groundstation.tools.cli", "run", "--json", "--connect", f"udpin:127.0.0.1:{port}", "--web", "127.0.0.1:0",
                  "--decisions", decisions, "--duration", 90, "--sim-clock", f"{speed}@{origin}"], "gs")
     url = svc.wait_for(r"operator's page on (http://127\.0\.0\.1:\d+/)", svc.err_path).group(1)
     svc.wait_for(r" open\n", svc.err_path)
@@ -224,7 +224,7 @@ def test_live_page_draws_8_aircraft_and_a_head_on_alert_that_escalates_and_clear
 
 
 def test_replay_page_scrubs_through_the_mavproxy_log(tmp_path, procs, browser):
-    rp = procs(["-m", "groundstation.cli", "replay", LOG, "--web", "127.0.0.1:0"], "replay")
+    rp = procs(["-m", "groundstation.tools.cli", "replay", LOG, "--web", "127.0.0.1:0"], "replay")
     url = rp.wait_for(r"open (http://127\.0\.0\.1:\d+/)", rp.out_path).group(1)
     data = get_json(url + "api/replay")
     n = len(data["frames"])
