@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from groundstation.avoid import apf
+from groundstation.avoid import policy
 from groundstation.shell.course import CourseError
 from groundstation.avoid.params import PAPER
 
@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Fly each course for 600 s at 1 Hz under an avoidance mode; one result per course.",
                        epilog=SCORE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("courses", nargs="+", type=Path, metavar="COURSE")
-    s.add_argument("--avoidance", choices=apf.MODES, default="paper")
+    s.add_argument("--avoidance", choices=policy.MODES, default="paper")
     s.add_argument("--duration", type=int, default=sim.DURATION_S, help="seconds (default 600)")
     s.add_argument("--ghost", action="store_true", help="ignore collisions (the ghost upper bound)")
     s.add_argument("--json", action="store_true", help="one JSON object per line")
@@ -106,13 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EXPERIMENT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("--courses", type=Path, default=None, help="folder of *.course files (default: missions/)")
     e.add_argument("--out", type=Path, default=Path("results/experiment"), help="output folder")
-    e.add_argument("--modes", default=",".join(apf.MODES), help=f"comma-separated (default {','.join(apf.MODES)})")
+    e.add_argument("--modes", default=",".join(policy.MODES), help=f"comma-separated (default {','.join(policy.MODES)})")
     e.add_argument("--ghost-bound", action="store_true", help="also fly with collisions ignored (upper bound)")
     e.add_argument("--mavlink", action="store_true",
                    help="instead: the full loop over UDP loopback (simlink fleet with impaired links under "
                         "groundstation run), latency x loss x compensation; default courses: the three 16-plane "
                         "1000 m and three 8-plane 500 m courses of missions/matrix")
-    e.add_argument("--avoidance", choices=apf.MODES, default=None,
+    e.add_argument("--avoidance", choices=policy.MODES, default=None,
                    help="--mavlink: the service's avoidance mode (default tuned; in-process runs take --modes)")
     e.add_argument("--launch", choices=("when-active", "now"), default="when-active",
                    help="--mavlink: when-active (default): the fleet's aircraft wait on the ground until each "
@@ -262,8 +262,8 @@ def cmd_experiment(args) -> int:
     paths = experiment.course_files(folder)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     for m in modes:
-        if m not in apf.MODES:
-            raise ValueError(f"--modes: unknown mode {m!r}; choose from {', '.join(apf.MODES)}")
+        if m not in policy.MODES:
+            raise ValueError(f"--modes: unknown mode {m!r}; choose from {', '.join(policy.MODES)}")
     sweep = [(point_folder(args.out, pt), PAPER.with_overrides(args.param + pt)) for pt in points]
     with _where(args) as where:
         results = experiment.run_sweep(paths, modes, sweep, progress=not args.no_progress,

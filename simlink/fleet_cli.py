@@ -15,7 +15,7 @@ import sys
 
 from groundstation.shell import course as course_mod
 from groundstation.shell.course import CourseError
-from groundstation.mav.signing import read_key
+from groundstation.shell.keyfile import read_key
 
 from simlink.fake.airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
 from simlink.fake.autopilot import PERSONALITIES, Mode

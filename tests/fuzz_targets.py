@@ -34,7 +34,8 @@ from groundstation.mav.performance import ParamReader
 from groundstation.mav.position import decode_global_position_int
 from groundstation.tools.replay import read_tlog
 from groundstation.mav.rtt import RttEstimator
-from groundstation.core.station import Config, GroundStation
+from groundstation.core.station import GroundStation
+from groundstation.shell.service import ServiceConfig
 from groundstation.mav.telemetry import TelemetryRequest
 
 OWN_SYS, OWN_COMP = 255, 190
@@ -420,7 +421,7 @@ FLEET = [(0, 1), (0, 2), (0, 3), (1, 1)]       # (link, sysid): sysid 1 on two l
 
 
 def _station() -> GroundStation:
-    gs = GroundStation(Config(connect=["a", "b"]), links=2)
+    gs = GroundStation(ServiceConfig(connect=["a", "b"]), links=2)
     for k, (link, sysid) in enumerate(FLEET):
         ap = mavlink.MAV_AUTOPILOT_PX4 if sysid == 3 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         gs.on_message(link, fuzzgen.wire(mavlink.MAVLink_heartbeat_message, [1, ap, 0x89, 10, 4, 3], sysid, 1, 0), 0.0)
@@ -477,7 +478,7 @@ def check_station(seq) -> None:
         if not getattr(msg, "fuzz_raw", False):
             for s in out:
                 s.msg.pack(mav)
-    for s in gs.poll(now) + gs.tick(now):
+    for s in list(gs.poll(now)) + list(gs.tick(now)):
         s.msg.pack(mav)
 
 

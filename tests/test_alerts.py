@@ -125,7 +125,7 @@ def test_decision_records_and_log(tmp_path):
 # ------------------------------------------------------------------------------------------
 def test_head_on_pair_alerts_escalate_resolve_and_clear_with_collision_and_decisions():
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
-    from groundstation.core.station import FORWARD
+    from groundstation.core.output import FORWARD
     from test_station import World, head_on
 
     class Watched(World):
@@ -139,7 +139,7 @@ def test_head_on_pair_alerts_escalate_resolve_and_clear_with_collision_and_decis
     w = Watched([a, b])
     w.forward = []
     levels = []
-    w.run(90.0, each_tick=lambda w: levels.append(w.gs.alerts[0].level.name if w.gs.alerts else "NONE"))
+    w.run(90.0, each_tick=lambda w: levels.append(w.gs.alerting.alerts[0].level.name if w.gs.alerting.alerts else "NONE"))
     # the alert starts as an advisory, escalates through a warning to the resolution while the
     # service steers them apart, then eases and clears: each level in one run, in that order
     runs = [lv for k, lv in enumerate(levels) if k == 0 or levels[k - 1] != lv]
@@ -155,7 +155,7 @@ def test_head_on_pair_alerts_escalate_resolve_and_clear_with_collision_and_decis
     texts = [s.msg.text for _, s in w.forward if s.msg.get_type() == "STATUSTEXT"]
     assert texts[0].startswith("APF advisory 1-2") and texts[-1] == "APF alert clear 1-2", texts
     # the decision log: each aircraft's intervention, acknowledged, then its hand-back, seen done
-    d = list(w.gs.decisions)
+    d = list(w.gs.book.recent)
     for sysid in (1, 2):
         mine = [r for r in d if r["aircraft"] == sysid]
         first = mine[0]
@@ -174,9 +174,9 @@ def test_a_lost_track_is_a_decision_once():
     a, b = head_on(gap=3000.0)
     w = World([a, b])
     w.run(5.0)
-    assert not [r for r in w.gs.decisions if r["kind"] == "lost-track"]
+    assert not [r for r in w.gs.book.recent if r["kind"] == "lost-track"]
     del w.planes[2]                     # sysid 2 falls silent
     w.run(8.0)
-    lost = [r for r in w.gs.decisions if r["kind"] == "lost-track"]
+    lost = [r for r in w.gs.book.recent if r["kind"] == "lost-track"]
     assert [r["aircraft"] for r in lost] == [2], lost
     assert lost[0]["detail"].startswith("no position for") and lost[0]["t"] > 4.5 + w.cfg.lost_timeout

@@ -206,5 +206,8 @@ def test_uncertainty_pad_widens_an_emitters_field():
 
 
 def test_unknown_mode_is_an_error():
+    from groundstation.avoid import policy
     with pytest.raises(ValueError, match="unknown avoidance mode"):
-        apf.step(fleet((0, 0, 0, 0, FAR)), None, P, "magic")
+        policy.step(fleet((0, 0, 0, 0, FAR)), None, P, "magic")
+    with pytest.raises(ValueError, match="unknown field"):
+        apf.step(fleet((0, 0, 0, 0, FAR)), None, P, "coordinated")     # policy.step dispatches it

@@ -1,4 +1,4 @@
-"""Every command's --help shows examples that parse, and the README's layout table matches the tree (issue 13)."""
+"""Every command's --help shows examples that parse, and the module table of docs/architecture.md matches the tree."""
 
 import argparse
 import re
@@ -49,8 +49,8 @@ def test_every_help_has_examples_that_parse(name, parser):
 
 
 def readme_paths() -> list[str]:
-    text = (REPO / "README.md").read_text()
-    table = text.split("## What is here", 1)[1].split("\n## ", 1)[0]
+    text = (REPO / "docs" / "architecture.md").read_text()
+    table = text.split("## Modules", 1)[1].split("\n## ", 1)[0]
     paths = []
     for row in table.splitlines():
         if not row.startswith("| `"):
@@ -70,8 +70,8 @@ def readme_paths() -> list[str]:
 def test_readme_table_names_every_module_and_only_real_paths():
     named = readme_paths()
     missing = [p for p in named if not (REPO / p).exists()]
-    assert not missing, f"README names paths that do not exist: {missing}"
+    assert not missing, f"docs/architecture.md names paths that do not exist: {missing}"
     modules = sorted(str(p.relative_to(REPO)) for d in ("groundstation", "simlink") for p in (REPO / d).rglob("*.py")
                      if p.name != "__init__.py")
     unnamed = [m for m in modules if m not in named]
-    assert not unnamed, f"README's table does not name: {unnamed}"
+    assert not unnamed, f"docs/architecture.md's table does not name: {unnamed}"

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from groundstation.avoid import apf, coordinated, predict
+from groundstation.avoid import apf, coordinated, policy, predict
 from groundstation.avoid.fleet import APFState, Fleet
 from groundstation.avoid.params import PAPER as P
 
@@ -47,7 +47,7 @@ def closed_loop(f: Fleet, seconds: int, mode="coordinated", p=P):
     counted as the original evaluator does (every pair under 24 m, every second) and the fleet."""
     state, seen, conflicts = None, math.inf, 0
     for _ in range(seconds):
-        d = apf.step(f, state, p, mode)
+        d = policy.step(f, state, p, mode)
         state = d.state()
         f = fly(f, d.bearing, p)
         dist = np.hypot(f.x[:, None] - f.x[None, :], f.y[:, None] - f.y[None, :])
@@ -58,10 +58,10 @@ def closed_loop(f: Fleet, seconds: int, mode="coordinated", p=P):
 
 
 def test_registered_wherever_avoidance_is():
-    from groundstation.core.station import Config
-    assert "coordinated" in apf.MODES
-    Config(connect=["udpin:127.0.0.1:1"], avoidance="coordinated").check()
-    d = apf.step(fleet((0, 0, 0, 0, FAR), (0, 200, 180, 0, -FAR)), None, P, "coordinated")
+    from groundstation.shell.service import ServiceConfig
+    assert "coordinated" in policy.MODES
+    ServiceConfig(connect=["udpin:127.0.0.1:1"], avoidance="coordinated").check()
+    d = policy.step(fleet((0, 0, 0, 0, FAR), (0, 200, 180, 0, -FAR)), None, P, "coordinated")
     assert d.target is not None and d.min_sep is not None
 
 
@@ -71,7 +71,7 @@ def test_head_on_pair_resolved_by_the_plan_and_the_oracle_agrees():
     f = fleet((0, 0, 0, 0, FAR), (0, 250, 180, 0, -FAR))
     nominal, _ = coordinated.oracle_min_separation(f, [math.nan, math.nan], [0.0, 0.0], P)
     assert nominal < P.d_collision
-    d = apf.step(f, None, P, "coordinated")
+    d = policy.step(f, None, P, "coordinated")
     assert (d.cluster >= 0).all() and not d.degraded.any()
     assert np.isfinite(d.target).any()                           # someone manoeuvres
     worst, per_row = coordinated.oracle_min_separation(f, d.target, d.hold, P)
@@ -86,7 +86,7 @@ def test_head_on_pair_resolved_by_the_plan_and_the_oracle_agrees():
 def test_reported_separation_is_the_oracles(seed):
     # 14 aircraft in 500 m: clusters, exhaustive and best-response searches alike
     f = random_fleet(14, 500.0, seed)
-    d = apf.step(f, None, P, "coordinated")
+    d = policy.step(f, None, P, "coordinated")
     hold = np.where(np.isfinite(d.target), d.hold, 0.0)
     _, per_row = coordinated.oracle_min_separation(f, d.target, hold, P)
     fin = np.isfinite(d.min_sep)
@@ -98,8 +98,8 @@ def test_reported_separation_is_the_oracles(seed):
 
 def test_deterministic():
     f = random_fleet(24, 500.0, 7)
-    a = apf.step(f, None, P, "coordinated")
-    b = apf.step(f, None, P, "coordinated")
+    a = policy.step(f, None, P, "coordinated")
+    b = policy.step(f, None, P, "coordinated")
     assert a.bearing.tolist() == b.bearing.tolist()
     np.testing.assert_array_equal(a.target, b.target)
     np.testing.assert_array_equal(a.cluster, b.cluster)
@@ -110,21 +110,21 @@ def test_turn_limit_is_each_aircrafts(dtheta):
     p = P.replace(dtheta_max=dtheta)
     for seed in range(3):
         f = random_fleet(20, 400.0, seed)
-        d = apf.step(f, None, p, "coordinated")
+        d = policy.step(f, None, p, "coordinated")
         assert np.all(np.abs(d.turn) <= dtheta + 1e-9)
         assert np.allclose(np.mod(f.heading + d.turn, 360.0), d.bearing)
 
 
 def test_budget_exhausted_degrades_to_tuned():
     f = random_fleet(20, 400.0, 5)
-    tuned = apf.step(f, None, P, "tuned")
-    d = apf.step(f, None, P.replace(coord_budget=0.0), "coordinated")
+    tuned = policy.step(f, None, P, "tuned")
+    d = policy.step(f, None, P.replace(coord_budget=0.0), "coordinated")
     clustered = d.cluster >= 0
     assert clustered.any()
     assert (d.degraded == clustered).all()
     np.testing.assert_allclose(d.bearing[clustered], tuned.bearing[clustered])
     # with the budget, the same clusters are solved, not degraded
-    full = apf.step(f, None, P, "coordinated")
+    full = policy.step(f, None, P, "coordinated")
     assert not full.degraded.any()
 
 
@@ -133,7 +133,7 @@ def test_an_aircraft_standing_in_the_path_is_kept_clear_of():
     # standing aircraft is a point, not an undefined prediction (its progress once divided by 0)
     with np.errstate(all="raise"):
         f = fleet((0, 0, 0, 0, FAR), (0, 150, 180, 0, -FAR), controlled=[True, False], speed=[12.0, 0.0])
-        d = apf.step(f, None, P, "coordinated")
+        d = policy.step(f, None, P, "coordinated")
     assert d.cluster[0] >= 0 and d.turn[1] == 0.0
     assert abs(d.turn[0]) > 0 or np.isfinite(d.target[0])
     assert np.isfinite(d.min_sep[0])
@@ -141,19 +141,19 @@ def test_an_aircraft_standing_in_the_path_is_kept_clear_of():
 
 def test_a_passed_wall_clock_deadline_degrades_to_tuned_and_says_so():
     f = random_fleet(20, 400.0, 5)
-    tuned = apf.step(f, None, P, "tuned")
-    late = apf.step(f, None, P, "coordinated", deadline=time.perf_counter() - 1.0)
+    tuned = policy.step(f, None, P, "tuned")
+    late = policy.step(f, None, P, "coordinated", expired=lambda: True)
     clustered = late.cluster >= 0
     assert clustered.any() and late.timed_out
     assert (late.degraded == clustered).all()
     np.testing.assert_allclose(late.bearing[clustered], tuned.bearing[clustered])
     # a deadline not reached changes nothing: the same decision as none at all
-    ample = apf.step(f, None, P, "coordinated", deadline=time.perf_counter() + 60.0)
-    free = apf.step(f, None, P, "coordinated")
+    ample = policy.step(f, None, P, "coordinated", expired=lambda: False)
+    free = policy.step(f, None, P, "coordinated")
     assert not ample.timed_out and not ample.degraded.any()
     np.testing.assert_array_equal(ample.bearing, free.bearing)
     # the work budget's degradation is not a time-out
-    assert not apf.step(f, None, P.replace(coord_budget=0.0), "coordinated").timed_out
+    assert not policy.step(f, None, P.replace(coord_budget=0.0), "coordinated").timed_out
 
 
 def test_an_aircraft_we_cannot_command_is_predicted_and_kept_clear_of():
@@ -161,7 +161,7 @@ def test_an_aircraft_we_cannot_command_is_predicted_and_kept_clear_of():
     # A alone must open the miss, and B's uncertainty pad widens what A keeps
     for pad in (0.0, 15.0):
         f = fleet((0, 0, 0, 0, FAR), (0, 250, 180, 0, -FAR), controlled=[True, False], pad=[0.0, pad])
-        d = apf.step(f, None, P, "coordinated")
+        d = policy.step(f, None, P, "coordinated")
         assert d.turn[1] == 0.0 and np.isnan(d.target[1])
         worst, _ = coordinated.oracle_min_separation(f, d.target, d.hold, P)
         assert worst >= P.coord_d_safe + pad - 0.5
@@ -171,14 +171,14 @@ def test_stability_keeps_last_decisions_side():
     # exactly symmetric head-on: left and right cost the same but for the stability term,
     # so last decision's side decides, whichever it was
     f = fleet((0, 0, 0, 0, FAR), (0, 250, 180, 0, -FAR))
-    first = apf.step(f, None, P, "coordinated")
+    first = policy.step(f, None, P, "coordinated")
     k = int(np.flatnonzero(np.isfinite(first.target))[0])
     side = np.sign(apf.wrap180(first.target[k] - f.heading[k]))
     for want in (side, -side):
         st = APFState.empty(2)
         st.target[k] = np.mod(f.heading[k] + want * 45.0, 360.0)
         st.hold[k] = np.inf
-        d = apf.step(f, st, P, "coordinated")
+        d = policy.step(f, st, P, "coordinated")
         assert np.sign(d.turn[k]) == want
 
 
@@ -197,7 +197,7 @@ def test_lost_command_variant_is_planned_for():
     worst = {}
     for w in (0.0, P.coord_w_lost):
         p = P.replace(coord_w_lost=w)
-        d = apf.step(f, st, p, "coordinated")
+        d = policy.step(f, st, p, "coordinated")
         worst[w], _ = coordinated.oracle_min_separation(f, d.target, d.hold, p, pre=pre, pre_s=P.coord_t_lost)
     assert worst[0.0] < P.d_conflict                     # the encounter is one where it matters
     assert worst[P.coord_w_lost] >= P.d_conflict
@@ -215,7 +215,7 @@ def test_a_lost_first_command_is_planned_as_the_mission_flown_on(gap, turn):
     ha, hb = math.radians(turn), math.radians(-turn)
     f = fleet((0, 0, 0, 300 * math.sin(ha), 300 * math.cos(ha)),
               (gap, 0, 0, gap + 300 * math.sin(hb), 300 * math.cos(hb)), speed=[12.0, 12.0])
-    d = apf.step(f, APFState.empty(2), p, "coordinated")
+    d = policy.step(f, APFState.empty(2), p, "coordinated")
     t, h = d.target, d.hold
     assert np.all(np.isfinite(t)) and np.all(h >= p.coord_t_lost)     # both steered off their mission
     worst = min(coordinated.oracle_min_separation(f, t, h, p, pre=pre, pre_s=p.coord_t_lost)[0]
@@ -278,10 +278,10 @@ def test_dense_closed_loop_has_no_collision_and_fewer_conflicts_than_tuned():
 # ------------------------------------------------------------------------------------------
 def test_the_service_flies_coordinated_head_on_apart():
     from groundstation.avoid import geo
-    from groundstation.core.station import Config
+    from groundstation.shell.service import ServiceConfig
     from test_station import World, head_on
     a, b = head_on()
-    w = World([a, b], cfg=Config(connect=["sim"], avoidance="coordinated"))
+    w = World([a, b], cfg=ServiceConfig(connect=["sim"], avoidance="coordinated"))
     closest = []
     w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
     assert w.sent_to(1, "MISSION_ITEM_INT") or w.sent_to(2, "MISSION_ITEM_INT")
@@ -292,10 +292,10 @@ def test_the_service_flies_coordinated_head_on_apart():
 
 def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
     from groundstation.avoid import geo
-    from groundstation.core.station import Config
+    from groundstation.shell.service import ServiceConfig
     from test_station import World, crossing
     planes = crossing(4, "sitl")
-    w = World(planes, cfg=Config(connect=["sim"], avoidance="coordinated"))
+    w = World(planes, cfg=ServiceConfig(connect=["sim"], avoidance="coordinated"))
     closest = []
     w.run(100.0, each_tick=lambda w: closest.append(min(
         float(geo.distance(a.lat, a.lon, b.lat, b.lon)) for i, a in enumerate(planes) for b in planes[i + 1:])))
@@ -315,7 +315,7 @@ def test_lagged_rollout_is_the_oracles(seed):
     f = random_fleet(10, 350.0, seed)
     rate = np.random.default_rng(seed).uniform(-25.0, 25.0, 10)
     f = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0), turn_rate=rate)
-    d = apf.step(f, None, LIVE, "coordinated")
+    d = policy.step(f, None, LIVE, "coordinated")
     hold = np.where(np.isfinite(d.target), d.hold, 0.0)
     _, per_row = coordinated.oracle_min_separation(f, d.target, hold, LIVE, substeps=100)
     fin = np.isfinite(d.min_sep)
@@ -360,7 +360,7 @@ def test_a_head_on_pair_planned_with_the_lag_stays_clear_under_it():
     # head-on at 12 m/s, 300 m apart: planned as if turning at once, the plan replayed under
     # the live turn closes further than planned; planned with the lag, it keeps coord_d_safe
     f = fleet((0, 0, 0, 0, FAR), (0, 300, 180, 0, -FAR), speed=[12.0, 12.0])
-    d = apf.step(f, None, LIVE, "coordinated")
+    d = policy.step(f, None, LIVE, "coordinated")
     worst, per_row = coordinated.oracle_min_separation(f, d.target, d.hold, LIVE)
     assert worst >= LIVE.coord_d_safe - 1.0
     assert d.min_sep == pytest.approx(per_row, abs=1.0)
@@ -407,7 +407,7 @@ def test_avoidance_without_mavlink_is_a_clear_error(capsys):
 def test_the_live_picture_widens_the_plan_by_the_link_and_predicts_the_lagged_turn():
     # two tracks 12 m/s north, the first seen turning right at 20 deg/s toward a goal due east
     from groundstation.avoid import geo
-    from groundstation.core import station
+    from groundstation.core import picture as station
     from groundstation.mav.tracks import Fix, Track
     frame = geo.LocalFrame(35.0, -117.0)
     tracks = []
@@ -461,7 +461,7 @@ def test_mission_separation_is_the_oracles_with_everyone_on_their_missions(seed)
 
 def test_mission_separation_asked_of_some_rows_is_the_whole_fleets_for_them():
     f = random_fleet(60, 1500.0, 4)
-    d = apf.step(f, None, P, "tuned")
+    d = policy.step(f, None, P, "tuned")
     whole = coordinated.mission_separation(f, d.bearing, d.repelled, P)
     ask = np.zeros(60, bool)
     ask[::7] = True
@@ -480,7 +480,7 @@ def crossing_after_the_turn(b_start_y):
 def test_mission_separation_sees_the_turn_into_the_other_that_the_field_does_not():
     p = P.replace(handback_horizon=25.0)
     f = crossing_after_the_turn(-184.0)
-    d = apf.step(f, None, p, "tuned")
+    d = policy.step(f, None, p, "tuned")
     assert not d.repelled.any()                      # the field sees nothing: parallel tracks
     got = coordinated.mission_separation(f, d.bearing, d.repelled, p)
     _, truth = coordinated.oracle_min_separation(f, np.full(2, np.nan), np.zeros(2), p, horizon=25.0)

@@ -5,7 +5,7 @@ import threading
 from types import SimpleNamespace
 
 from groundstation.tools import demo
-from groundstation.shell.service import Config, Service
+from groundstation.shell.service import Service, ServiceConfig
 
 
 class OnceEvent:
@@ -68,7 +68,7 @@ def test_progress_line_prefers_the_services_count():
 
 
 def test_progress_line_reads_what_the_service_writes(tmp_path):
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], status=str(tmp_path / "s.json")))   # never opened
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], status=str(tmp_path / "s.json")))   # never opened
     svc.started = 0.0
     svc.write_status(1.0)
     line = demo.progress_line(demo.read_status(tmp_path / "s.json"), 1.0, 60.0)

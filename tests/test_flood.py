@@ -19,7 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.shell.links import UdpInLink
-from groundstation.shell.service import Config, Service
+from groundstation.shell.service import Service, ServiceConfig
 
 GOOD, FLOOD = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
 
@@ -171,7 +171,7 @@ def test_flood_on_loopback_does_not_starve_a_well_behaved_aircraft(kind):
     drops are counted on the link."""
     payload = bytes(random.Random(5).getrandbits(8) for _ in range(1400)) if kind == "garbage" \
         else flood_frames()[:1400]
-    svc = Recording(Config(connect=["udpin:127.0.0.1:0"], tick_hz=1.0, telemetry_hz=0.0), time.monotonic())
+    svc = Recording(ServiceConfig(connect=["udpin:127.0.0.1:0"], tick_hz=1.0, telemetry_hz=0.0), time.monotonic())
     good_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     proc = None
     stop = threading.Event()

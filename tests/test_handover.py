@@ -21,7 +21,7 @@ from groundstation.mav.autopilots import PX4 as PX4_PROFILE
 from groundstation.mav.autopilots import PX4_AUTO_LOITER, PX4_AUTO_MISSION
 from groundstation.mav.commands import CommandForm, RetryPolicy, Target
 from groundstation.mav.handover import TRANSITIONS, Event, Handover, State
-from groundstation.shell.links import pack_frame
+from groundstation.mav.codec import pack_frame
 from simlink.fake.autopilot import PX4, Autopilot, Mode
 
 GCS_ID = (255, 190)

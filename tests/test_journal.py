@@ -79,15 +79,15 @@ def test_the_default_journal_is_one_per_link_set(monkeypatch, tmp_path):
 
 
 def test_the_service_sets_a_bad_journal_aside_and_starts_holding_nothing(tmp_path):
-    from groundstation.shell.service import Config, Service
+    from groundstation.shell.service import Service, ServiceConfig
     p = tmp_path / "j.json"
     p.write_text('{"version": 1, "held": [')
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
-    assert svc.core.inherited == {} and (tmp_path / "j.json.bad").exists() and not p.exists()
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert svc.core.roles.inherited == {} and (tmp_path / "j.json.bad").exists() and not p.exists()
     svc.close()
     p.write_text(json.dumps({"version": 1, "held": [H1.as_dict()]}))
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
-    assert list(svc.core.inherited) == [(0, 1)]
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert list(svc.core.roles.inherited) == [(0, 1)]
     svc.close()
 
 
@@ -123,7 +123,7 @@ def test_a_journal_kept_by_a_running_service_is_its_own_and_a_dead_one_s_is_ours
     after the writer is gone (a crash), the same file is a restart's, taken back at once."""
     import subprocess
     import sys
-    from groundstation.shell.service import Config, Service
+    from groundstation.shell.service import Service, ServiceConfig
     p = tmp_path / "j.json"
     writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
@@ -133,15 +133,15 @@ def test_a_journal_kept_by_a_running_service_is_its_own_and_a_dead_one_s_is_ours
         assert not journal.writer_running({**meta, "started": "1"})              # the pid, reused
         assert not journal.writer_running({**meta, "host": "elsewhere"})
         journal.write(p, [H1], meta)
-        svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
-        assert svc.core.inherited == {} and svc.core.role.value == "listening"
+        svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], state=str(p)))
+        assert svc.core.roles.inherited == {} and svc.core.role.value == "listening"
         svc.close()
     finally:
         writer.kill()
         writer.wait(5)
     assert not journal.writer_running(meta)
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], state=str(p)))
-    assert list(svc.core.inherited) == [(0, 1)] and svc.core.role.value == "active"
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], state=str(p)))
+    assert list(svc.core.roles.inherited) == [(0, 1)] and svc.core.role.value == "active"
     svc.close()
     assert journal.read_meta(tmp_path / "none.json") == {} and journal.read_meta(tmp_path / "j.json")["pid"] == writer.pid
 
@@ -168,15 +168,16 @@ def test_after_every_tick_the_tlog_on_disk_holds_every_frame_so_far(tmp_path):
     that relies on its buffer, whatever the traffic)."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
     from groundstation.tools import replay
-    from groundstation.shell.links import pack_frame
-    from groundstation.shell.service import Config, Service
+    from groundstation.mav.codec import pack_frame
+    from groundstation.shell.service import Service, ServiceConfig
     tlog = tmp_path / "run.tlog"
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], tlog=str(tlog), journal=False))
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], tlog=str(tlog), journal=False))
     ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     parse = mavlink.MAVLink(None)
     hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 10, 4, 3)
-    svc.started = svc.core.started = 0.0
+    svc.started = 0.0
+    svc.core.start(0.0)
     for k in range(1, 6):
         for _ in range(3):
             svc.on_message(svc.links[0], parse.parse_buffer(pack_frame(ap, hb))[0], float(k))

@@ -42,13 +42,13 @@ def test_writer_needs_the_callers_clock(tmp_path):
 
 
 def test_the_service_stamps_its_tlog_with_its_own_clock(tmp_path):
-    from groundstation.shell.service import Config, Service
+    from groundstation.shell.service import Service, ServiceConfig
 
     class Fixed(clock_mod.Clock):
         def unix(self):
             return 1_700_000_123.5
 
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], tlog=str(tmp_path / "s.tlog")), Fixed())
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], tlog=str(tmp_path / "s.tlog")), Fixed())
     svc.tlog.write(b"\xfd")
     svc.close()
     assert stamps(tmp_path / "s.tlog") == [1_700_000_123.5]

@@ -10,10 +10,10 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.shell.links import pack_frame
+from groundstation.mav.codec import pack_frame
 from groundstation.mav.peers import (TRANSITIONS, Action, Beacon, Event, Presence, Role, heartbeat_message,
                                  heartbeat_sign)
-from groundstation.core.station import Config
+from groundstation.shell.service import ServiceConfig
 from simlink.fake.autopilot import Mode
 
 from test_station import World, head_on
@@ -145,7 +145,7 @@ def commands_after(w, t):
 
 def test_an_active_core_that_meets_a_senior_active_one_lets_go_of_everything_and_goes_quiet():
     a, b = head_on(gap=700.0)
-    w = World([a, b], Config(connect=["sim"], nonce=500, policy="steer"))
+    w = World([a, b], ServiceConfig(connect=["sim"], nonce=500, policy="steer"))
     w.run(8.0)
     assert w.gs.role is Role.ACTIVE and a.mode is Mode.GUIDED and all(v.guided.holding for v in w.gs.vehicles.values())
     t = w.now
@@ -159,7 +159,7 @@ def test_an_active_core_that_meets_a_senior_active_one_lets_go_of_everything_and
 @pytest.mark.parametrize("how", ["stands-by", "falls-silent"])
 def test_the_core_that_stays_active_adopts_what_the_other_left_in_guided_and_hands_it_back(how):
     a, b = head_on(gap=3000.0)                               # nothing repels anything: all is handed back
-    w = World([a, b], Config(connect=["sim"], nonce=100))
+    w = World([a, b], ServiceConfig(connect=["sim"], nonce=100))
     w.run(4.0)
     assert w.gs.role is Role.ACTIVE
     w.run(2.0, each_tick=lambda w: peer_says(w, Role.ACTIVE, 500))     # both active: the other should yield
@@ -174,7 +174,7 @@ def test_the_core_that_stays_active_adopts_what_the_other_left_in_guided_and_han
 
 def test_a_peer_s_timesync_answers_are_its_sign_of_life_never_our_round_trip():
     a, _ = head_on(gap=3000.0)
-    w = World([a], Config(connect=["sim"], nonce=100, beacon_hz=0.0))     # we send no requests of our own
+    w = World([a], ServiceConfig(connect=["sim"], nonce=100, beacon_hz=0.0))     # we send no requests of our own
     w.run(3.0)
     v = w.vehicle(1)
     n = v.rtt.samples                                        # (the parameter reads' replies are samples too)
@@ -184,12 +184,12 @@ def test_a_peer_s_timesync_answers_are_its_sign_of_life_never_our_round_trip():
         m = parse.parse_buffer(pack_frame(mav, mavlink.MAVLink_timesync_message(10**9, ts1)))[0]
         w.gs.on_message(0, m, w.now)
     answer(Beacon.at(500, Role.ACTIVE, w.now - 5.0).ts1())   # a peer's request, 5 s ago on its clock
-    assert v.rtt.samples == n and [p["nonce"] for p in w.gs.presence.status(w.now)] == [500]
+    assert v.rtt.samples == n and [p["nonce"] for p in w.gs.roles.presence.status(w.now)] == [500]
     answer(int(w.now * 1e9))                                 # someone's clock in ns: not ours, not a peer
-    assert v.rtt.samples == n and len(w.gs.presence.peers) == 1
+    assert v.rtt.samples == n and len(w.gs.roles.presence.peers) == 1
     answer(Beacon.at(100, Role.ACTIVE, w.now - 0.3).ts1())   # ours, 0.3 s ago
     assert v.rtt.samples == n + 1 and v.rtt.last == pytest.approx(0.3, abs=1e-3)
-    assert not math.isinf(w.gs.presence.claimant_at)
+    assert not math.isinf(w.gs.roles.presence.claimant_at)
 
 
 def test_active_after_listening_it_takes_back_only_what_the_journal_says_never_by_mode_alone():
@@ -197,9 +197,9 @@ def test_active_after_listening_it_takes_back_only_what_the_journal_says_never_b
     a, b = head_on(gap=3000.0)
     a.set_mode(Mode.GUIDED, 0.0)
     b.set_mode(Mode.GUIDED, 0.0)
-    w = World([a, b], Config(connect=["sim"]))
+    w = World([a, b], ServiceConfig(connect=["sim"]))
     w.run(4.0)
-    assert w.gs.role is Role.ACTIVE and w.gs.journal_request == "journal"   # the shell reads the journal now
+    assert w.gs.role is Role.ACTIVE and w.read_journal == "journal"   # the shell reads the journal now
     assert {v.guided.state.value for v in w.gs.vehicles.values()} == {"held-elsewhere"}
     # the journal (its writer gone) has aircraft 1 only
     w.gs.take_over([Held(0, 1, "holding", None, 1, 0.0)], w.now, by_modes=False)

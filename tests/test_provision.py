@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.shell.links import pack_frame
+from groundstation.mav.codec import pack_frame
 from groundstation.mav.provision import Provisioner, SetupTimes, State, setup_signing_message
 from groundstation.mav.signing import (NEW_STREAM_WINDOW, Verdict, Verifier, frame_is_signed, key_from_passphrase,
                                    sign_outgoing, timestamp_at)

@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.tools.replay import read_tlog
-from groundstation.shell.service import Config, Service
+from groundstation.shell.service import Service, ServiceConfig
 from groundstation.mav.signing import Resigner, Verdict, Verifier, frame_is_signed, key_from_passphrase
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,7 +57,7 @@ def replay_into_service(tmp_path, signed: bool, require: bool = True):
     """The log forwarded at 50x into an in-process service keyed with KEY (--require-signing)."""
     key_file = tmp_path / "key"
     key_file.write_text(PASS)
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], signing_key=KEY, require_signing=require, avoidance="none",
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], signing_key=KEY, require_signing=require, avoidance="none",
                          telemetry_hz=0.0, journal=False, download_missions=False))
     proc = None
     try:

@@ -8,7 +8,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.shell.links import pack_frame
+from groundstation.mav.codec import pack_frame
 from groundstation.mav.signing import (EPOCH_2015, Verdict, Verifier, frame_is_signed, key_from_passphrase,
                                    sign_outgoing, timestamp_at)
 

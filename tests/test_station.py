@@ -16,10 +16,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from groundstation.avoid import geo
 from groundstation.mav.commands import copies_for_loss
 from groundstation.mav.handover import State
-from groundstation.shell.links import pack_frame
-from groundstation.shell.service import Config, Service
+from groundstation.mav.codec import pack_frame
+from groundstation.shell.service import Service, ServiceConfig
 from groundstation.mav.peers import Beacon
-from groundstation.core.station import GroundStation, MissionPlace, heartbeat_message
+from groundstation.core.station import GroundStation
+from groundstation.core.vehicle import MissionPlace
+from groundstation.mav.peers import heartbeat_message
 from simlink.fake.autopilot import Autopilot, Mode, Packer
 from simlink.world.impair import Impairment, Link
 
@@ -41,9 +43,10 @@ def north_of(lat, lon, m):
 
 
 class World:
-    def __init__(self, planes, cfg=None, impairment=Impairment(), dt=0.05, inherited=None, now=0.0):
-        self.cfg = cfg or Config(connect=["sim"], download_missions=True)
-        self.gs = GroundStation(self.cfg, links=1, inherited=inherited)
+    def __init__(self, planes, cfg=None, impairment=Impairment(), dt=0.05, inherited=None, now=0.0,
+                 unix_offset=0.0):
+        self.cfg = cfg or ServiceConfig(connect=["sim"], download_missions=True)
+        self.gs = GroundStation(self.cfg, links=1, inherited=inherited, unix_offset=unix_offset)
         self.planes = {p.sysid: p for p in planes}
         self.pack = {p.sysid: Packer(p.sysid) for p in planes}
         self.gcs = mavlink.MAVLink(None, srcSystem=self.cfg.sysid, srcComponent=self.cfg.compid)
@@ -55,11 +58,18 @@ class World:
         self.next_tick = self.now + 1.0
         self.sent = []            # (time, sysid or None, message) from the core
         self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
-        self.extra_ticks = False  # take the decisions the core asks for off the schedule (tick_now)
+        self.extra_ticks = False  # take the decisions the core asks for off the schedule (Output.tick_soon)
+        self.tick_soon = False    # the core asked for one
+        self.read_journal = None  # the last journal read the core asked of the shell
+        self.decisions = []       # every decision record the core handed out
         self.late_every_other = False   # every other tick a step late, as a loaded service's are
         self.lose = lambda w, sysid, m: False   # a message from an aircraft lost on its way down
 
     def _to_planes(self, sends):
+        # the core's Output: what the shell does with its asks, kept for the tests to read
+        self.tick_soon = self.tick_soon or getattr(sends, "tick_soon", False)
+        self.read_journal = getattr(sends, "read_journal", None) or self.read_journal
+        self.decisions += getattr(sends, "decisions", [])
         for s in sends:
             frame = pack_frame(self.gcs, s.msg)
             self.sent.append((self.now, s.sysid, s.msg))
@@ -82,10 +92,12 @@ class World:
                         if not self.lose(self, sysid, m):
                             self._to_planes(self.gs.on_message(0, m, self.now))
             self._to_planes(self.gs.poll(self.now))
-            if self.extra_ticks and self.gs.tick_now and self.now < self.next_tick - 1e-9:
+            if self.extra_ticks and self.tick_soon and self.now < self.next_tick - 1e-9:
+                self.tick_soon = False
                 self._to_planes(self.gs.tick(self.now))      # as Service._loop: the core asked
             if self.now >= self.next_tick - 1e-9 + (self.dt if self.late_every_other and self.gs.ticks % 2 else 0.0):
                 self.next_tick += 1.0 / self.cfg.tick_hz
+                self.tick_soon = False
                 self._to_planes(self.gs.tick(self.now))
                 if each_tick:
                     each_tick(self)
@@ -125,7 +137,7 @@ def test_head_on_each_aircraft_is_steered_off_to_its_right_and_forward_and_they_
     assert min(closest) > separation_floor(), min(closest)
     # and without the service they would have met within a collision
     a2, b2 = head_on()
-    w2 = World([a2, b2], cfg=Config(connect=["sim"], avoidance="none"))
+    w2 = World([a2, b2], cfg=ServiceConfig(connect=["sim"], avoidance="none"))
     closest2 = []
     w2.run(60.0, each_tick=lambda w: closest2.append(float(geo.distance(a2.lat, a2.lon, b2.lat, b2.lon))))
     assert min(closest2) < 12.0
@@ -176,7 +188,7 @@ def test_decisions_at_the_telemetry_rate_send_at_most_one_new_target_a_command_i
     second, each superseding one still on its way."""
     def new_targets(interval):
         a, b = head_on()
-        w = World([a, b], cfg=Config(connect=["sim"], download_missions=True, tick_hz=4.0,
+        w = World([a, b], cfg=ServiceConfig(connect=["sim"], download_missions=True, tick_hz=4.0,
                                      command_interval_s=interval, avoidance=avoidance))
         closest = []
         w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
@@ -277,7 +289,7 @@ def test_a_held_aircraft_is_handed_back_only_when_its_mission_is_predicted_clear
     from groundstation.avoid import apf, coordinated
     from groundstation.avoid.fleet import Fleet
     from groundstation.avoid.params import PAPER
-    from groundstation.core.station import Picture, Release, Steer, plan
+    from groundstation.avoid.plan import Picture, Release, Steer, plan
     p = PAPER.replace(handback_horizon=25.0)
     f = Fleet.make(np.array([0.0, 200.0]), np.array([0.0, b_start_y]), np.zeros(2), np.array([400.0, 200.0]),
                    np.array([0.0, 5000.0]))
@@ -294,7 +306,7 @@ def test_a_held_aircraft_is_handed_back_only_when_its_mission_is_predicted_clear
         assert isinstance(a[0], Release) and a[0].seq == 3
     else:
         assert isinstance(a[0], Steer)
-        brg = geo.bearing(-35.0, 149.0, a[0].target.lat, a[0].target.lon)
+        brg = geo.bearing(-35.0, 149.0, a[0].lat, a[0].lon)
         # on the decision's bearing, which (nothing acting on it) turns toward the waypoint east
         assert abs(apf.wrap180(brg - d.bearing[0])) < 0.5 and 0.0 < d.bearing[0] <= 90.0
     assert not [x for x in actions if x.row == 1]                # B was never held: nothing for it
@@ -425,7 +437,7 @@ def test_each_aircraft_gets_the_copies_its_own_link_loss_calls_for():
     assert lb == pytest.approx(0.3, abs=0.05)
     assert w.vehicle(1).guided.copies == 1
     assert w.vehicle(2).guided.copies == copies_for_loss(lb) == 3
-    w2 = World(list(head_on(gap=3000.0)), cfg=Config(connect=["sim"], redundancy=2))
+    w2 = World(list(head_on(gap=3000.0)), cfg=ServiceConfig(connect=["sim"], redundancy=2))
     w2.run(2.0)
     assert w2.vehicle(1).guided.copies == 2
 
@@ -441,7 +453,7 @@ def test_one_round_trip_estimate_per_vehicle_measures_the_link():
 
 
 def test_every_frame_the_service_sends_carries_the_next_sequence_number():
-    svc = Service(Config(connect=["udpin:127.0.0.1:0"], download_missions=False))
+    svc = Service(ServiceConfig(connect=["udpin:127.0.0.1:0"], download_missions=False))
     frames = []
 
     class Wire:
@@ -550,7 +562,7 @@ def test_a_parameter_nobody_answers_is_retried_then_given_up():
 def test_after_a_crash_the_restarted_core_hands_back_what_its_journal_says_within_2_s():
     a, b = head_on(gap=3000.0)
     c = Autopilot(3, wp(1500.0), [(*north_of(*east(1500.0), 3000.0), 100.0)], 0.0, heading=0.0)
-    w = World([a, b, c], cfg=Config(connect=["sim"], policy="steer"))
+    w = World([a, b, c], cfg=ServiceConfig(connect=["sim"], policy="steer"))
     w.run(8.0)
     records = w.gs.held_records(w.now)
     assert sorted(h.sysid for h in records) == [1, 2, 3] and all(h.target for h in records)
@@ -562,7 +574,7 @@ def test_after_a_crash_the_restarted_core_hands_back_what_its_journal_says_withi
         for ap in (a, b, c):
             ap.tick(t)
     assert a.mode is b.mode is c.mode is Mode.GUIDED
-    w2 = World([a, b, c], cfg=Config(connect=["sim"]), inherited=records, now=t)
+    w2 = World([a, b, c], cfg=ServiceConfig(connect=["sim"]), inherited=records, now=t)
     heard, back = {}, {}
     for _ in range(200):                     # 10 s in 50 ms steps
         w2.run(0.05)
@@ -574,7 +586,7 @@ def test_after_a_crash_the_restarted_core_hands_back_what_its_journal_says_withi
     # back in AUTO within 2 s of being heard again (and of the restart: they speak within 1 s)
     assert set(back) == {1, 2} and all(back[s] - heard[s] <= 2.0 for s in back), (heard, back, t)
     assert all(back[s] - t <= 3.0 for s in back)
-    assert w2.gs.inherited == {} and w2.gs.held_records(w2.now) == []
+    assert w2.gs.roles.inherited == {} and w2.gs.held_records(w2.now) == []
     # and the one it never held is someone else's: reported, never commanded
     assert w2.vehicle(3).guided.state is State.HELD_ELSEWHERE and c.mode is Mode.GUIDED
     assert [m for _, m in w2.sent_to(3, "COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE] == []
@@ -623,7 +635,7 @@ def crossing(n, preset, r=350.0):
 @pytest.mark.parametrize("size", [True, False])
 def test_four_22_mps_arduplanes_crossing_are_kept_apart_only_when_sized(size):
     planes = crossing(4, "sitl")
-    w = World(planes, cfg=Config(connect=["sim"], size_to_aircraft=size))
+    w = World(planes, cfg=ServiceConfig(connect=["sim"], size_to_aircraft=size))
     closest = []
     w.run(100.0, each_tick=lambda w: closest.append(min(
         float(geo.distance(a.lat, a.lon, b.lat, b.lon)) for i, a in enumerate(planes) for b in planes[i + 1:])))
@@ -655,6 +667,7 @@ class Router:
         self.parse = mavlink.MAVLink(None)
         self.now, self.next_tick = 0.0, [s + 1.0 for s in self.starts]
         self.commands = []                         # (time, core, sysid, type)
+        self.soon = [False] * len(self.cores)      # each core's Output.tick_soon
         self.echoes = []                           # (time, nonce): the aircraft's answers to a core's TIMESYNC
         self.appear = 0.0                          # the aircraft are silent and deaf until then
 
@@ -662,6 +675,7 @@ class Router:
         return self.starts[k] <= self.now < self.dead[k]
 
     def _from_core(self, k, sends):
+        self.soon[k] = self.soon[k] or sends.tick_soon
         for s in sends:
             frame = pack_frame(self.mav[k], s.msg)
             m = self.parse.parse_buffer(frame)[0]
@@ -697,14 +711,16 @@ class Router:
                 self._from_core(k, gs.poll(self.now))
                 if self.now >= self.next_tick[k] - 1e-9:
                     self.next_tick[k] += 1.0
+                    self.soon[k] = False
                     self._from_core(k, gs.tick(self.now))
-                elif gs.tick_now:
+                elif self.soon[k]:
+                    self.soon[k] = False
                     self._from_core(k, gs.tick(self.now))
 
 
 def test_a_later_service_stands_by_and_only_the_active_one_commands():
     a, b = head_on(gap=700.0)
-    r = Router([a, b], [Config(connect=["sim"], nonce=500), Config(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
+    r = Router([a, b], [ServiceConfig(connect=["sim"], nonce=500), ServiceConfig(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
     r.run(60.0)
     first, second = r.cores
     assert first.role.value == "active" and second.role.value == "standby"
@@ -716,7 +732,7 @@ def test_a_later_service_stands_by_and_only_the_active_one_commands():
 
 def test_the_standby_takes_over_3_s_after_the_active_one_falls_silent():
     a, b = head_on(gap=700.0)
-    r = Router([a, b], [Config(connect=["sim"], nonce=500, policy="steer"), Config(connect=["sim"], nonce=100)],
+    r = Router([a, b], [ServiceConfig(connect=["sim"], nonce=500, policy="steer"), ServiceConfig(connect=["sim"], nonce=100)],
                starts=[0.0, 3.0])
     r.run(20.0)
     assert a.mode is Mode.GUIDED and b.mode is Mode.GUIDED          # the active one holds both
@@ -734,7 +750,7 @@ def test_the_standby_takes_over_3_s_after_the_active_one_falls_silent():
 
 def test_two_services_started_together_settle_on_one_active():
     a, b = head_on(gap=3000.0)
-    r = Router([a, b], [Config(connect=["sim"], nonce=7), Config(connect=["sim"], nonce=9)], starts=[0.0, 0.0])
+    r = Router([a, b], [ServiceConfig(connect=["sim"], nonce=7), ServiceConfig(connect=["sim"], nonce=9)], starts=[0.0, 0.0])
     r.run(10.0)
     assert sorted(gs.role.value for gs in r.cores) == ["active", "standby"]
     assert r.cores[0].role.value == "active"                         # the lower nonce stays
@@ -764,20 +780,20 @@ def commanded(r, k, after=-math.inf, before=math.inf):
 
 def test_behind_mavproxy_the_later_service_stands_by_hearing_the_first_through_the_aircraft():
     a, b = head_on(gap=700.0)
-    r = MavProxy([a, b], [Config(connect=["sim"], nonce=500), Config(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
+    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], nonce=500), ServiceConfig(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
     r.run(60.0)
     first, second = r.cores
     # the later one stands by though its nonce is the lower: it heard an active service first
     assert first.role.value == "active" and second.role.value == "standby", (first.role_changes, second.role_changes)
     assert second.role_changes == [(pytest.approx(5.05, abs=0.6), "standby")]
-    assert [p["via"] for p in second.presence.status(r.now)] == ["timesync"]
+    assert [p["via"] for p in second.roles.presence.status(r.now)] == ["timesync"]
     assert first.interventions >= 2 and second.interventions == 0 and second.vehicles
     assert commanded(r, 1) == set() and commanded(r, 0) & commanded(r, 1) == set()
 
 
 def test_behind_mavproxy_the_standby_commands_within_3_5_s_of_the_active_ones_last_sign_of_life():
     a, b = head_on(gap=700.0)
-    r = MavProxy([a, b], [Config(connect=["sim"], nonce=500, policy="steer"), Config(connect=["sim"], nonce=100)],
+    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], nonce=500, policy="steer"), ServiceConfig(connect=["sim"], nonce=100)],
                  starts=[0.0, 3.0])
     r.run(20.3)                       # between two of the standby's ticks: it must not wait for the next
     assert a.mode is Mode.GUIDED and b.mode is Mode.GUIDED          # the active one holds both
@@ -797,7 +813,7 @@ def test_behind_mavproxy_the_standby_commands_within_3_5_s_of_the_active_ones_la
 
 def test_behind_mavproxy_two_services_started_together_never_both_command():
     a, b = head_on(gap=700.0)
-    r = MavProxy([a, b], [Config(connect=["sim"], nonce=9), Config(connect=["sim"], nonce=7)], starts=[0.0, 0.0])
+    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], nonce=9), ServiceConfig(connect=["sim"], nonce=7)], starts=[0.0, 0.0])
     r.run(40.0)
     # both listening when the aircraft are first heard: the lower nonce goes active, the other
     # stands by before either commands anything
@@ -811,7 +827,7 @@ def test_behind_mavproxy_services_up_before_any_aircraft_never_both_command():
     """Without aircraft nothing carries one's TIMESYNC to the other: both listen until aircraft
     are heard, and settle then, before either commands."""
     a, b = head_on(gap=700.0)
-    r = MavProxy([a, b], [Config(connect=["sim"], nonce=9), Config(connect=["sim"], nonce=7)], starts=[0.0, 4.0])
+    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], nonce=9), ServiceConfig(connect=["sim"], nonce=7)], starts=[0.0, 4.0])
     r.appear = 10.0
     r.run(40.0)
     assert [gs.role.value for gs in r.cores] == ["standby", "active"], [gs.role_changes for gs in r.cores]
@@ -820,7 +836,7 @@ def test_behind_mavproxy_services_up_before_any_aircraft_never_both_command():
 
 def test_a_forced_standby_alone_only_monitors_and_takes_over_only_from_an_active_one_it_heard():
     a, b = head_on(gap=700.0)
-    r = MavProxy([a, b], [Config(connect=["sim"], standby=True), Config(connect=["sim"], nonce=100)],
+    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], standby=True), ServiceConfig(connect=["sim"], nonce=100)],
                  starts=[0.0, 20.0])
     r.run(15.0)
     assert r.cores[0].role.value == "standby" and commanded(r, 0) == set()    # nobody to replace
@@ -838,8 +854,7 @@ class SignedWorld(World):
     """The World with a signing key on both sides: the core's frames signed like the shell's."""
 
     def __init__(self, planes, cfg, key):
-        super().__init__(planes, cfg=cfg)
-        self.gs.unix_offset = 1_800_000_000.0
+        super().__init__(planes, cfg=cfg, unix_offset=1_800_000_000.0)
         from groundstation.mav.signing import sign_outgoing
         sign_outgoing(self.gcs, key, 0, 1_800_000_000.0)
         for s, ap in self.planes.items():
@@ -867,7 +882,7 @@ KEY = __import__("groundstation.mav.signing", fromlist=["x"]).key_from_passphras
 
 def test_a_signed_fleet_under_a_signed_service_is_kept_apart():
     a, b = head_on(gap=700.0, signing_key=KEY)
-    w = SignedWorld([a, b], Config(connect=["sim"], signing_key=KEY, require_signing=True), KEY)
+    w = SignedWorld([a, b], ServiceConfig(connect=["sim"], signing_key=KEY, require_signing=True), KEY)
     closest = []
     w.run(60.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
     assert w.vehicle(1).signed and w.vehicle(2).signed and w.gs.rejected == {"unsigned": 0, "bad": 0, "unsigned_from_signed": 0}
@@ -876,7 +891,8 @@ def test_a_signed_fleet_under_a_signed_service_is_kept_apart():
 
 
 def test_unsigned_commands_to_a_keyed_aircraft_are_all_rejected():
-    from groundstation.mav.commands import Target, encode_do_set_mode, encode_guided_item, encode_reposition
+    from groundstation.mav.commands import Target
+    from groundstation.mav.codec import encode_do_set_mode, encode_guided_item, encode_reposition
     a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0), wp(4000.0)], 0.0, heading=90.0, signing_key=KEY,
                   unix_offset=1_800_000_000.0)
     rogue = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -903,7 +919,7 @@ def test_unsigned_commands_to_a_keyed_aircraft_are_all_rejected():
 
 def test_an_unsigned_frame_in_a_signed_aircrafts_name_moves_nothing():
     a, b = head_on(gap=3000.0, signing_key=KEY)
-    w = SignedWorld([a, b], Config(connect=["sim"], signing_key=KEY), KEY)
+    w = SignedWorld([a, b], ServiceConfig(connect=["sim"], signing_key=KEY), KEY)
     w.run(5.0)
     v = w.vehicle(1)
     assert v.signed and v.guided.modes.shows(10)
@@ -916,7 +932,7 @@ def test_an_unsigned_frame_in_a_signed_aircrafts_name_moves_nothing():
 
 def test_require_signing_ignores_an_unsigned_aircraft_and_counts_it():
     a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)       # no key
-    w = World([a], cfg=Config(connect=["sim"], signing_key=KEY, require_signing=True))
+    w = World([a], cfg=ServiceConfig(connect=["sim"], signing_key=KEY, require_signing=True))
     w.run(5.0)
     assert w.gs.vehicles == {} and w.gs.rejected["unsigned"] > 20
 
@@ -931,7 +947,7 @@ def _feed(gs, packer, msg, now, source):
 
 def test_a_lone_heartbeat_from_another_address_does_not_take_the_route():
     a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
-    gs = GroundStation(Config(connect=["sim"]), links=1)
+    gs = GroundStation(ServiceConfig(connect=["sim"]), links=1)
     real, rogue = Packer(1), Packer(1)
     A, R = ("127.0.0.1", 40001), ("127.0.0.1", 40666)
     hb_rtl = mavlink.MAVLink_heartbeat_message(1, 3, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 11, 4, 3)
@@ -945,7 +961,7 @@ def test_a_lone_heartbeat_from_another_address_does_not_take_the_route():
         if k % 20 == 0:
             gs.tick(now)
     v = gs.vehicles[(0, 1)]
-    assert gs.source_of(0, 1) == A and v.rival == R and gs.route_alerts >= 40
+    assert gs.vehicles[(0, 1)].source == A and v.rival == R and gs.router.route_alerts >= 40
     assert v.guided.modes.shows(10) and v.track.custom_mode == 10      # the rogue's RTL moved nothing
     text = alerts[0].text if isinstance(alerts[0].text, str) else alerts[0].text.decode()
     assert [m.get_type() for m in alerts] == ["STATUSTEXT"] and "2 sources claim sysid 1" in text   # once
@@ -954,7 +970,7 @@ def test_a_lone_heartbeat_from_another_address_does_not_take_the_route():
 
 def test_a_radio_that_rebinds_its_port_keeps_its_route_when_its_stream_continues():
     a = Autopilot(1, (LAT0, LON0, 100.0), [wp(3000.0)], 0.0, heading=90.0)
-    gs = GroundStation(Config(connect=["sim"]), links=1)
+    gs = GroundStation(ServiceConfig(connect=["sim"]), links=1)
     p = Packer(1)
     A, B = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
     for k in range(1, 60):
@@ -964,7 +980,7 @@ def test_a_radio_that_rebinds_its_port_keeps_its_route_when_its_stream_continues
     for k in range(110, 160):
         for m in a.tick(k * 0.05):
             _feed(gs, p, m, k * 0.05, B)
-    assert gs.source_of(0, 1) == B and gs.route_alerts == 0
+    assert gs.vehicles[(0, 1)].source == B and gs.router.route_alerts == 0
 
 
 def test_a_slow_download_s_first_items_are_flown_by_before_its_last_arrives():

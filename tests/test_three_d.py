@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.avoid import apf, geo, separation
+from groundstation.avoid import apf, geo, policy, separation
 from groundstation.tools import replay
 from groundstation.avoid.fleet import Fleet
 from groundstation.shell.links import TlogWriter, mavlink
 from groundstation.avoid.params import PAPER
-from groundstation.shell.service import Config
+from groundstation.shell.service import ServiceConfig
 from groundstation.mav.tracks import Track
 from simlink.fake.autopilot import Autopilot
 
@@ -32,29 +32,29 @@ def head_on_fleet(z=None, vz=None, z_plan=None):
 
 
 def test_a_pair_far_apart_vertically_is_no_threat():
-    assert apf.step(head_on_fleet(), None, P, "tuned").repelled.all()                  # flat: a threat
-    assert apf.step(head_on_fleet(z=[100.0, 100.0]), None, P, "tuned").repelled.all()  # one layer: too
-    assert not apf.step(head_on_fleet(z=[100.0, 170.0]), None, P, "tuned").repelled.any()   # 70 m: not
-    assert not apf.step(head_on_fleet(z=[100.0, 170.0]), None, P, "paper").repelled.any()
-    assert apf.step(head_on_fleet(z=[100.0, 100.0]), None, P, "coordinated").repelled.all()
-    assert not apf.step(head_on_fleet(z=[100.0, 170.0]), None, P, "coordinated").repelled.any()
+    assert policy.step(head_on_fleet(), None, P, "tuned").repelled.all()                  # flat: a threat
+    assert policy.step(head_on_fleet(z=[100.0, 100.0]), None, P, "tuned").repelled.all()  # one layer: too
+    assert not policy.step(head_on_fleet(z=[100.0, 170.0]), None, P, "tuned").repelled.any()   # 70 m: not
+    assert not policy.step(head_on_fleet(z=[100.0, 170.0]), None, P, "paper").repelled.any()
+    assert policy.step(head_on_fleet(z=[100.0, 100.0]), None, P, "coordinated").repelled.all()
+    assert not policy.step(head_on_fleet(z=[100.0, 170.0]), None, P, "coordinated").repelled.any()
     # just inside and just outside d_vertical
-    assert apf.step(head_on_fleet(z=[100.0, 100.0 + P.d_vertical - 1]), None, P, "tuned").repelled.all()
-    assert not apf.step(head_on_fleet(z=[100.0, 100.0 + P.d_vertical + 1]), None, P, "tuned").repelled.any()
+    assert policy.step(head_on_fleet(z=[100.0, 100.0 + P.d_vertical - 1]), None, P, "tuned").repelled.all()
+    assert not policy.step(head_on_fleet(z=[100.0, 100.0 + P.d_vertical + 1]), None, P, "tuned").repelled.any()
 
 
 def test_the_vertical_threshold_grows_with_the_closure_rate():
     # 60 m apart: clear when both hold altitude, a threat when closing at 10 m/s over the horizon
-    assert not apf.step(head_on_fleet(z=[100.0, 160.0]), None, P, "tuned").repelled.any()
-    assert apf.step(head_on_fleet(z=[100.0, 160.0], vz=[5.0, -5.0]), None, P, "tuned").repelled.all()
+    assert not policy.step(head_on_fleet(z=[100.0, 160.0]), None, P, "tuned").repelled.any()
+    assert policy.step(head_on_fleet(z=[100.0, 160.0], vz=[5.0, -5.0]), None, P, "tuned").repelled.all()
     # opening at the same rate: no threat
-    assert not apf.step(head_on_fleet(z=[100.0, 160.0], vz=[-5.0, 5.0]), None, P, "tuned").repelled.any()
+    assert not policy.step(head_on_fleet(z=[100.0, 160.0], vz=[-5.0, 5.0]), None, P, "tuned").repelled.any()
 
 
 def test_separation_we_gave_does_not_end_the_encounter():
     # 50 m apart now only because they were sent up and down: their mission altitudes are one
-    assert not apf.step(head_on_fleet(z=[75.0, 125.0]), None, P, "tuned").repelled.any()
-    assert apf.step(head_on_fleet(z=[75.0, 125.0], z_plan=[100.0, 100.0]), None, P, "tuned").repelled.all()
+    assert not policy.step(head_on_fleet(z=[75.0, 125.0]), None, P, "tuned").repelled.any()
+    assert policy.step(head_on_fleet(z=[75.0, 125.0], z_plan=[100.0, 100.0]), None, P, "tuned").repelled.all()
 
 
 def test_tracks_carry_altitude_and_vertical_speed():
@@ -128,7 +128,7 @@ def head_on(alt_b=100.0, gap=1400.0):
 
 def fly(resolve, alt_b=100.0, seconds=70.0, **cfg):
     a, b = head_on(alt_b)
-    w = World([a, b], Config(connect=["sim"], download_missions=True, resolve=resolve, **cfg))
+    w = World([a, b], ServiceConfig(connect=["sim"], download_missions=True, resolve=resolve, **cfg))
     rec = []
     w.run(seconds, each_tick=lambda w: rec.append((float(geo.distance(a.lat, a.lon, b.lat, b.lon)),
                                                    a.alt_rel, b.alt_rel)))
@@ -178,9 +178,9 @@ def test_the_floor_and_ceiling_bound_the_targets():
 
 def test_bad_resolve_options_are_clear_errors():
     with pytest.raises(ValueError, match="--resolve"):
-        Config(connect=["sim"], resolve="up").check()
+        ServiceConfig(connect=["sim"], resolve="up").check()
     with pytest.raises(ValueError, match="--alt-floor"):
-        Config(connect=["sim"], alt_floor=150.0, alt_ceiling=100.0).check()
+        ServiceConfig(connect=["sim"], alt_floor=150.0, alt_ceiling=100.0).check()
 
 
 # --- the fake's height channel ------------------------------------------------------------------
@@ -198,7 +198,7 @@ def test_the_fake_climbs_at_most_at_tecs_clmb_max_and_the_easystar_flies_level()
 def test_a_mission_in_msl_is_read_above_home():
     from types import SimpleNamespace as NS
 
-    from groundstation.core.station import _alt_above_home
+    from groundstation.core.vehicle import alt_above_home as _alt_above_home
     fix = NS(alt=100.0, alt_amsl=684.0)                    # home at 584 m MSL
     assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, alt=120.0), fix) == 120.0
     assert _alt_above_home(NS(frame=mavlink.MAV_FRAME_GLOBAL_INT, alt=704.0), fix) == 120.0

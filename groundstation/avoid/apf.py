@@ -29,7 +29,8 @@ from groundstation.avoid.fleet import APFState, Fleet
 from groundstation.avoid.geo import compass, wrap180
 from groundstation.avoid.params import Params
 
-MODES = ("none", "paper", "tuned", "coordinated")
+# the fields this module computes; policy.MODES adds coordinated, which builds on tuned
+FIELDS = ("none", "paper", "tuned")
 
 
 @dataclass
@@ -305,16 +306,11 @@ def _bearing_of(f, fallback):
     return np.where(mag > 0, compass(f[:, 0], f[:, 1]), fallback)
 
 
-def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper",
-         deadline: float | None = None) -> Decision:
-    """One decision for every row of the fleet. ``deadline`` (a time.perf_counter() reading,
-    coordinated only): past it, clusters not yet solved fly tuned (the live service's wall-clock
-    budget; None, the default, keeps the decision a function of its inputs alone)."""
-    if mode not in MODES:
-        raise ValueError(f"unknown avoidance mode {mode!r}; choose one of {', '.join(MODES)}")
-    if mode == "coordinated":
-        from groundstation.avoid import coordinated  # it builds on tuned's decision (its fallback)
-        return coordinated.step(fleet, state, p, deadline)
+def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper") -> Decision:
+    """One decision of a field (``FIELDS``) for every row of the fleet; ``policy.step``
+    dispatches every mode, coordinated included."""
+    if mode not in FIELDS:
+        raise ValueError(f"unknown field {mode!r}; choose one of {', '.join(FIELDS)} (policy.step takes every mode)")
     n = len(fleet)
     x, y, h = fleet.x, fleet.y, fleet.heading
     state = (state or APFState.empty(n)).resized(n)

@@ -45,7 +45,8 @@ small time step at a time in plain Python: the slow, obviously correct check the
 from __future__ import annotations
 
 import math
-import time
+
+from typing import Callable
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -467,11 +468,11 @@ class _Plan:
         return np.unique(np.array(out, dtype=np.intp))
 
 
-def step(fleet: Fleet, state: APFState | None, p: Params, deadline: float | None = None) -> apf.Decision:
+def step(fleet: Fleet, state: APFState | None, p: Params, expired: Callable[[], bool] | None = None) -> apf.Decision:
     """One coordinated decision for every row of the fleet (see the module's docstring).
 
-    ``deadline``: a time.perf_counter() reading; a cluster not started by then flies tuned's
-    decision, as do all after it (``Decision.timed_out``). The live service's guard against a
+    ``expired``: asked before each cluster; once it answers True, that cluster and all after it
+    fly tuned's decision (``Decision.timed_out``). The live service's guard against a
     tick outrunning its period; None (every experiment, every test) leaves only the work budget,
     which is deterministic."""
     n = len(fleet)
@@ -516,7 +517,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params, deadline: float | None
         if not fleet.controlled[members].any():
             solved[members] = True
             continue
-        late = deadline is not None and time.perf_counter() > deadline
+        late = expired is not None and expired()
         if late or plan.work + plan.table_work(plan.incident(members)) > p.coord_budget:
             rest = np.isin(cluster, order[idx:]) & ~solved
             degraded |= rest & fleet.controlled
@@ -599,7 +600,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params, deadline: float | None
 def mission_separation(fleet: Fleet, bearing: np.ndarray, manoeuvring: np.ndarray, p: Params,
                        rows: np.ndarray | None = None) -> np.ndarray:
     """Per row, the closest it is predicted to come to any other aircraft over
-    ``handback_horizon`` if it flies its mission from now (the hand-back's test, station.plan),
+    ``handback_horizon`` if it flies its mission from now (the hand-back's test, avoid.plan.plan),
     less both aircraft's uncertainty pads.
 
     The row flies to its waypoint (column NOMINAL's rule, ``rollout``). Each other aircraft is

@@ -107,7 +107,7 @@ class Params:
     # flat-world conflict or collision as none, and an aircraft 70 m above another is neither.
     h_conflict: float = 24.0
     h_collision: float = 12.0
-    # vertical resolution (station.plan, --resolve vertical|both): each aircraft of a pair is
+    # vertical resolution (avoid.plan.plan, --resolve vertical|both): each aircraft of a pair is
     # sent resolve_dz above (the higher) or below (the lower) its mission altitude, the target
     # led at most resolve_lead_s of its climb or sink rate ahead of where it is (2.8 s at 5 m/s:
     # 14 m, under ArduPlane's ALT_SLOPE_MIN of 15 m, so a descent is flown at once, not sloped).
@@ -133,7 +133,7 @@ class Params:
     coord_w_lost: float = 0.5         # weight of the same costs if the next command is lost (0: off)
     coord_t_lost: float = 1.0         # s a lost command leaves the aircraft on its last commanded bearing
     # live: coord_d_safe grows by this share of the distance the fastest aircraft flies in the
-    # link's reaction time (station.picture: a round trip, more with loss): what it may do
+    # link's reaction time (core.picture.picture: a round trip, more with loss): what it may do
     # unseen before a correction lands (0 in the 1 Hz world, which has no link)
     coord_react_margin: float = 0.75
     coord_exhaustive: int = 3         # clusters of up to this many aircraft are searched exhaustively
@@ -141,7 +141,7 @@ class Params:
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
     coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
 
-    # --- the hand-back (not in the paper: it has no AUTO; station.plan, coordinated.
+    # --- the hand-back (not in the paper: it has no AUTO; avoid.plan.plan, coordinated.
     # mission_separation). A held aircraft with nothing acting on it for hold_s goes back to its
     # mission only if that mission, flown from where it is predicted to be, stays this far from
     # every other aircraft's predicted flight over this horizon. Released into a conflict it is
@@ -149,7 +149,7 @@ class Params:
     # turns it; at 500 ms / 30 % half of all hand-backs were re-taken within 10 s (issue 17).
     # Both exceed what takes an aircraft (coordinated: a conflict inside coord_d_safe within
     # coord_horizon), so a released aircraft is not taken again by the next decision or the one
-    # after; live, handback_d_safe grows with the link as coord_d_safe does (station.picture).
+    # after; live, handback_d_safe grows with the link as coord_d_safe does (core.picture.picture).
     handback_horizon: float = 20.0    # s of mission flight checked (0: no check)
     handback_d_safe: float = 40.0     # m: the separation it must keep (coord_d_safe 34 + 6 of hysteresis)
 

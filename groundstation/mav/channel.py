@@ -127,6 +127,28 @@ class CommandChannel:
     def get(self, kind: Kind) -> PendingCommand | None:
         return self.pending.get(kind)
 
+    def seen_done(self, kind: Kind, how: str, now: float) -> None:
+        """The pending command of ``kind`` is seen carried out without an ack (a position
+        target the track turns to): counted acknowledged by ``how``, and never retried. Not a
+        superseding: the command did its work."""
+        self.stats.acknowledged += 1
+        self.stats.results[how] += 1
+        self.stats.last_ack_time = now
+        self.pending.pop(kind, None)
+
+    def fell_back(self) -> None:
+        """The last failure was an autopilot asking for another form of the same request
+        (DO_SET_MODE unsupported: the SET_MODE message): a fallback, not a failure."""
+        self.stats.failed -= 1
+        self.stats.fallbacks += 1
+
+    def sent_unacknowledged(self, new: bool) -> None:
+        """A message with no ack at all went out (SET_POSITION_TARGET_GLOBAL_INT): one more
+        transmission, and one more command when ``new`` (a new point)."""
+        if new:
+            self.stats.sent += 1
+        self.stats.transmissions += 1
+
     def poll(self, now: float) -> tuple[list, list[Answer]]:
         """Re-send what is due; commands out of attempts are answered TIMEOUT."""
         out, answers = [], []

@@ -1,4 +1,6 @@
-"""Guided command forms and their encoders, the retry policy, and copies for a lossy link.
+"""Guided command forms, the target point, the retry policy, and copies for a lossy link.
+
+The encoders of these forms are :mod:`groundstation.mav.codec`'s.
 
 The machines that send these live elsewhere: :mod:`groundstation.mav.channel` (retries and acks),
 :mod:`groundstation.mav.handover` (the GUIDED/AUTO hand-over) and :mod:`groundstation.mav.autopilots`
@@ -36,16 +38,6 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.mav.mission import MISSION
-
-# SET_POSITION_TARGET_GLOBAL_INT.type_mask bits are "ignore" flags: keep x, y, z, ignore
-# velocity, acceleration, yaw and yaw rate (0x0DF8, the usual position-only mask).
-POSITION_ONLY_TYPE_MASK = (
-    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-)
-
 
 def command_result_name(code: int) -> str:
     entry = mavlink.enums["MAV_RESULT"].get(int(code))
@@ -86,69 +78,6 @@ class Target:
     def key(self) -> tuple[int, int, int]:
         """Identity as the wire carries it (1e-7 deg, cm): equal keys are the same command."""
         return (int(round(self.lat * 1e7)), int(round(self.lon * 1e7)), int(round(self.alt * 100)))
-
-
-# ------------------------------------------------------------------------------------------
-# Encoders
-# ------------------------------------------------------------------------------------------
-def encode_guided_item(target: Target, target_system: int, target_component: int = 1):
-    """MISSION_ITEM_INT current=2: ArduPilot's guided waypoint (not stored in the mission)."""
-    x, y, _ = target.key
-    return mavlink.MAVLink_mission_item_int_message(
-        target_system, target_component, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        mavlink.MAV_CMD_NAV_WAYPOINT, 2, 0,
-        0.0, 0.0, 0.0, 0.0,            # hold, acceptance radius, pass radius, yaw: defaults
-        x, y, float(target.alt), MISSION)
-
-
-def encode_reposition(target: Target, target_system: int, target_component: int = 1):
-    """COMMAND_INT MAV_CMD_DO_REPOSITION with the change-mode flag (enters GUIDED)."""
-    x, y, _ = target.key
-    return mavlink.MAVLink_command_int_message(
-        target_system, target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-        -1.0,                                           # ground speed: -1 = default
-        float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE),
-        0.0,      # loiter radius: ArduPlane only applies a value > 0, so 0 keeps its own
-        0.0,      # yaw: ArduPlane reads 0 (like NaN) as clockwise loiter; 0 is explicit
-        x, y, float(target.alt))
-
-
-def encode_position_target(target: Target, target_system: int, target_component: int = 1,
-                           time_boot_ms: int = 0):
-    """SET_POSITION_TARGET_GLOBAL_INT, position only, in the relative-altitude frame."""
-    x, y, _ = target.key
-    return mavlink.MAVLink_set_position_target_global_int_message(
-        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component,
-        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_TYPE_MASK,
-        x, y, float(target.alt), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-
-
-def encode_target(form: CommandForm, target: Target, target_system: int,
-                  target_component: int = 1, now: float = 0.0):
-    form = CommandForm(form)
-    if form is CommandForm.GUIDED_ITEM:
-        return encode_guided_item(target, target_system, target_component)
-    if form is CommandForm.REPOSITION:
-        return encode_reposition(target, target_system, target_component)
-    return encode_position_target(target, target_system, target_component, int(now * 1000))
-
-
-def encode_do_set_mode(custom_mode: int, target_system: int, target_component: int = 1,
-                       confirmation: int = 0, params: tuple[float, float] | None = None):
-    """COMMAND_LONG MAV_CMD_DO_SET_MODE with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED. ``params`` is
-    (param2, param3) as the autopilot reads them (AutopilotProfile.set_mode_params); by default
-    the whole custom mode in param2, as ArduPilot reads it (_set_mode_common)."""
-    p2, p3 = params if params is not None else (float(custom_mode), 0.0)
-    return mavlink.MAVLink_command_long_message(
-        target_system, target_component, mavlink.MAV_CMD_DO_SET_MODE, min(int(confirmation), 255),
-        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), p2, p3, 0.0, 0.0, 0.0, 0.0)
-
-
-def encode_set_mode(custom_mode: int, target_system: int):
-    """The legacy SET_MODE message, for autopilots that refuse DO_SET_MODE."""
-    return mavlink.MAVLink_set_mode_message(
-        target_system, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(custom_mode))
 
 
 # ------------------------------------------------------------------------------------------

@@ -57,8 +57,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from groundstation.avoid import geo
 from groundstation.mav.autopilots import ARDUPLANE, AutopilotProfile, ModeTracker
 from groundstation.mav.channel import Answer, CommandChannel, Kind, PendingCommand
-from groundstation.mav.commands import (CommandForm, RetryPolicy, Target, encode_do_set_mode, encode_guided_item,
-                       encode_position_target, encode_reposition, encode_set_mode)
+from groundstation.mav.commands import CommandForm, RetryPolicy, Target
+from groundstation.mav.codec import encode_do_set_mode, encode_guided_item, encode_position_target, encode_reposition, encode_set_mode
 from groundstation.mav.mission import set_current_message
 from groundstation.mav.rtt import RttEstimator
 
@@ -312,19 +312,22 @@ class Handover:
                 return t
         return self.flying_target
 
+    def learn_target(self, target: Target) -> None:
+        """What an adopted aircraft is flying, learnt after the adoption (a journal read late):
+        known, though not acknowledged to us, so no time of acknowledgement."""
+        self.flying_target = target
+
     def confirm_target(self, now: float) -> None:
         """The vehicle was seen to follow the wanted target (the only ack position-target has;
         for the other forms it also stands in for a lost ack)."""
         if self.want_target is None or self.flying_target == self.want_target:
             return
         self._flying(self.want_target, now)
-        stats = self.channel.stats
-        stats.acknowledged += 1
-        stats.results["TRACK"] += 1
-        stats.last_ack_time = now
         pending = self.channel.get(Kind.TARGET)
         if pending is not None and pending.target == self.want_target:
-            del self.channel.pending[Kind.TARGET]     # the track shows it: no more retries
+            self.channel.seen_done(Kind.TARGET, "TRACK", now)    # the track shows it: no more retries
+        else:
+            self.channel.seen_done(None, "TRACK", now)
 
     def observe_rtt(self, rtt: float) -> None:
         """A round trip measured elsewhere on this vehicle's link (TIMESYNC, say)."""
@@ -504,8 +507,7 @@ class Handover:
                 self._flying(a.cmd.target, now)
             return []
         if (kind is Kind.MODE and a.code == mavlink.MAV_RESULT_UNSUPPORTED and not self.legacy_set_mode):
-            self.channel.stats.failed -= 1      # not a failure: the other way of asking
-            self.channel.stats.fallbacks += 1
+            self.channel.fell_back()      # not a failure: the other way of asking
             self.legacy_set_mode = True
             self._event("DO_SET_MODE unsupported: falling back to the SET_MODE message")
             return self.channel.issue(self._mode_command(a.cmd.mode), now)
@@ -563,11 +565,11 @@ class Handover:
         ts, tc = self.target_system, self.target_component
         if self.form is CommandForm.POSITION_TARGET:
             # no ack exists: re-sent on every steer; a new point is a new command
-            if self._pt_target is None or self._pt_target.key != t.key:
-                self.channel.stats.sent += 1
+            new = self._pt_target is None or self._pt_target.key != t.key
+            self.channel.sent_unacknowledged(new)
+            if new:
                 self._pt_target = t
                 self._sent(t, now)
-            self.channel.stats.transmissions += 1
             self._pt_sent_at = now
             return [encode_position_target(t, ts, tc, int(now * 1000))]
         pending = self.channel.get(Kind.TARGET)

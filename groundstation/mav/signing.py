@@ -20,8 +20,6 @@ from __future__ import annotations
 import enum
 import hashlib
 import struct
-from pathlib import Path
-
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 IFLAG_SIGNED = 0x01
@@ -36,15 +34,16 @@ def key_from_passphrase(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("ascii")).digest()
 
 
-def read_key(path: str | Path) -> bytes:
-    """A --signing-key FILE holds a passphrase (surrounding white space ignored)."""
-    text = Path(path).read_text(encoding="utf-8").strip()
+def key_from_text(text: str, where: str) -> bytes:
+    """The key a --signing-key file's text gives: its passphrase (surrounding white space
+    ignored). ``where`` names the file in the error."""
+    text = text.strip()
     if not text:
-        raise ValueError(f"{path}: empty: the signing key file holds a passphrase")
+        raise ValueError(f"{where}: empty: the signing key file holds a passphrase")
     try:
         return key_from_passphrase(text)
     except UnicodeEncodeError:
-        raise ValueError(f"{path}: the passphrase must be ASCII, as MAVProxy's signing setup takes it") from None
+        raise ValueError(f"{where}: the passphrase must be ASCII, as MAVProxy's signing setup takes it") from None
 
 
 def timestamp_at(unix_seconds: float) -> int:

@@ -26,33 +26,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-INTERVENTION = "intervention"
-TARGET_CHANGE = "target-change"
-HAND_BACK = "hand-back"
-LOST_TRACK = "lost-track"
-REFUSED = "refused"
-FAILED = "failed"
-KINDS = (INTERVENTION, TARGET_CHANGE, HAND_BACK, LOST_TRACK, REFUSED, FAILED)
-
-FIELDS = ("t", "t_s", "kind", "aircraft", "link", "intruders", "range_m", "bearing_deg", "miss_m", "t_cpa_s",
-          "avoidance", "form", "target", "ack", "detail")
-
-
-def record(**kw) -> dict:
-    """A record with every field, in :data:`FIELDS` order; unknown names are an error."""
-    unknown = set(kw) - set(FIELDS)
-    if unknown:
-        raise ValueError(f"decision record: unknown field(s) {sorted(unknown)}")
-    if kw.get("kind") not in KINDS:
-        raise ValueError(f"decision record: kind {kw.get('kind')!r} is not one of {', '.join(KINDS)}")
-    # rounded here, once, so that the file, the API and the page carry the same numbers
-    return {f: _round(kw.get(f)) for f in FIELDS}
-
-
-def _round(v):
-    if isinstance(v, float):
-        return round(v, 7) if abs(v) < 1000 else round(v, 3)      # a Unix time to the millisecond
-    return v
+# the records are the core's (groundstation.core.decisions); this module writes and reads them
+from groundstation.core.decisions import (  # noqa: F401
+    FAILED, FIELDS, HAND_BACK, INTERVENTION, KINDS, LOST_TRACK, REFUSED, TARGET_CHANGE, record)
 
 
 class Writer:

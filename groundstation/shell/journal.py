@@ -29,32 +29,15 @@ import json
 import math
 import os
 import socket
-from dataclasses import dataclass
 from pathlib import Path
 
+from groundstation.core.roles import HELD_STATES, Held  # the record is the core's
+
 VERSION = 1
-HELD_STATES = ("holding", "setting-current", "returning")
 
 
 class JournalError(ValueError):
     pass
-
-
-@dataclass(frozen=True)
-class Held:
-    """One aircraft as the journal records it."""
-
-    link: int
-    sysid: int
-    state: str                                  # a HELD_STATES name
-    target: tuple[float, float, float] | None   # lat, lon, alt above home, or None
-    resume_seq: int
-    since: float                                # the writer's clock, s
-
-    def as_dict(self) -> dict:
-        return {"link": self.link, "sysid": self.sysid, "state": self.state,
-                "target": list(self.target) if self.target else None,
-                "resume_seq": self.resume_seq, "since": self.since}
 
 
 def default_path(connect: list[str]) -> Path:

@@ -24,15 +24,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 
 
-def pack_frame(mav: mavlink.MAVLink, msg) -> bytes:
-    """One message as MAVLink 2 bytes from ``mav``'s system, with the next sequence number.
-    pack() stamps the sequence number but, unlike MAVLink.send(), does not advance it; a
-    receiver counts its losses from these (MAVLink serialization, "packet sequence")."""
-    frame = msg.pack(mav)
-    mav.seq = (mav.seq + 1) % 256
-    return frame
-
-
 class LinkError(OSError):
     pass
 

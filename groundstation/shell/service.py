@@ -17,19 +17,56 @@ import os
 import selectors
 import signal
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from groundstation.shell import decision_log as decisions_mod, journal
 from groundstation.shell.clock import Clock
-from groundstation.shell.links import Link, LinkError, PortInUse, TlogWriter, mavlink, pack_frame, parse_url
+from groundstation.shell.links import Link, LinkError, PortInUse, TlogWriter, mavlink, parse_url
+from groundstation.mav.codec import pack_frame
 from groundstation.mav.signing import sign_outgoing
-from groundstation.core.station import FORWARD, Config, GroundStation, Send
+from groundstation.core.config import Config
+from groundstation.core.output import FORWARD, Output
+from groundstation.core.station import GroundStation
 
 log = logging.getLogger("groundstation")
 
 
+@dataclass
+class ServiceConfig(Config):
+    """The core's Config and the shell's own settings: links, files, the page, the exit."""
+
+    connect: list[str] = field(default_factory=list)
+    forward: str | None = None
+    tlog: str | None = None
+    status: str | None = None
+    summary: str | None = None      # the --json summary, rewritten atomically every tick
+    duration: float | None = None
+    reconnect_s: float = 2.0
+    state: str | None = None        # the journal of what we hold; None: journal.default_path(connect)
+    journal: bool = True            # False: keep no journal (tests that do not want one)
+    decisions: str | None = None    # the decision log, JSON lines (groundstation.shell.decision_log)
+    web: str | None = None          # HOST:PORT of the operator's page (groundstation.shell.web)
+    tiles: str | None = None        # the page's map tiles, a {z}/{x}/{y} URL (None: no map)
+    exit_grace_s: float = 30.0      # on stop, keep what we hold this long at most, until each is clear
+    # wall seconds a decision may take before coordinated's unsolved clusters fly tuned: this
+    # share of a tick's period (of wall time: a sped-up clock shortens it); None: no budget
+    decision_budget_s: float | None = None
+    decision_budget_share: float = 0.5
+
+    def check(self) -> None:
+        super().check()
+        if not self.connect:
+            raise ValueError("give at least one --connect URL")
+        if self.web:
+            from groundstation.shell.web import parse_address
+            parse_address(self.web)
+        if self.tiles and not self.web:
+            raise ValueError("--tiles needs --web")
+
+
 class Service:
-    def __init__(self, cfg: Config, clock: Clock | None = None):
+    def __init__(self, cfg: ServiceConfig, clock: Clock | None = None):
         cfg.check()
         self.cfg = cfg
         self.clock = clock or Clock()
@@ -54,13 +91,16 @@ class Service:
                 log.warning("the journal is kept by a running service (pid %s): its %d aircraft are its own; "
                             "listening for it", meta.get("pid"), len(inherited))
                 inherited = []
-        self._journaled: list | None = None
-        if cfg.decision_budget_s is None and cfg.avoidance == "coordinated":
+        budget = cfg.decision_budget_s
+        if budget is None and cfg.avoidance == "coordinated":
             # a decision may use decision_budget_share of a tick's wall time (a simulated clock
-            # at speed X gives a tick 1/X of its period): past it, coordinated degrades to tuned
-            cfg.decision_budget_s = cfg.decision_budget_share / (cfg.tick_hz * self.clock.speed)
-        self.core = GroundStation(cfg, len(self.links), inherited=inherited)
-        self.core.unix_offset = self.clock.unix() - self.clock()
+            # running faster leaves it less)
+            budget = cfg.decision_budget_share / (cfg.tick_hz * self.clock.speed)
+        self.decision_budget_s = budget
+        self.tick_soon = False          # the core asked for a decision before the next tick
+        self.core = GroundStation(cfg, len(self.links), inherited=inherited,
+                                  unix_offset=self.clock.unix() - self.clock(), timer=time.perf_counter,
+                                  decision_budget_s=budget)
         self.senders = {l.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for l in self.links}
         if cfg.signing_key:
             # everything we send is signed, one signing stream per link (link id = link index)
@@ -77,7 +117,7 @@ class Service:
         self.missed_ticks = 0
         self.started = None
         self.link_events: list[str] = []
-        # COLLISION about an aircraft goes out in that aircraft's name (station.collision_message):
+        # COLLISION about an aircraft goes out in that aircraft's name (codec.collision_message):
         # a packer of its own per system, so its sequence numbers are a stream of their own
         self.proxies: dict[int, mavlink.MAVLink] = {}
         self.decision_log = decisions_mod.Writer(cfg.decisions) if cfg.decisions else None
@@ -132,19 +172,34 @@ class Service:
             if self.forward is not None and self.forward.up:
                 self.forward.send(frame)
 
-    def deliver(self, sends: list[Send]) -> None:
-        """What the core returned, to the links it names (a link that is down drops it); what
-        is for the forwarded GCS alone (alerts) to the tlog and --forward only."""
-        for s in sends:
+    def deliver(self, out: Output) -> None:
+        """What the core returned: each message to the link it names (a link that is down drops
+        it), what is for the forwarded GCS alone (alerts) to the tlog and --forward only; the
+        routes it now trusts to the links; new decisions to the log and the page; the journal
+        when what is held changed; and its asks (a decision soon, the shared journal read)."""
+        for s in out.sends:
             if s.link == FORWARD:
                 self._to_gcs(s)
                 continue
             link = self.links[s.link]
             if link.up:
                 self.send(link, [s.msg], s.sysid)
-        self._log_decisions()
+        for (index, sysid), source in out.routes.items():
+            route = getattr(self.links[index], "route", None)
+            if route is not None:
+                route[sysid] = source
+        if out.decisions:
+            if self.decision_log is not None:
+                self.decision_log.write(out.decisions)
+            if self.web is not None:
+                self.web.add_decisions(out.decisions)
+        if out.journal is not None:
+            self._write_journal(out.journal)
+        self.tick_soon = self.tick_soon or out.tick_soon
+        if out.read_journal is not None:
+            self._read_shared_journal(out.read_journal, self.clock())
 
-    def _to_gcs(self, s: Send) -> None:
+    def _to_gcs(self, s) -> None:
         if self.forward is None and self.tlog is None:
             return
         if s.source is None:
@@ -161,15 +216,6 @@ class Service:
             self.tlog.write(frame)
         if self.forward is not None and self.forward.up:
             self.forward.send(frame)
-
-    def _log_decisions(self) -> None:
-        new = self.core.drain_decisions()
-        if not new:
-            return
-        if self.decision_log is not None:
-            self.decision_log.write(new)
-        if self.web is not None:
-            self.web.add_decisions(new)
 
     def publish(self, now: float) -> None:
         """The page's snapshot, ``publish_hz`` times a real second."""
@@ -194,12 +240,7 @@ class Service:
         if link is self.forward:
             self._from_gcs(msg)
             return
-        routed = hasattr(link, "route")
-        self.deliver(self.core.on_message(link.index, msg, now, source=addr if routed else None))
-        if routed:
-            src = self.core.source_of(link.index, msg.get_srcSystem())
-            if src is not None:
-                link.route[msg.get_srcSystem()] = src
+        self.deliver(self.core.on_message(link.index, msg, now, source=addr if hasattr(link, "route") else None))
 
     def _from_gcs(self, msg) -> None:
         """A GCS behind --forward talks to the aircraft: route by target_system."""
@@ -210,23 +251,18 @@ class Service:
                 self.links[v.link].send(frame, v.sysid)
 
     def tick(self, now: float) -> None:
+        self.tick_soon = False
         self.deliver(self.core.tick(now))
-        self._read_shared_journal(now)
-        self.write_journal(now)
         if self.tlog:
             self.tlog.flush()               # a kill -9 loses at most one tick of the log
         if self.cfg.summary:
             self.write_summary(now, final=False)
 
-    def _read_shared_journal(self, now: float) -> None:
-        """The core asks for the journal (core.journal_request): it took over from another
+    def _read_shared_journal(self, request: str, now: float) -> None:
+        """The core asks for the journal (Output.read_journal): it took over from another
         service, and adds what that one's journal (shared through --state) says it held to what
         the aircraft's modes showed; or it became active after listening, and takes back what a
         journal whose writer is no longer running says is held, and nothing else."""
-        request, self.core.journal_request = self.core.journal_request, None
-        if request is None:
-            return
-        self._journaled = None          # rewrite it as ours now, whoever wrote it last
         held = []
         if self.journal_path is not None:
             try:
@@ -238,25 +274,19 @@ class Service:
                 log.warning("the journal's writer (pid %s) is running but not heard: its %d aircraft are left to it",
                             meta.get("pid"), len(held))
                 held = []
-        self.core.take_over(held, now, by_modes=request == "take-over")
+        self.deliver(self.core.take_over(held, now, by_modes=request == "take-over"))
 
     def poll_machines(self, now: float) -> None:
         self.deliver(self.core.poll(now))
-        self._read_shared_journal(now)
-        self.write_journal(now)
         self.publish(now)
 
-    def write_journal(self, now: float) -> None:
-        """Whenever what we hold changes (a hold, a new target, a release), atomically. Only the
-        active service writes: a standby sharing the file must not wipe the active one's record."""
-        if self.journal_path is None or not self.core.commanding:
-            return
-        held = self.core.held_records(now)
-        key = [(h.link, h.sysid, h.state, h.target, h.resume_seq) for h in held]
-        if key == self._journaled:
+    def _write_journal(self, held: list) -> None:
+        """Whenever what we hold changes (a hold, a new target, a release; the core says when),
+        atomically. Only the active service's core hands it out: a standby sharing the file must
+        not wipe the active one's record."""
+        if self.journal_path is None:
             return
         journal.write(self.journal_path, held, journal.writer_meta(connect=self.cfg.connect, nonce=self.core.nonce))
-        self._journaled = key
 
     def open_links(self) -> None:
         """Listen (and dial) now, before the first loop turn: a caller that starts aircraft
@@ -318,7 +348,8 @@ class Service:
 
     def run(self) -> dict:
         cfg = self.cfg
-        self.started = self.core.started = self.clock()
+        self.started = self.clock()
+        self.core.start(self.started)
         self.next_tick = self.started + 1.0 / cfg.tick_hz
         stop_at = self.started + cfg.duration if cfg.duration else math.inf
         self.open_links()
@@ -326,7 +357,7 @@ class Service:
             self.write_status(self.started)
         self._loop(stop_at, lambda: self.stop_requested)
         self.hand_back_all()
-        self.write_journal(self.clock())
+        self.deliver(self.core.flush(self.clock()))     # what changed since the last poll
         summary = self.summary(self.clock())
         if cfg.status:
             self.write_status(self.clock())
@@ -345,7 +376,7 @@ class Service:
             self._pump(max(0.0, min(self.next_tick - now, 0.05)))
             now = self.clock()
             self.poll_machines(now)
-            if self.core.tick_now and now < self.next_tick:
+            if self.tick_soon and now < self.next_tick:
                 self.tick(now)              # an extra decision, off the schedule (the core asked)
             if now >= self.next_tick:
                 late = now - self.next_tick
@@ -366,7 +397,6 @@ class Service:
         signal.signal(signal.SIGTERM, self.request_stop)
 
     def close(self) -> None:
-        self._log_decisions()
         for link in self.links + ([self.forward] if self.forward else []):
             link.close()
         if self.tlog:

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from groundstation.avoid import apf, reference
+from groundstation.avoid import policy, reference
 from groundstation.avoid.fleet import APFState, Fleet
 from groundstation.avoid.params import PAPER
 
@@ -53,12 +53,12 @@ def run(sizes=(32, 128, 1024, 10000), reference_max: int = 1024, repeats: int = 
             state = APFState.empty(n)
             first_ms = None
             for mode in modes:
-                step_ms, reps = median_time(lambda: apf.step(f, state, PAPER, mode), repeats, 10.0)
+                step_ms, reps = median_time(lambda: policy.step(f, state, PAPER, mode), repeats, 10.0)
                 first_ms = step_ms if first_ms is None else first_ms
                 ref_ms = None
                 if mode == "paper" and n <= reference_max:
                     ref_ms, _ = median_time(lambda: reference.step(f, state, PAPER, "paper"), max(3, repeats // 5), 20.0)
-                d = apf.step(f, state, PAPER, mode)
+                d = policy.step(f, state, PAPER, mode)
                 pairs = int(d.n_emitters.sum())
                 row = {"n": n, "density": density, "mode": mode, "step_ms": round(step_ms, 4),
                        "reference_ms": None if ref_ms is None else round(ref_ms, 3),

@@ -13,10 +13,10 @@ import logging
 import sys
 from pathlib import Path
 
-from groundstation.avoid import apf
+from groundstation.avoid import policy
 from groundstation.shell.course import CourseError
 from groundstation.shell.links import PortInUse
-from groundstation.mav.signing import read_key
+from groundstation.shell.keyfile import read_key
 from groundstation.avoid.params import PAPER
 
 EPILOG = """examples:
@@ -111,9 +111,9 @@ DEMO_EPILOG = """examples:
 
 def _bench_modes(text: str) -> tuple:
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
-    bad = [m for m in modes if m not in apf.MODES]
+    bad = [m for m in modes if m not in policy.MODES]
     if not modes or bad:
-        raise argparse.ArgumentTypeError(f"unknown mode {', '.join(bad) or text!r}; choose from {', '.join(apf.MODES)}")
+        raise argparse.ArgumentTypeError(f"unknown mode {', '.join(bad) or text!r}; choose from {', '.join(policy.MODES)}")
     return modes
 
 
@@ -128,7 +128,7 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--connect", action="append", default=[], metavar="URL",
                    help="a MAVLink link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
                         "or a serial DEVICE,BAUD (repeatable)")
-    r.add_argument("--avoidance", choices=apf.MODES, default="tuned",
+    r.add_argument("--avoidance", choices=policy.MODES, default="tuned",
                    help="APF mode, as in simlink score: tuned (default), paper (CSSE11-03 as published), "
                         "or none (monitor only, command nothing)")
     r.add_argument("--policy", choices=("intervene", "steer"), default="intervene",
@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=15)
     b.add_argument("--json", action="store_true", help="one JSON object per line")
     b.add_argument("--modes", default="paper", type=_bench_modes,
-                   help=f"comma-separated avoidance modes to time, from {', '.join(apf.MODES)} (default paper; "
+                   help=f"comma-separated avoidance modes to time, from {', '.join(policy.MODES)} (default paper; "
                         "the reference is timed beside paper only)")
     rp = sub.add_parser("replay", help="replay a .tlog: conflicts, encounters, APF advisories",
                         description="Rebuild every aircraft's track from a .tlog by the log's own time; report "
@@ -247,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("tlog", metavar="FILE.tlog")
     rp.add_argument("--json", action="store_true", help="one JSON object")
     rp.add_argument("--plot", metavar="FILE.png", help="the tracks with the encounters marked")
-    rp.add_argument("--avoidance", choices=apf.MODES, default="paper")
+    rp.add_argument("--avoidance", choices=policy.MODES, default="paper")
     rp.add_argument("--forward", metavar="URL", help="re-emit the log onto a MAVLink link instead of analysing it")
     rp.add_argument("--speed", type=float, default=1.0, help="with --forward: times real time (default 1)")
     rp.add_argument("--decisions", metavar="FILE.jsonl", help="the service's decision log of the same flight "
@@ -291,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, default=120.0, help="seconds of flight per run (default 120)")
     d.add_argument("--speed", type=float, default=1.0, help="simulated time per real second (default 1)")
     d.add_argument("--policy", choices=("intervene", "steer"), default="intervene")
-    d.add_argument("--avoidance", choices=apf.MODES, default="tuned")
+    d.add_argument("--avoidance", choices=policy.MODES, default="tuned")
     d.add_argument("--out", type=Path, default=Path("results/demo"), help="where logs and truth files go")
     d.add_argument("--web", metavar="HOST:PORT", default="127.0.0.1:8080",
                    help="the operator's page of the run under the service (default 127.0.0.1:8080, or any free "
@@ -307,13 +307,13 @@ def setup_logging(quiet: bool) -> None:
 
 def cmd_run(args) -> int:
     from groundstation.shell import course as course_mod
-    from groundstation.shell.service import Config, Service
+    from groundstation.shell.service import Service, ServiceConfig
     setup_logging(args.quiet)
     params = PAPER.with_overrides(args.param)
     course = course_mod.load(args.course) if args.course else None
     if args.command_interval < 0:
         raise ValueError(f"--command-interval {args.command_interval}: must not be negative")
-    cfg = Config(connect=args.connect, tick_hz=args.tick_hz, command_interval_s=args.command_interval,
+    cfg = ServiceConfig(connect=args.connect, tick_hz=args.tick_hz, command_interval_s=args.command_interval,
                  avoidance=args.avoidance, policy=args.policy,
                  command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
                  signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
@@ -406,7 +406,8 @@ def cmd_signing(args) -> int:
     import selectors
     import time
 
-    from groundstation.shell.links import LinkError, mavlink, pack_frame, parse_url
+    from groundstation.shell.links import LinkError, mavlink, parse_url
+    from groundstation.mav.codec import pack_frame
     from groundstation.mav.provision import Provisioner, SetupTimes
     from groundstation.mav.signing import sign_outgoing
     if args.timeout <= 0:

@@ -24,7 +24,7 @@ from pathlib import Path
 from groundstation.shell import course as course_mod
 from groundstation.avoid.params import PAPER
 from groundstation.shell.processes import stop_all
-from groundstation.shell.service import Config, Service
+from groundstation.shell.service import Service, ServiceConfig
 
 log = logging.getLogger("groundstation")
 
@@ -135,7 +135,7 @@ def run_demo(args) -> int:
     # the service stops at `duration` and hands each aircraft back once it is clear (at most
     # EXIT_GRACE_S); the fleets fly TAIL_S longer so that the hand-back finds them flying, and the
     # table scores the first `duration` seconds only
-    cfg = Config(connect=[f"udpin:127.0.0.1:{port_b}"], avoidance=args.avoidance, policy=args.policy,
+    cfg = ServiceConfig(connect=[f"udpin:127.0.0.1:{port_b}"], avoidance=args.avoidance, policy=args.policy,
                  duration=duration - 1.0, exit_grace_s=EXIT_GRACE_S, params=PAPER, tlog=str(out_dir / "service.tlog"),
                  status=str(out_dir / "status.json"), web=web, decisions=str(out_dir / "decisions.jsonl"))
     for old in ("service.tlog", "decisions.jsonl"):

@@ -28,7 +28,7 @@ import numpy as np
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.avoid import apf, geo, separation
+from groundstation.avoid import geo, policy, separation
 from groundstation.avoid.fleet import APFState, Fleet
 from groundstation.avoid.params import PAPER, Params
 from groundstation.mav.position import decode_global_position_int
@@ -296,7 +296,7 @@ def analyse(path: str, p: Params = PAPER, avoidance: str = "paper", step_s: floa
         # at their altitudes: a pair in different layers is not a threat (apf.vertical_threat)
         fleet = Fleet.make(x, y, hdg, wx, wy, z=ALT[idx, m])
         st = APFState.from_rows([state.get(s) for s in live])
-        d = apf.step(fleet, st, p, avoidance)
+        d = policy.step(fleet, st, p, avoidance)
         new_state = d.state()
         for k, s in enumerate(live):
             state[s] = new_state.row(k)
@@ -401,10 +401,6 @@ def forward(path: str, url: str, speed: float, out=print, key: bytes | None = No
         + (f" ({unsignable} of unknown message types left out: they cannot be signed again)" if unsignable else "")
         + (f"; {lr.stopped}" if lr.stopped else ""))
     return 0
-
-
-def write_json(rep: Report) -> str:
-    return json.dumps(rep.to_dict())
 
 
 def frames(path: str, decision_log: list | None = None, p: Params = PAPER, step_s: float = 0.5) -> dict:

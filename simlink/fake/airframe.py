@@ -88,10 +88,6 @@ def _norm(a):
     return math.hypot(a[0], a[1])
 
 
-def _wrap_pi(x):
-    return (x + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class Easystar:
     """The paper's kinematic Easystar (``step`` above): constant ``d_onesec``, heading changes of
     up to ``dtheta_max`` deg/s, a waypoint reached within ``d_thres``. Its parameters are its

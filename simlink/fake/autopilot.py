@@ -68,7 +68,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
-from groundstation.shell.links import pack_frame
+from groundstation.mav.codec import pack_frame
 from groundstation.mav.signing import NEW_STREAM_WINDOW, Verdict, Verifier, sign_outgoing
 from groundstation.avoid.params import PAPER, Params
 

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from groundstation.avoid import apf, geo, separation
+from groundstation.avoid import geo, policy, separation
 from groundstation.shell.course import Course
 from groundstation.avoid.fleet import APFState, Fleet
 from groundstation.avoid.params import PAPER, Params
@@ -68,8 +68,8 @@ class Simulation:
 
     def __init__(self, course: Course, avoidance: str = "paper", params: Params = PAPER,
                  ghost: bool = False, earth_radius: float = geo.ORIGINAL_EARTH_RADIUS):
-        if avoidance not in apf.MODES:
-            raise ValueError(f"unknown avoidance mode {avoidance!r}; choose one of {', '.join(apf.MODES)}")
+        if avoidance not in policy.MODES:
+            raise ValueError(f"unknown avoidance mode {avoidance!r}; choose one of {', '.join(policy.MODES)}")
         self.course, self.avoidance, self.p, self.ghost = course, avoidance, params, ghost
         self.geod = geo.sphere(earth_radius)
         self.frame = course.frame(sphere_radius=earth_radius)
@@ -117,7 +117,7 @@ class Simulation:
         if len(rows) == 0:
             return
         fleet = self.fleet(rows)
-        decision = apf.step(fleet, self.state.take(rows), p, self.avoidance)
+        decision = policy.step(fleet, self.state.take(rows), p, self.avoidance)
         self.state.put(rows, decision.state())
 
         lat, lon, hdg, dist = airframe.step(self.lat[rows], self.lon[rows], self.heading[rows],

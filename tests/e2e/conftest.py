@@ -19,7 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.shell import course as course_mod  # (groundstation sets MAVLINK20 for mavutil)
-from groundstation.shell.links import pack_frame
+from groundstation.mav.codec import pack_frame
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190

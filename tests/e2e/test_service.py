@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.shell.links import mavlink, pack_frame
+from groundstation.shell.links import mavlink
+from groundstation.mav.codec import pack_frame
 from groundstation.shell.processes import last_json
 
 from .conftest import REPO, free_udp_port, shared_clock, write_course

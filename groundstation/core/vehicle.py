@@ -1,0 +1,155 @@
+"""One cooperative aircraft as the core knows it: its track, its place in its mission, and its
+protocol machines, all sharing one round-trip estimate."""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from groundstation.avoid import geo
+from groundstation.core.config import Config
+from groundstation.mav.autopilots import AutopilotProfile
+from groundstation.mav.channel import CommandChannel
+from groundstation.mav.commands import CommandForm, RetryPolicy
+from groundstation.mav.handover import Handover
+from groundstation.mav.mission import MissionClient
+from groundstation.mav.performance import ParamReader
+from groundstation.mav.rtt import RttEstimator
+from groundstation.mav.telemetry import TelemetryPolicy, TelemetryRequest
+from groundstation.mav.tracks import ClockOffset, Track
+
+
+class MissionPlace:
+    """The one record of where an aircraft is in its mission.
+
+    ``items`` are its navigation items [(seq, lat, lon, alt)]; ``reported`` is the last
+    MISSION_CURRENT; ``expected`` is the item it should be on, which follows ``reported`` in
+    AUTO and is advanced by the service while the aircraft is held (a waypoint passed within
+    d_thres counts, checked at every fix as the autopilot checks every step), so that the APF
+    steers for the next one and the hand-back resumes at the right item."""
+
+    def __init__(self, first_seq: int = 1):
+        self.first_seq = int(first_seq)   # ArduPilot's item 0 is home, never flown
+        self.items: list | None = None
+        # True while ``items`` are a download's first items only (seq up to the last received)
+        self.partial = False
+        self.reported: int | None = None
+        self.expected: int | None = None
+
+    def set_items(self, waypoints, fix, partial: bool) -> None:
+        """The mission's waypoint items as (seq, lat, lon, alt above home), all of them or a
+        download's first ones (``partial``)."""
+        self.items = [(it.seq, it.lat, it.lon, alt_above_home(it, fix)) for it in waypoints]
+        self.partial = partial
+
+    def on_mission_current(self, seq: int, held: bool) -> None:
+        self.reported = int(seq)
+        if self.expected is None or not held:
+            self.expected = int(seq)
+
+    def waypoint(self, seq: int | None):
+        for s, la, lo, _ in self.items or []:
+            if s == seq:
+                return la, lo
+        return None
+
+    def current_waypoint(self):
+        return self.waypoint(self.expected)
+
+    def current_alt(self) -> float | None:
+        """The altitude (above home) of the item it should be on: where the hand-back returns it
+        (in AUTO ArduPlane flies to next_WP_loc's altitude, Plane::set_next_WP); None if not known."""
+        for s, _, _, alt in self.items or []:
+            if s == self.expected:
+                return None if alt is None else float(alt)
+        return None
+
+    def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
+        while self.expected is not None:
+            wp = self.waypoint(self.expected)
+            if wp is None or float(geo.distance(lat, lon, wp[0], wp[1])) >= d_thres:
+                return
+            self.expected += 1
+
+    @property
+    def resume_seq(self) -> int:
+        """The item to hand back at: one the autopilot will accept. AP_Mission::set_current_cmd
+        refuses an index past the mission's end (and MISSION_SET_CURRENT is then never echoed,
+        so a hand-back to it would wait out every retry in GUIDED); home (0) is not flown."""
+        seq = self.expected if self.expected is not None else self.reported
+        seq = self.first_seq if seq is None else max(int(seq), self.first_seq)
+        if self.items and not self.partial:
+            seq = min(seq, max(s for s, *_ in self.items))
+        return seq
+
+
+class Vehicle:
+    """One cooperative aircraft: its track, its mission place, and its protocol machines, all
+    sharing one round-trip estimate."""
+
+    def __init__(self, link: int, sysid: int, compid: int, profile: AutopilotProfile, cfg: Config):
+        self.link, self.sysid, self.compid, self.profile = link, sysid, compid, profile
+        self.rtt = RttEstimator()
+        self.track = Track(link, sysid, clock=ClockOffset(rtt=self.rtt))
+        self.place = MissionPlace(first_seq=1 if profile.home_at_seq0 else 0)
+        self.mission = MissionClient(sysid, compid, own_system=cfg.sysid, own_component=cfg.compid,
+                                     home_at_seq0=profile.home_at_seq0, rtt=self.rtt)
+        self.form = command_form_for(profile, cfg.command)
+        self.guided = Handover(sysid, compid, profile=profile, form=self.form, retry=RetryPolicy(),
+                               rtt=self.rtt, own_system=cfg.sysid, own_component=cfg.compid, pipeline=True)
+        # its own channel: SET_MESSAGE_INTERVAL's acks never answer a guided command
+        self.telemetry = TelemetryRequest(
+            CommandChannel(sysid, compid, retry=RetryPolicy(), rtt=self.rtt, own_system=cfg.sysid,
+                           own_component=cfg.compid), TelemetryPolicy(want_hz=cfg.telemetry_hz))
+        self.params = ParamReader(sysid, compid, profile.performance_params, rtt=self.rtt,
+                                  own_system=cfg.sysid, own_component=cfg.compid)
+        self.mission_requested_at: float | None = None
+        self.lost_reported = False    # its lost track is in the decision log
+        self.conflicts = 0
+        self.min_sep = math.inf
+        self.last_repelled = -math.inf
+        self.seen = False
+        self.adopted = False          # held by a previous run of ours (journal), taken back
+        self.signed = False           # it has sent a frame signed with our key
+        self.source = None            # the address its frames come from, on a many-peer link
+        self.source_seen_at = -math.inf
+        self.route_doubt_at = -math.inf   # another source claimed its sysid
+        self.rival = None
+        self.rival_reported_at = -math.inf
+        self.sense = 0                # vertical resolution while held: +1 climbs, -1 descends
+        self.target_set_at = -math.inf    # its last new target (Config.command_interval_s)
+        self.targets_held_back = 0        # new targets not sent for the command interval
+
+
+def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
+    """The form asked for if the autopilot steers by it, else the autopilot's default."""
+    if asked is None:
+        return profile.default_form
+    form = CommandForm(asked)
+    return form if form in profile.forms else profile.default_form
+
+
+def alt_above_home(item, fix) -> float | None:
+    """A mission item's altitude above home: as given in the RELATIVE_ALT frames; an absolute
+    (MSL) one less the aircraft's home altitude as its fix shows it (alt - relative_alt); None
+    when that is not known, or for a terrain frame (its height is above the ground below)."""
+    if item.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+        if fix is None or not math.isfinite(fix.alt_amsl):
+            return None
+        return float(item.alt) - (fix.alt_amsl - fix.alt)
+    if item.frame in (mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+        return None
+    return float(item.alt)
+
+
+def known_goal(v: Vehicle | None, waypoint, now: float):
+    """Where a cooperative aircraft is known to be flying: while held, the guided target it
+    has had time to receive or acknowledged (Handover.believed_target; None if neither yet),
+    else its mission waypoint."""
+    if v is None:
+        return None
+    if v.guided.holding:
+        t = v.guided.believed_target(now)
+        return None if t is None else (t.lat, t.lon)
+    return waypoint
