@@ -143,7 +143,9 @@ def test_aircraft_in_different_layers_are_left_alone():
 
 @pytest.mark.parametrize("resolve", ["vertical", "both"])
 def test_one_climbs_the_other_descends_and_both_return_to_their_mission_altitude(resolve):
-    w, a, b, rec = fly(resolve)
+    # a floor below the mission's altitude (by default it is the mission's lowest en-route
+    # waypoint, 100 m here, and nobody descends: the next test)
+    w, a, b, rec = fly(resolve, alt_floor=40.0)
     k = int(np.argmin(rec[:, 0]))
     # a tie at 100 m: the higher sysid (2) climbs, 1 descends
     assert rec[k, 2] - 100.0 > 10.0 and 100.0 - rec[k, 1] > 10.0, rec[k]
@@ -160,6 +162,17 @@ def test_one_climbs_the_other_descends_and_both_return_to_their_mission_altitude
     assert rec[-1, 1] == pytest.approx(100.0, abs=2.0) and rec[-1, 2] == pytest.approx(100.0, abs=2.0)
     if resolve == "vertical":
         assert rec[k, 0] < 24.0                 # it kept to its course: the miss is all vertical
+
+
+@pytest.mark.parametrize("resolve", ["vertical", "both"])
+def test_no_target_below_the_lowest_en_route_waypoint_by_default(resolve):
+    """The default floor is the aircraft's lowest en-route mission altitude: the lower of the
+    pair holds its altitude, the higher climbs, and they still pass apart in three dimensions."""
+    w, a, b, rec = fly(resolve)
+    z = [m.z for s in (1, 2) for _, m in w.sent_to(s, "MISSION_ITEM_INT")]
+    assert z and min(z) >= 100.0 and max(z) > 110.0, sorted(set(z))
+    k = int(np.argmin(rec[:, 0]))
+    assert rec[k, 0] >= P.d_conflict or abs(rec[k, 2] - rec[k, 1]) >= P.h_collision, rec[k]
 
 
 def test_horizontal_keeps_the_altitude():

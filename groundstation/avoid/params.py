@@ -114,6 +114,10 @@ class Params:
     # A climb is slower to open a miss than a turn (TECS lags by its TECS_TIME_CONST, 5 s), so
     # the threats it answers are looked for resolve_horizon_s further ahead than the turn's.
     resolve_dz: float = 25.0
+    # m above home: the floor of a target for an aircraft whose mission names no en-route
+    # altitude (else its lowest en-route waypoint's), and the height below which one that took
+    # off on its mission is still climbing, not en route (groundstation.mav.phase)
+    alt_safe: float = 50.0
     resolve_lead_s: float = 2.8
     resolve_horizon_s: float = 8.0
     # --- coordinated policy (not in the paper; issue 17, groundstation/avoid/coordinated.py). The

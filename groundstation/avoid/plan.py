@@ -54,7 +54,8 @@ class Vertical:
     TECS_CLMB_MAX / TECS_SINK_MAX (PX4 FW_T_CLMB_MAX / FW_T_SINK_MAX); ``sense``: the sense
     each held aircraft was given (+1 climb, -1 descend, 0 none), kept while it is held so a
     pair never swaps; ``attract``: the bearing toward its waypoint with no repulsion (what
-    ``vertical`` flies); ``floor``/``ceiling``: the user's limits above home (None: none);
+    ``vertical`` flies); ``floor``: each row's lowest target altitude above home (an array, or None: none);
+    ``ceiling``: the highest (None: none);
     ``early``: the APF's decision over a horizon resolve_horizon_s longer (a climb needs more
     warning than a turn): who must climb or descend, and against whom."""
 
@@ -65,7 +66,7 @@ class Vertical:
     sink: np.ndarray
     sense: np.ndarray
     attract: np.ndarray
-    floor: float | None = None
+    floor: np.ndarray | float | None = None
     ceiling: float | None = None
     early: apf.Decision | None = None
 

@@ -56,6 +56,7 @@ from groundstation.mav.codec import statustext
 from groundstation.mav.commands import Target, copies_for_loss
 from groundstation.mav.peers import Beacon, Role, heartbeat_message, heartbeat_sign, is_peer_heartbeat
 from groundstation.mav.performance import sized
+from groundstation.mav.phase import Phase
 from groundstation.mav.telemetry import Ask
 from groundstation.mav.tracks import Track
 
@@ -199,6 +200,7 @@ class GroundStation:
         if v.mission.done and (v.place.items is None or v.place.partial) and v.mission.mission is not None:
             wps = v.mission.mission.waypoint_items()
             v.place.set_items(wps, v.track.fix, partial=False)
+            v.place.set_commands(v.mission.mission.items)
             log.info("sysid %d: mission downloaded, %d waypoints", sysid, len(wps))
         elif (kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and (v.place.items is None or v.place.partial)
               and (part := v.mission.received) is not None):
@@ -208,6 +210,7 @@ class GroundStation:
             wps = part.waypoint_items()
             if len(wps) > len(v.place.items or []):
                 v.place.set_items(wps, v.track.fix, partial=True)
+            v.place.set_commands(part.items)
         first_heard = kind == "HEARTBEAT" and own and v.guided.modes.mode is None
         replies += v.guided.on_message(msg, now)
         if first_heard and v.guided.modes.mode is not None:
@@ -364,8 +367,12 @@ class GroundStation:
                                                np.array([t.fix.lon for t in tracks]))
         waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
         goals = [known_goal(v, waypoints[k], now) for k, v in enumerate(vehicles)]
+        for v in vehicles:
+            if v is not None:
+                v.update_phase(cfg.flying_speed, self._floor(v), self.p.alt_safe)
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
                                and t.flying(cfg.flying_speed)       # never an aircraft on the ground
+                               and v.phase is Phase.EN_ROUTE        # nor on its takeoff or landing
                                and now - v.route_doubt_at > cfg.route_doubt_s      # not from a doubtful route
                                for t, v in zip(tracks, vehicles)], bool)
         rtts = [v.rtt.srtt for v in self.vehicles.values() if v.rtt.srtt is not None]
@@ -406,6 +413,20 @@ class GroundStation:
     def _ours(self) -> set:
         return {v.sysid for v in self.vehicles.values()}
 
+    def _floor(self, v: Vehicle) -> float:
+        """No target below this (m above home): --alt-floor, else the aircraft's own."""
+        return self.cfg.alt_floor if self.cfg.alt_floor is not None else v.place.floor(self.p.alt_safe)
+
+    def _level(self, v: Vehicle | None, t: Track) -> float:
+        """A horizontal resolution's target altitude: level at the mission leg's altitude (the
+        fix's when no leg is known), within the aircraft's floor and --alt-ceiling."""
+        alt = t.fix.alt if t.fix is not None else 100.0
+        if v is None:
+            return alt
+        leg = v.place.current_alt()
+        alt = max(leg if leg is not None else alt, self._floor(v))
+        return alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
+
     def _vertical(self, d, pic: Picture, tracks, vehicles, alt) -> Vertical | None:
         """What plan needs to resolve vertically (--resolve vertical|both), or None."""
         cfg = self.cfg
@@ -419,7 +440,8 @@ class GroundStation:
             np.array([f.climb_limit if f is not None else 0.0 for f in perf], float),
             np.array([f.sink_limit if f is not None else 0.0 for f in perf], float),
             np.array([v.sense if v is not None else 0 for v in vehicles], int),
-            policy.step(pic.fleet, None, pic.p, "none").bearing, cfg.alt_floor, cfg.alt_ceiling,
+            policy.step(pic.fleet, None, pic.p, "none").bearing,
+            np.array([self._floor(v) if v is not None else -np.inf for v in vehicles], float), cfg.alt_ceiling,
             # (coordinated's own search is not run twice: its fallback, tuned, looks further)
             policy.step(pic.fleet, d.state(), pic.p.replace(cpa_horizon=pic.p.cpa_horizon + pic.p.resolve_horizon_s),
                         "tuned" if cfg.avoidance == "coordinated" else cfg.avoidance))
@@ -431,7 +453,7 @@ class GroundStation:
             controlled = controlled & held      # stopping: only what we hold is still steered (and released when clear)
         last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
         resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
-        alt = [t.fix.alt if t.fix is not None else 100.0 for t in tracks]
+        alt = [self._level(v, t) for t, v in zip(tracks, vehicles)]
         vertical = self._vertical(d, pic, tracks, vehicles, alt)
         # stopping, even the steer policy lets each aircraft go once nothing repels it
         policy_now = "intervene" if self.role is Role.STOPPING else cfg.policy
@@ -459,7 +481,7 @@ class GroundStation:
                 if msgs:
                     log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
                     msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
-                    why = "clear of every field for the hold time"
+                    why = f"to {v.place.resume_note()}: clear of every field for the hold time"
                     if check_mission:
                         why += (f", its mission predicted {pic.p.handback_d_safe:.0f} m clear for "
                                 f"{pic.p.handback_horizon:g} s")

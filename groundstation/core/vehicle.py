@@ -3,6 +3,7 @@ protocol machines, all sharing one round-trip estimate."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -14,10 +15,13 @@ from groundstation.mav.channel import CommandChannel
 from groundstation.mav.commands import CommandForm, RetryPolicy
 from groundstation.mav.handover import Handover
 from groundstation.mav.mission import MissionClient
+from groundstation.mav.phase import LANDING_CMDS, TAKEOFF_CMDS, Phase, phase_of
 from groundstation.mav.performance import ParamReader
 from groundstation.mav.rtt import RttEstimator
 from groundstation.mav.telemetry import TelemetryPolicy, TelemetryRequest
 from groundstation.mav.tracks import ClockOffset, Track
+
+log = logging.getLogger("groundstation")
 
 
 class MissionPlace:
@@ -36,12 +40,27 @@ class MissionPlace:
         self.partial = False
         self.reported: int | None = None
         self.expected: int | None = None
+        # every item's MAV_CMD by seq (a download's items, DO_ commands too): the phase of
+        # flight reads the current one, the hand-back skips a takeoff already flown
+        self.commands: dict[int, int] = {}
 
     def set_items(self, waypoints, fix, partial: bool) -> None:
         """The mission's waypoint items as (seq, lat, lon, alt above home), all of them or a
         download's first ones (``partial``)."""
         self.items = [(it.seq, it.lat, it.lon, alt_above_home(it, fix)) for it in waypoints]
         self.partial = partial
+
+    def set_commands(self, items) -> None:
+        self.commands = {int(it.seq): int(it.command) for it in items}
+
+    def floor(self, safe_alt: float) -> float:
+        """The lowest target altitude (above home) this aircraft is given: the lowest of its
+        en-route waypoints (those before its landing sequence, whose approach descends), or
+        ``safe_alt`` when none is known."""
+        land = [s for s, c in self.commands.items() if c == mavlink.MAV_CMD_DO_LAND_START or c in LANDING_CMDS]
+        first_land = min(land) if land else math.inf
+        alts = [alt for s, _, _, alt in self.items or [] if alt is not None and s < first_land and s >= self.first_seq]
+        return float(min(alts)) if alts else float(safe_alt)
 
     def on_mission_current(self, seq: int, held: bool) -> None:
         self.reported = int(seq)
@@ -79,9 +98,23 @@ class MissionPlace:
         so a hand-back to it would wait out every retry in GUIDED); home (0) is not flown."""
         seq = self.expected if self.expected is not None else self.reported
         seq = self.first_seq if seq is None else max(int(seq), self.first_seq)
+        # never back into a takeoff already flown (only an aircraft en route is held): ArduPlane
+        # would start it again from where it is, on the course it then holds (Plane::do_takeoff,
+        # Plane::verify_takeoff's "Holding course")
+        last = max(self.commands, default=seq)
+        while self.commands.get(seq) in TAKEOFF_CMDS and seq < last:
+            seq += 1
         if self.items and not self.partial:
             seq = min(seq, max(s for s, *_ in self.items))
         return seq
+
+    def resume_note(self) -> str:
+        """Why the hand-back goes to ``resume_seq`` (the decision log says it)."""
+        seq = self.resume_seq
+        asked = self.expected if self.expected is not None else self.reported
+        skipped = [s for s, c in self.commands.items() if c in TAKEOFF_CMDS and asked is not None and asked <= s < seq]
+        return (f"mission item {seq}" + (f" (item {', '.join(map(str, skipped))}, a takeoff, already flown)"
+                                         if skipped else ""))
 
 
 class Vehicle:
@@ -120,6 +153,20 @@ class Vehicle:
         self.sense = 0                # vertical resolution while held: +1 climbs, -1 descends
         self.target_set_at = -math.inf    # its last new target (Config.command_interval_s)
         self.targets_held_back = 0        # new targets not sent for the command interval
+        self.phase = Phase.GROUND         # of flight (groundstation.mav.phase): only EN_ROUTE is commanded
+
+    def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:
+        """Its phase of flight now, from its mode, its current item and its height. While it is
+        held the item it is on is the one the service expects (it flies our target, not them)."""
+        t = self.track
+        alt = t.fix.alt if t.fix is not None else None
+        current = self.place.expected if self.guided.holding else self.place.reported
+        phase = phase_of(self.profile.phases, t.custom_mode, t.flying(flying_speed), self.place.commands,
+                         current, alt, min(floor, alt_safe))
+        if phase is not self.phase:
+            log.info("%s: %s (was %s)", t.name, phase.value, self.phase.value)
+        self.phase = phase
+        return phase
 
 
 def command_form_for(profile: AutopilotProfile, asked: str | None) -> CommandForm:
