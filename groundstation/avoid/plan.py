@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.avoid import apf, coordinated, geo
+from groundstation.avoid.envelope import inside_bearing
 from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.params import Params
 
@@ -112,7 +113,8 @@ def target_alt(pic: Picture, v: Vertical, sense, lookahead_s: float) -> np.ndarr
 
 def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_seq, alt,
          now: float, policy: str, hold_s: float, lookahead_s: float,
-         vertical: Vertical | None = None, check_mission: bool = True) -> tuple[np.ndarray, list]:
+         vertical: Vertical | None = None, check_mission: bool = True,
+         envelopes: list | None = None) -> tuple[np.ndarray, list]:
     """The APF's decision to actions: returns the new last-repelled times and the actions.
 
     A repelled aircraft is steered ``lookahead_s`` of flight ahead on the APF's bearing. The
@@ -128,7 +130,13 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     ``vertical`` (its ``resolve`` vertical or both): the target's altitude climbs or descends
     (``senses``, ``target_alt``); under ``vertical`` its bearing is the one to the waypoint,
     not the APF's. Its ``sense`` is updated in place (the caller keeps it per aircraft).
-    Without it, or under horizontal, the target is at ``alt``."""
+    Without it, or under horizontal, the target is at ``alt``.
+
+    ``envelopes[k]`` (an ``envelope.Envelope``, or None): no target is sent whose leg leaves it;
+    a bearing that would is turned to the nearest one that does not (``inside_bearing``), and
+    the altitude kept within its band. Where no bearing stays inside (the aircraft is outside
+    already, or boxed in), the decision's bearing is kept: the autopilot's own fence action
+    then applies, and the core reports the breach."""
     vert = vertical is not None and vertical.resolve in ("vertical", "both")
     repelled = d.repelled
     if vert and vertical.early is not None:
@@ -156,8 +164,15 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     actions: list = []
     for k in np.flatnonzero(controlled):
         if steer[k]:
-            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], bearing[k], dist[k])
-            actions.append(Steer(int(k), float(tlat), float(tlon), float(alts[k])))
+            b, a = float(bearing[k]), float(alts[k])
+            env = envelopes[k] if envelopes is not None else None
+            if env is not None:
+                if env.horizontal:
+                    inside = inside_bearing(env, pic.fleet.x[k], pic.fleet.y[k], b, dist[k])
+                    b = b if inside is None else inside
+                a = env.clamp_alt(a)
+            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], b, dist[k])
+            actions.append(Steer(int(k), float(tlat), float(tlon), a))
         elif held[k]:
             actions.append(Release(int(k), int(resume_seq[k])))
     return last, actions

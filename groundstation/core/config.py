@@ -43,7 +43,8 @@ class Config:
     lost_timeout: float = 3.0       # MAVSDK declares a vehicle lost ~3 s after its last HEARTBEAT
     forget_after: float = 20.0      # a lost track is still avoided this long at its prediction
     params: Params = field(default_factory=lambda: PAPER)
-    download_missions: bool = True
+    download_missions: bool = True  # and each aircraft's fence (groundstation.mav.fence)
+    fence_refresh_s: float = 30.0   # the fence downloaded again this often (a change is announced to nobody)
     redundancy: int | None = None   # copies of each command; None: from each link's loss (copies_for_loss)
     telemetry_hz: float = 4.0       # GLOBAL_POSITION_INT rate asked of every aircraft (0: ask nothing)
     size_to_aircraft: bool = True   # size the APF's horizon and turn to each aircraft's performance

@@ -45,12 +45,13 @@ from groundstation.core import decisions as dec, reports
 from groundstation.core.alerting import Alerting
 from groundstation.core.config import Config
 from groundstation.core.decisions import DecisionBook
-from groundstation.core.output import Output, Send
+from groundstation.core.output import FORWARD, Output, Send
 from groundstation.core.percentiles import Percentiles
 from groundstation.core.picture import picture
 from groundstation.core.roles import Roles
 from groundstation.core.routing import Router
 from groundstation.core.vehicle import Vehicle, known_goal
+from groundstation.mav import fence
 from groundstation.mav.autopilots import profile_for
 from groundstation.mav.codec import statustext
 from groundstation.mav.commands import Target, copies_for_loss
@@ -180,7 +181,8 @@ class GroundStation:
             if v.seen and v.track.armed and not was_armed:
                 self._tick_soon = True        # armed: it flies now, decide on it before the next tick
             if not v.seen:
-                out += [Send(link, sysid, m) for m in v.params.start(now)]     # reading is not commanding
+                # reading is not commanding
+                out += [Send(link, sysid, m) for m in v.params.start(now) + v.fence_params.start(now)]
                 if self.roles.aircraft_since is None:
                     self.roles.aircraft_since = now
             v.seen = True
@@ -190,6 +192,7 @@ class GroundStation:
             out += [Send(link, sysid, m) for m in v.telemetry.on_command_ack(msg, now)]
         elif kind in ("PARAM_VALUE", "PARAM_ERROR") and own:
             v.params.on_message(msg, now)
+            v.fence_params.on_message(msg, now)
         elif kind == "MISSION_CURRENT":
             v.place.on_mission_current(msg.seq, v.guided.holding)
         elif kind == "TIMESYNC":
@@ -197,6 +200,11 @@ class GroundStation:
         elif kind == "ADSB_VEHICLE":
             self._on_adsb(msg, now)
         replies = v.mission.on_message(msg, now) if v.mission.busy else []
+        if v.fence_client.busy:
+            replies += v.fence_client.on_message(msg, now)
+            if v.fence_client.done and v.fence_client.mission is not None:
+                v.fence_zones = fence.zones(v.fence_client.mission.items)
+                log.info("sysid %d: fence downloaded, %d items", sysid, len(v.fence_client.mission.items))
         if v.mission.done and (v.place.items is None or v.place.partial) and v.mission.mission is not None:
             wps = v.mission.mission.waypoint_items()
             v.place.set_items(wps, v.track.fix, partial=False)
@@ -328,9 +336,17 @@ class GroundStation:
                     msgs += v.mission.start_download(now)
             if v.mission.busy:
                 msgs += v.mission.poll(now)
+            elif self.cfg.download_missions and v.seen and not v.fence_client.busy and (
+                    v.fence_requested_at is None or now - v.fence_requested_at > self.cfg.fence_refresh_s):
+                # after the mission (one transfer at a time), and again every fence_refresh_s:
+                # a fence changed by another GCS is announced to nobody else
+                v.fence_requested_at = now
+                msgs += v.fence_client.start_download(now)
+            if v.fence_client.busy:
+                msgs += v.fence_client.poll(now)
             msgs += v.guided.poll(now)
             if v.seen:
-                msgs += v.params.poll(now)
+                msgs += v.params.poll(now) + v.fence_params.poll(now)
                 # asking for a stream rate is a command: the active service's, to an aircraft it hears
                 if self.commanding and not (v.track.fix is not None and v.track.is_lost(now, self.cfg.lost_timeout)):
                     msgs += v.telemetry.start(now) if v.telemetry.state is Ask.IDLE else v.telemetry.poll(now)
@@ -370,6 +386,7 @@ class GroundStation:
         for v in vehicles:
             if v is not None:
                 v.update_phase(cfg.flying_speed, self._floor(v), self.p.alt_safe)
+                v.update_envelope(self.frame)
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
                                and t.flying(cfg.flying_speed)       # never an aircraft on the ground
                                and v.phase is Phase.EN_ROUTE        # nor on its takeoff or landing
@@ -401,6 +418,7 @@ class GroundStation:
         self._monitor(tracks, vehicles, pic.fleet)
         self.last_tracks, self.last_picture = tracks, pic
         out += self.alerting.assess(d, pic, tracks, vehicles, self._ours(), now)
+        out += self._breaches(vehicles, pic, now)
         if cfg.avoidance != "none" and self.commanding:
             out += self._act(d, pic, tracks, vehicles, controlled, now)
         if t0 is not None:
@@ -409,6 +427,21 @@ class GroundStation:
             if self.last_rx:
                 self.decision_latency_ms.add((now - self.last_rx) * 1000 + ms)
         return self._output(out, now)
+
+    def _breaches(self, vehicles, pic: Picture, now: float) -> list[Send]:
+        """An aircraft outside its envelope (predicted to now): reported once a breach, to the
+        log and a forwarded GCS; the autopilot flies its own FENCE_ACTION."""
+        out: list[Send] = []
+        for k, v in enumerate(vehicles):
+            if v is None or v.envelope is None or not v.envelope.horizontal:
+                continue
+            outside = not bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))
+            if outside and not v.breaching:
+                log.warning("%s: outside its fence (phase %s)", v.track.name, v.phase.value)
+                out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} outside its fence",
+                                                          mavlink.MAV_SEVERITY_WARNING)))
+            v.breaching = outside
+        return out
 
     def _ours(self) -> set:
         return {v.sysid for v in self.vehicles.values()}
@@ -425,7 +458,8 @@ class GroundStation:
             return alt
         leg = v.place.current_alt()
         alt = max(leg if leg is not None else alt, self._floor(v))
-        return alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
+        alt = alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
+        return alt if v.envelope is None else v.envelope.clamp_alt(alt)
 
     def _vertical(self, d, pic: Picture, tracks, vehicles, alt) -> Vertical | None:
         """What plan needs to resolve vertically (--resolve vertical|both), or None."""
@@ -459,8 +493,9 @@ class GroundStation:
         policy_now = "intervene" if self.role is Role.STOPPING else cfg.policy
         # stopping, what is held goes back at exit_grace_s anyway: no test of its mission
         check_mission = self.role is not Role.STOPPING and pic.p.handback_horizon > 0
+        envelopes = [v.envelope if v is not None else None for v in vehicles]
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
-                             cfg.lookahead_s, vertical, check_mission=check_mission)
+                             cfg.lookahead_s, vertical, check_mission=check_mission, envelopes=envelopes)
         for k, v in enumerate(vehicles):
             if v is not None:
                 v.last_repelled = float(last[k])

@@ -14,6 +14,7 @@ from groundstation.mav.autopilots import AutopilotProfile
 from groundstation.mav.channel import CommandChannel
 from groundstation.mav.commands import CommandForm, RetryPolicy
 from groundstation.mav.handover import Handover
+from groundstation.mav.fence import FENCE, FenceParams, envelope
 from groundstation.mav.mission import MissionClient
 from groundstation.mav.phase import LANDING_CMDS, TAKEOFF_CMDS, Phase, phase_of
 from groundstation.mav.performance import ParamReader
@@ -137,6 +138,16 @@ class Vehicle:
                            own_component=cfg.compid), TelemetryPolicy(want_hz=cfg.telemetry_hz))
         self.params = ParamReader(sysid, compid, profile.performance_params, rtt=self.rtt,
                                   own_system=cfg.sysid, own_component=cfg.compid)
+        # its geofence: the FENCE mission type and the FENCE_* parameters (groundstation.mav.fence)
+        self.fence_client = MissionClient(sysid, compid, own_system=cfg.sysid, own_component=cfg.compid,
+                                          home_at_seq0=False, rtt=self.rtt, mission_type=FENCE)
+        self.fence_params = ParamReader(sysid, compid, profile.fence_params, rtt=self.rtt, own_system=cfg.sysid,
+                                        own_component=cfg.compid, into=FenceParams())
+        self.fence_zones: dict | None = None      # fence.zones() of the last download
+        self.fence_requested_at: float | None = None
+        self.envelope = None                      # avoid.envelope.Envelope in the core's frame, or None
+        self._envelope_key = None
+        self.breaching = False                    # outside its envelope (reported once a breach)
         self.mission_requested_at: float | None = None
         self.lost_reported = False    # its lost track is in the decision log
         self.conflicts = 0
@@ -154,6 +165,16 @@ class Vehicle:
         self.target_set_at = -math.inf    # its last new target (Config.command_interval_s)
         self.targets_held_back = 0        # new targets not sent for the command interval
         self.phase = Phase.GROUND         # of flight (groundstation.mav.phase): only EN_ROUTE is commanded
+
+    def update_envelope(self, frame) -> None:
+        """Its envelope in ``frame``, rebuilt when its fence or its parameters changed."""
+        key = (id(self.fence_zones), tuple(sorted(self.fence_params.perf.read.items())), id(frame))
+        if key == self._envelope_key:
+            return
+        self._envelope_key = key
+        m = self.mission.mission
+        home = (m.home.lat, m.home.lon) if m is not None and m.home is not None and m.home.lat is not None else None
+        self.envelope = envelope(self.fence_zones, self.fence_params.perf, frame, home)
 
     def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:
         """Its phase of flight now, from its mode, its current item and its height. While it is

@@ -28,6 +28,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.mav.commands import CommandForm
+from groundstation.mav.fence import FENCE_PARAMS, PX4_FENCE_PARAMS
 from groundstation.mav.phase import PhaseModes
 
 
@@ -56,6 +57,8 @@ class AutopilotProfile:
     setpoint_hz: float = 0.0
     # which modes are the mission, our hold, a takeoff or a landing (groundstation.mav.phase)
     phases: PhaseModes | None = None
+    # parameter name -> groundstation.mav.fence.FenceParams field: its geofence's settings
+    fence_params: Mapping[str, str] = field(default_factory=dict)
 
     def set_mode_params(self, mode: int) -> tuple[float, float]:
         """(param2, param3) of DO_SET_MODE for ``mode``."""
@@ -91,6 +94,7 @@ ARDUPLANE = AutopilotProfile(
     # ArduPlane/mode.h: AUTO 10, GUIDED 15, TAKEOFF 13; QLAND 20, AUTOLAND 26 (landings of their
     # own; Plane::avoid_adsb_handle takes no action in QLAND)
     phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26)),
+    fence_params=FENCE_PARAMS,
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
     names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
     # ArduPlane/Parameters.cpp (AIRSPEED_CRUISE m/s, ROLL_LIMIT_DEG, WP_LOITER_RAD m since 4.5;
@@ -114,6 +118,7 @@ PX4 = AutopilotProfile(
     # px4_custom_mode.h: AUTO sub modes TAKEOFF 2, LAND 6, PRECLAND 9; the hold modes as above
     phases=PhaseModes(mission=(PX4_AUTO_MISSION,), held=(PX4_AUTO_LOITER, PX4_OFFBOARD),
                       takeoff=(px4_mode(4, 2),), landing=(px4_mode(4, 6), px4_mode(4, 9))),
+    fence_params=PX4_FENCE_PARAMS,
     # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s;
     # FW_T_CLMB_MAX, FW_T_SINK_MAX m/s (its TECS)
     performance_params={"FW_AIRSPD_TRIM": "cruise_mps", "FW_R_LIM": "bank_limit_deg",

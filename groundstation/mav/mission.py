@@ -246,7 +246,11 @@ class MissionClient:
     def __init__(self, target_system: int, target_component: int = 1, *,
                  own_system: int = 255, own_component: int = 190,
                  timeout: float = 1.5, item_timeout: float = 0.25, max_retries: int = 5,
-                 rtt_factor: float = 2.0, home_at_seq0: bool = True, rtt: RttEstimator | None = None):
+                 rtt_factor: float = 2.0, home_at_seq0: bool = True, rtt: RttEstimator | None = None,
+                 mission_type: int = MISSION):
+        # MAV_MISSION_TYPE_MISSION, or _FENCE for the geofence (the same protocol; its items
+        # are fence vertices and circles, groundstation.mav.fence)
+        self.mission_type = int(mission_type)
         self.target_system = int(target_system)
         self.target_component = int(target_component)
         self.own_system = int(own_system)
@@ -353,8 +357,8 @@ class MissionClient:
             return []
         if not self.busy or not self._addressed_to_us(msg):
             return []
-        if getattr(msg, "mission_type", MISSION) != MISSION:
-            # a late reply from a fence/rally transfer (QGC guards the same way)
+        if getattr(msg, "mission_type", MISSION) != self.mission_type:
+            # a reply of another transfer (mission, fence, rally: QGC guards the same way)
             return []
         if kind == "MISSION_ACK":
             return self._on_ack(msg, now)
@@ -581,19 +585,19 @@ class MissionClient:
     # -- message constructors ---------------------------------------------------------------
     def _request_list(self):
         return mavlink.MAVLink_mission_request_list_message(
-            self.target_system, self.target_component, MISSION)
+            self.target_system, self.target_component, self.mission_type)
 
     def _request_item(self, seq: int):
         return mavlink.MAVLink_mission_request_int_message(
-            self.target_system, self.target_component, seq, MISSION)
+            self.target_system, self.target_component, seq, self.mission_type)
 
     def _count_msg(self):
         return mavlink.MAVLink_mission_count_message(
-            self.target_system, self.target_component, len(self._upload), MISSION)
+            self.target_system, self.target_component, len(self._upload), self.mission_type)
 
     def _set_current_msg(self):
         return set_current_message(self.target_system, self.target_component, self._want_seq)
 
     def _ack(self, result: int):
         return mavlink.MAVLink_mission_ack_message(
-            self.target_system, self.target_component, result, MISSION)
+            self.target_system, self.target_component, result, self.mission_type)

@@ -118,13 +118,15 @@ class ParamReader:
 
     def __init__(self, target_system: int, target_component: int, names: dict[str, str], *,
                  rtt: RttEstimator, own_system: int = 255, own_component: int = 190,
-                 timeout: float = 1.0, attempts: int = 3):
+                 timeout: float = 1.0, attempts: int = 3, into=None):
         self.target_system, self.target_component = int(target_system), int(target_component)
         self.own_system, self.own_component = int(own_system), int(own_component)
-        self.names = dict(names)                  # parameter name -> Performance field
+        self.names = dict(names)                  # parameter name -> field of ``perf``
         self.rtt = rtt
         self.timeout, self.attempts = float(timeout), int(attempts)
-        self.perf = Performance()
+        # what the values are read into: a Performance, or another record with a ``read`` dict
+        # and the named fields (groundstation.mav.fence.FenceParams)
+        self.perf = into if into is not None else Performance()
         self.missing: list[str] = []
         self._pending: dict[str, tuple[int, float]] = {}   # name -> (attempts, deadline)
 

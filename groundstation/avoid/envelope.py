@@ -1,0 +1,108 @@
+"""An aircraft's envelope as the picture sees it: where it may be flown, in local metres.
+
+ArduPilot's fence (libraries/AC_Fence) is the model. An aircraft breaches when it is outside any
+inclusion zone, or inside any exclusion zone (``AC_PolyFence_loader::breached``), beyond the
+circle of FENCE_RADIUS round home (AC_FENCE_TYPE_CIRCLE), or above FENCE_ALT_MAX or below
+FENCE_ALT_MIN (``AC_Fence::check_destination_within_fence``); FENCE_MARGIN is the distance
+an autopilot keeps from the boundary (``AC_Fence::get_horizontal_margin``). ArduPlane accepts a
+guided target outside the fence (GCS_MAVLINK::handle_mission_item, current=2) and then
+breaches and flies FENCE_ACTION (``Plane::fence_check``), so the service keeps its own targets
+inside: :meth:`Envelope.path_inside` tests the leg a target commands, and
+:func:`inside_bearing` turns a bearing that leaves the envelope to the nearest one that does
+not. Pure: numpy arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _inside_polygon(x: np.ndarray, y: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd rule (AP_Math's Polygon_outside, negated), every point against one polygon."""
+    px, py = poly[:, 0], poly[:, 1]
+    qx, qy = np.roll(px, -1), np.roll(py, -1)
+    x = np.asarray(x, float)[..., None]
+    y = np.asarray(y, float)[..., None]
+    crosses = ((py > y) != (qy > y)) & (x < (qx - px) * (y - py) / np.where(qy != py, qy - py, np.inf) + px)
+    return (np.count_nonzero(crosses, axis=-1) % 2) == 1
+
+
+def _edge_distance(x: np.ndarray, y: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Each point's distance to the polygon's boundary (its nearest edge)."""
+    px, py = poly[:, 0], poly[:, 1]
+    qx, qy = np.roll(px, -1), np.roll(py, -1)
+    x = np.asarray(x, float)[..., None]
+    y = np.asarray(y, float)[..., None]
+    ex, ey = qx - px, qy - py
+    length2 = np.maximum(ex * ex + ey * ey, 1e-12)
+    s = np.clip(((x - px) * ex + (y - py) * ey) / length2, 0.0, 1.0)
+    return np.min(np.hypot(x - (px + s * ex), y - (py + s * ey)), axis=-1)
+
+
+@dataclass
+class Envelope:
+    """Where one aircraft may fly. Polygons are (n, 2) arrays of local (x, y) metres; circles
+    (x, y, r). ``margin``: FENCE_MARGIN, kept from every boundary; ``alt_min``/``alt_max``: m
+    above home (None: no bound)."""
+
+    inclusion: list = field(default_factory=list)
+    exclusion: list = field(default_factory=list)
+    inclusion_circles: list = field(default_factory=list)
+    exclusion_circles: list = field(default_factory=list)
+    margin: float = 0.0
+    alt_min: float | None = None
+    alt_max: float | None = None
+
+    @property
+    def horizontal(self) -> bool:
+        return bool(self.inclusion or self.exclusion or self.inclusion_circles or self.exclusion_circles)
+
+    def inside(self, x, y) -> np.ndarray:
+        """Each point inside every inclusion zone and outside every exclusion zone, by at least
+        ``margin`` from each boundary."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        ok = np.ones(np.broadcast(x, y).shape, bool)
+        m = self.margin
+        for poly in self.inclusion:
+            ok &= _inside_polygon(x, y, poly) & (_edge_distance(x, y, poly) >= m)
+        for poly in self.exclusion:
+            ok &= ~_inside_polygon(x, y, poly) & (_edge_distance(x, y, poly) >= m)
+        for cx, cy, r in self.inclusion_circles:
+            ok &= np.hypot(x - cx, y - cy) <= r - m
+        for cx, cy, r in self.exclusion_circles:
+            ok &= np.hypot(x - cx, y - cy) >= r + m
+        return ok
+
+    def path_inside(self, x0, y0, bearing_deg, dist, steps: int = 8) -> np.ndarray:
+        """The straight leg from (x0, y0) on ``bearing_deg`` for ``dist`` m stays inside, sampled
+        at ``steps`` points (the target's own included): what a guided target makes it fly."""
+        b = np.radians(np.asarray(bearing_deg, float))
+        f = np.linspace(1.0 / steps, 1.0, steps)
+        d = np.asarray(dist, float)[..., None] * f
+        xs = np.asarray(x0, float)[..., None] + d * np.sin(b)[..., None]
+        ys = np.asarray(y0, float)[..., None] + d * np.cos(b)[..., None]
+        return self.inside(xs, ys).all(axis=-1)
+
+    def clamp_alt(self, alt: float) -> float:
+        """An altitude within the band (FENCE_ALT_MIN + margin .. FENCE_ALT_MAX - margin)."""
+        if self.alt_max is not None:
+            alt = min(alt, self.alt_max - self.margin)
+        if self.alt_min is not None:
+            alt = max(alt, self.alt_min + self.margin)
+        return alt
+
+
+def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: float,
+                   step_deg: float = 15.0) -> float | None:
+    """``bearing`` if its leg stays inside; else the nearest bearing (turning either way, in
+    ``step_deg`` steps) whose leg does; None when none does (the aircraft is outside, or boxed
+    in: the caller then keeps the bearing and the alert says why)."""
+    offsets = np.concatenate([[0.0], np.repeat(np.arange(step_deg, 180.0 + 1e-9, step_deg), 2)
+                              * np.tile([1.0, -1.0], int(round(180.0 / step_deg)))])
+    bearings = np.mod(bearing + offsets, 360.0)
+    ok = env.path_inside(np.full(len(bearings), x0), np.full(len(bearings), y0), bearings,
+                         np.full(len(bearings), dist))
+    k = np.flatnonzero(ok)
+    return float(bearings[k[0]]) if len(k) else None

@@ -1,0 +1,101 @@
+"""The envelope (groundstation.avoid.envelope), the fence as the aircraft reports it
+(groundstation.mav.fence), and the plan keeping every target's leg inside."""
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from groundstation.avoid import geo
+from groundstation.avoid.envelope import Envelope, inside_bearing
+from groundstation.mav import fence
+from groundstation.mav.mission import MissionItem
+
+SQUARE = np.array([[-500.0, -500.0], [500.0, -500.0], [500.0, 500.0], [-500.0, 500.0]])
+
+
+def test_inside_a_polygon_by_the_margin_and_outside_an_exclusion():
+    env = Envelope(inclusion=[SQUARE], exclusion=[SQUARE / 10.0], margin=20.0)
+    x = np.array([0.0, 100.0, 470.0, 490.0, 600.0, 40.0, 75.0])
+    y = np.zeros_like(x)
+    # the centre is in the exclusion (50 m square); 75 m clears it by 25; 490 m is 10 m from the edge
+    assert env.inside(x, y).tolist() == [False, True, True, False, False, False, True]
+
+
+def test_circles_and_the_altitude_band():
+    env = Envelope(inclusion_circles=[(0.0, 0.0, 300.0)], exclusion_circles=[(100.0, 0.0, 30.0)], margin=5.0,
+                   alt_min=20.0, alt_max=120.0)
+    assert env.inside(np.array([0.0, 290.0, 296.0, 100.0, 136.0]), np.zeros(5)).tolist() == [True, True, False, False, True]
+    assert env.clamp_alt(200.0) == 115.0 and env.clamp_alt(0.0) == 25.0 and env.clamp_alt(80.0) == 80.0
+
+
+def test_a_leg_that_leaves_is_turned_to_the_nearest_that_stays():
+    env = Envelope(inclusion=[SQUARE], margin=10.0)
+    # 300 m east of the centre, heading east for 330 m: it would end 130 m outside
+    assert not env.path_inside(np.array([300.0]), np.array([0.0]), np.array([90.0]), np.array([330.0]))[0]
+    b = inside_bearing(env, 300.0, 0.0, 90.0, 330.0)
+    assert b is not None and b != 90.0
+    assert env.path_inside(np.array([300.0]), np.array([0.0]), np.array([b]), np.array([330.0]))[0]
+    # the nearest: no bearing closer to east stays inside
+    closer = [c for c in np.arange(0.0, 360.0, 15.0) if abs(geo.wrap180(c - 90.0)) < abs(geo.wrap180(b - 90.0))]
+    assert not any(env.path_inside(np.array([300.0]), np.array([0.0]), np.array([c]), np.array([330.0]))[0] for c in closer)
+    assert inside_bearing(env, 0.0, 0.0, 90.0, 100.0) == 90.0          # already inside: unchanged
+    assert inside_bearing(env, 900.0, 0.0, 90.0, 100.0) is None        # outside already: nothing stays in
+
+
+def item(seq, command, lat=0.0, lon=0.0, p1=0.0):
+    return MissionItem(seq=seq, frame=mavlink.MAV_FRAME_GLOBAL, command=command, current=False, autocontinue=True,
+                       params=(p1, 0.0, 0.0, 0.0), x=int(lat * 1e7), y=int(lon * 1e7), alt=0.0)
+
+
+LAT0, LON0 = -35.36, 149.16
+
+
+def corners(d_deg=0.005):
+    return [(LAT0 - d_deg, LON0 - d_deg), (LAT0 - d_deg, LON0 + d_deg), (LAT0 + d_deg, LON0 + d_deg),
+            (LAT0 + d_deg, LON0 - d_deg)]
+
+
+def test_fence_items_become_zones_and_an_envelope():
+    inc = [item(k, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, la, lo, 4) for k, (la, lo) in enumerate(corners())]
+    exc = [item(4 + k, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, la, lo, 4)
+           for k, (la, lo) in enumerate(corners(0.0005))]
+    ring = [item(8, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, LAT0 + 0.003, LON0, 40.0),
+            item(9, mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT, LAT0, LON0)]
+    z = fence.zones(inc + exc + ring)
+    assert len(z["inclusion"]) == 1 and len(z["exclusion"]) == 1 and len(z["exclusion_circles"]) == 1
+    assert z["return"] == pytest.approx((LAT0, LON0))
+    frame = geo.LocalFrame(LAT0, LON0)
+    # FENCE_ENABLE 0: the uploaded zones are kept, the parameters' circle and ceiling are not
+    p = fence.FenceParams(enable=0, type=7, radius=300.0, alt_max=100.0, margin=10.0)
+    env = fence.envelope(z, p, frame, home=(LAT0, LON0))
+    assert env.horizontal and env.alt_max is None and not env.inclusion_circles and env.margin == 10.0
+    x, y = frame.to_local(np.array([LAT0, LAT0 + 0.002, LAT0 + 0.003, LAT0 + 0.006]), np.full(4, LON0))
+    assert env.inside(x, y).tolist() == [False, True, False, False]
+    # enabled: the circle round home and the ceiling join
+    env = fence.envelope(z, fence.FenceParams(enable=1, type=7, radius=300.0, alt_max=100.0), frame, (LAT0, LON0))
+    assert env.alt_max == 100.0 and len(env.inclusion_circles) == 1
+    # FENCE_TYPE without the polygon bit: the zones are not in force
+    assert fence.envelope(z, fence.FenceParams(enable=0, type=1), frame, None) is None
+
+
+def test_the_plan_keeps_a_steered_target_inside_the_fence():
+    from groundstation.avoid import apf
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.avoid.params import PAPER
+    from groundstation.avoid.plan import Picture, Steer, plan
+    frame = geo.LocalFrame(LAT0, LON0)
+    # one aircraft 300 m east of the centre heading east, 11 m/s, 15 s ahead: 168 m, past the edge
+    f = Fleet.make(np.array([300.0]), np.array([0.0]), np.array([90.0]), np.array([5000.0]), np.array([0.0]),
+                   controlled=np.array([True]), speed=np.array([11.176]))
+    lat, lon = frame.to_geo(f.x, f.y)
+    pic = Picture(f, PAPER, np.atleast_1d(lat), np.atleast_1d(lon), np.array([11.176]), np.array([100.0]))
+    d = apf.step(f, None, PAPER, "none")
+    env = Envelope(inclusion=[SQUARE / 1.25], margin=10.0)           # 400 m half-width
+    kw = dict(now=10.0, policy="steer", hold_s=3.0, lookahead_s=15.0, check_mission=False)
+    _, free = plan(d, pic, np.array([True]), np.array([True]), np.array([0.0]), [1], [100.0], **kw)
+    _, kept = plan(d, pic, np.array([True]), np.array([True]), np.array([0.0]), [1], [100.0], envelopes=[env], **kw)
+    assert isinstance(free[0], Steer) and isinstance(kept[0], Steer)
+    fx, fy = frame.to_local(np.array([free[0].lat]), np.array([free[0].lon]))
+    kx, ky = frame.to_local(np.array([kept[0].lat]), np.array([kept[0].lon]))
+    assert not env.inside(fx, fy)[0] and env.inside(kx, ky)[0]
+    assert env.path_inside(f.x, f.y, np.array([geo.compass(kx[0] - 300.0, ky[0])]), np.hypot(kx - 300.0, ky))[0]
