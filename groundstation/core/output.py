@@ -23,13 +23,33 @@ class Send:
     source: int | None = None   # pack as this system (COLLISION about an aircraft); None: ours
 
 
+HELD_STATES = ("holding", "setting-current", "returning")
+
+
+@dataclass(frozen=True)
+class Held:
+    """One aircraft as the journal records it."""
+
+    link: int
+    sysid: int
+    state: str                                  # a HELD_STATES name
+    target: tuple[float, float, float] | None   # lat, lon, alt above home, or None
+    resume_seq: int
+    since: float                                # the writer's clock, s
+
+    def as_dict(self) -> dict:
+        return {"link": self.link, "sysid": self.sysid, "state": self.state,
+                "target": list(self.target) if self.target else None,
+                "resume_seq": self.resume_seq, "since": self.since}
+
+
 @dataclass
 class Output:
     sends: list[Send] = field(default_factory=list)
     # (link, sysid) -> the address the core now trusts for it (only the ones that changed)
     routes: dict = field(default_factory=dict)
     decisions: list[dict] = field(default_factory=list)     # new decision-log records
-    journal: list | None = None     # what is held now (core.roles.Held), when it changed; None: unchanged
+    journal: list | None = None     # what is held now (Held), when it changed; None: unchanged
     tick_soon: bool = False         # a decision is wanted now, before the next scheduled tick
     # "take-over" (another service's aircraft, by their modes and its journal) or "journal" (only
     # what a gone writer's journal says): read the shared journal and call take_over with it

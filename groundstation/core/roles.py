@@ -4,7 +4,7 @@ role; this module does what a role change means for the aircraft).
 A standby that becomes active adopts every aircraft the service it replaces held (by that
 one's journal, or found in the hold mode); a service restarting on its own journal takes back
 what it held; one that lets go never fights the other. :class:`Held` is the journal's record
-of one held aircraft (``groundstation.shell.journal`` writes and reads it).
+of one held aircraft is ``groundstation.core.output``'s.
 """
 
 from __future__ import annotations
@@ -12,36 +12,15 @@ from __future__ import annotations
 import logging
 import math
 import random
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.core.output import Send
+from groundstation.core.output import Held, Send
 from groundstation.mav.commands import Target
 from groundstation.mav.handover import State
 from groundstation.mav.peers import Action, Beacon, Presence, Role
 
 log = logging.getLogger("groundstation")
-
-HELD_STATES = ("holding", "setting-current", "returning")
-
-
-@dataclass(frozen=True)
-class Held:
-    """One aircraft as the journal records it."""
-
-    link: int
-    sysid: int
-    state: str                                  # a HELD_STATES name
-    target: tuple[float, float, float] | None   # lat, lon, alt above home, or None
-    resume_seq: int
-    since: float                                # the writer's clock, s
-
-    def as_dict(self) -> dict:
-        return {"link": self.link, "sysid": self.sysid, "state": self.state,
-                "target": list(self.target) if self.target else None,
-                "resume_seq": self.resume_seq, "since": self.since}
-
 
 class Roles:
     """The service's role and its consequences for ``vehicles`` (the core's own dict)."""

@@ -31,7 +31,7 @@ import os
 import socket
 from pathlib import Path
 
-from groundstation.core.roles import HELD_STATES, Held  # the record is the core's
+from groundstation.core.output import HELD_STATES, Held  # the record is the core's
 
 VERSION = 1
 
