@@ -99,3 +99,40 @@ def test_the_plan_keeps_a_steered_target_inside_the_fence():
     kx, ky = frame.to_local(np.array([kept[0].lat]), np.array([kept[0].lon]))
     assert not env.inside(fx, fy)[0] and env.inside(kx, ky)[0]
     assert env.path_inside(f.x, f.y, np.array([geo.compass(kx[0] - 300.0, ky[0])]), np.hypot(kx - 300.0, ky))[0]
+
+
+# --- in the core, against the fake ArduPlane's fence ---------------------------------------------
+def fenced_head_on(serve_fence: bool, south_m: float = 20.0):
+    """The head-on pair of test_station under a polygon inclusion fence whose southern edge is
+    ``south_m`` south of their track: the tuned field turns each to its right, aircraft 1 (flying
+    east) toward that edge. ``serve_fence`` False: the fakes do not answer the fence download,
+    so the service steers by the APF alone."""
+    from simlink.fake.mission_server import Item
+    from test_station import LAT0 as LA, LON0 as LO, World, head_on
+    from groundstation.shell.service import ServiceConfig
+    a, b = head_on()
+    s = geo.destination(LA, LO, 180.0, south_m)[0]
+    n = geo.destination(LA, LO, 0.0, 2000.0)[0]
+    w_, e_ = geo.destination(LA, LO, 270.0, 3000.0)[1], geo.destination(LA, LO, 90.0, 4000.0)[1]
+    vertices = [(float(s), float(w_)), (float(s), float(e_)), (float(n), float(e_)), (float(n), float(w_))]
+    for ap in (a, b):
+        ap.fence.server.items = [Item(k, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                                      param1=4.0, x=int(la * 1e7), y=int(lo * 1e7)) for k, (la, lo) in enumerate(vertices)]
+        ap.fence.enabled_now = True
+        ap.params["FENCE_MARGIN"] = 10.0
+        if not serve_fence:
+            ap.fence.server.mission_type = 99            # answers UNSUPPORTED: the service sees no fence
+    w = World([a, b], ServiceConfig(connect=["sim"], download_missions=True))
+    closest = []
+    w.run(70.0, each_tick=lambda w: closest.append(float(geo.distance(a.lat, a.lon, b.lat, b.lon))))
+    return w, a, b, min(closest)
+
+
+def test_under_the_service_no_aircraft_leaves_its_fence_where_the_apf_alone_takes_one_out():
+    w, a, b, closest = fenced_head_on(serve_fence=True)
+    assert w.vehicle(1).envelope is not None and w.vehicle(1).envelope.horizontal
+    assert a.fence.breaches == 0 and b.fence.breaches == 0, (a.fence.breaches, b.fence.breaches)
+    assert w.gs.interventions >= 1 and closest > 24.0, closest
+    w2, a2, b2, _ = fenced_head_on(serve_fence=False)
+    assert w2.vehicle(1).envelope is None
+    assert a2.fence.breaches + b2.fence.breaches >= 1          # the field alone took one out: RTL

@@ -140,13 +140,13 @@ class MissionItem:
             is_home=home_at_seq0 and int(msg.seq) == 0,
         )
 
-    def to_message(self, target_system: int, target_component: int):
-        """The MISSION_ITEM_INT that uploads this item."""
+    def to_message(self, target_system: int, target_component: int, mission_type: int = MISSION):
+        """The MISSION_ITEM_INT that uploads this item (as an item of ``mission_type``)."""
         p1, p2, p3, p4 = self.params
         return mavlink.MAVLink_mission_item_int_message(
             target_system, target_component, self.seq, self.frame, self.command,
             int(self.current), int(self.autocontinue), p1, p2, p3, p4,
-            self.x, self.y, self.alt, MISSION)
+            self.x, self.y, self.alt, mission_type)
 
 
 @dataclass
@@ -468,7 +468,7 @@ class MissionClient:
         self._step = _Step.SENDING_ITEMS
         self.progress = (self._highest_requested + 1) / (len(self._upload) + 1)
         self._deadline = now + self._timeout(self.timeout)
-        return self._count_out([self._upload[seq].to_message(self.target_system, self.target_component)])
+        return self._count_out([self._upload[seq].to_message(self.target_system, self.target_component, self.mission_type)])
 
     def _on_ack(self, msg, now):
         result = int(msg.type)

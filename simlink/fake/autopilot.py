@@ -74,6 +74,7 @@ from groundstation.avoid.params import PAPER, Params
 
 from simlink.fake import airframe
 from simlink.fake import airframe as _airframe
+from simlink.fake.fence import ACTION_RTL, FakeFence
 from simlink.fake.mission_server import GLOBAL_FRAMES, Item, MissionServer
 from simlink.fake.mission_server import ack as mission_ack
 
@@ -308,6 +309,8 @@ class Autopilot:
                                      legacy_requests=personality.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
         self.current_seq = self._first_nav(0)
         self.mission_complete = False
+        # ArduPlane's geofence (simlink.fake.fence); PX4's GF_ geofence is not modelled
+        self.fence = FakeFence() if personality.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else None
 
         self.mode = Mode.MANUAL
         # armed: flying. Disarmed, it sits where it is (an ArduPlane on the ground: no throttle)
@@ -332,6 +335,9 @@ class Autopilot:
                 periods[msgid] = int(round(1000.0 / rate_hz))
         self.streams: dict[int, Stream] = {msgid: Stream(periods[msgid], periods[msgid]) for msgid in STREAMS}
         self.params = self._default_params()
+        if self.fence is not None:
+            self.params.update(self.fence.params)
+            self.fence.params = self.params          # one table: PARAM_SET of FENCE_* reaches the fence
         # GCS_Signing: with a key, only signed frames are acted on (RADIO_STATUS excepted)
         self.key: bytes | None = None
         self.key_timestamp = 0                       # SETUP_SIGNING's initial_timestamp (Packer)
@@ -383,6 +389,8 @@ class Autopilot:
             out.append(self._telemetry(msgid))
         out += self.advance_to_ms(target)
         out += self.mission.tick(now)
+        if self.fence is not None:
+            out += self.fence.server.tick(now)
         return out
 
     def set_key(self, key: bytes | None, initial_timestamp: int = 0) -> None:
@@ -454,6 +462,11 @@ class Autopilot:
         self.t_ms += STEP_MS
         if self.mode == Mode.AUTO and not self.mission_complete:
             self._check_mission()
+        if self.fence is not None:
+            action, texts = self.fence.check(self.lat, self.lon, self.armed)    # Plane::fence_check
+            self._events += [_statustext(mavlink.MAV_SEVERITY_CRITICAL, s) for s in texts]
+            if action == ACTION_RTL and self.mode != Mode.RTL:
+                self._enter(Mode.RTL)
         if self.mode == Mode.OFFBOARD:
             self._check_offboard_stream()
         self._check_truth()
@@ -834,6 +847,8 @@ class Autopilot:
                 [self._mission_current()]
         if c == M.MAV_CMD_DO_REPOSITION:
             return self._reposition(msg, is_int, now), []
+        if c == M.MAV_CMD_DO_FENCE_ENABLE and self.fence is not None:
+            return self.fence.do_fence_enable(float(msg.param1)), []
         if c == M.MAV_CMD_REQUEST_MESSAGE:
             msgid = int(msg.param1)
             if msgid not in REQUESTABLE:
@@ -914,7 +929,8 @@ class Autopilot:
         # the airframe flies by it from the next sub-step on (the easystar's kinematics do not
         # depend on its parameters)
         own = {mine: theirs for theirs, mine in self.personality.param_names.items()}
-        self.flight.params[own[name]] = self.params[name]
+        if name in own:
+            self.flight.params[own[name]] = self.params[name]
         return [self._param_value(name)]
 
     def _on_setup_signing(self, msg, now):
@@ -979,6 +995,8 @@ class Autopilot:
             lat, lon = float(msg.param5), float(msg.param6)
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (lat == 0.0 and lon == 0.0):
             return M.MAV_RESULT_DENIED                # check_latlng / Location::sanitize
+        if self.fence is not None and not self.fence.destination_ok(lat, lon):
+            return M.MAV_RESULT_DENIED                # check_destination_within_fence
         change_mode = int(msg.param2) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         mode = self.personality.reposition_mode
         if not change_mode and self.mode != mode:
@@ -997,6 +1015,9 @@ class Autopilot:
 
     def _on_mission(self, msg, now):
         kind = msg.get_type()
+        if self.fence is not None and getattr(msg, "mission_type", 0) == mavlink.MAV_MISSION_TYPE_FENCE \
+                and kind != "MISSION_CLEAR_ALL":
+            return self.fence.server.handle(msg, now)        # MissionItemProtocol_Fence
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and msg.current in (2, 3):
             return self._guided_item(msg)
         if kind == "MISSION_CLEAR_ALL":

@@ -118,18 +118,20 @@ class Item:
                 return mavlink.MAV_MISSION_INVALID_PARAM6_Y
         return mavlink.MAV_MISSION_ACCEPTED
 
-    def to_int_msg(self, target_system: int, target_component: int):
+    def to_int_msg(self, target_system: int, target_component: int,
+                   mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION):
         return mavlink.MAVLink_mission_item_int_message(
             target_system, target_component, self.seq, self.frame, self.command, self.current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y, self.z,
-            mavlink.MAV_MISSION_TYPE_MISSION)
+            mission_type)
 
-    def to_float_msg(self, target_system: int, target_component: int):
+    def to_float_msg(self, target_system: int, target_component: int,
+                     mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION):
         x, y = (self.lat, self.lon) if self.frame in GLOBAL_FRAMES else (float(self.x), float(self.y))
         return mavlink.MAVLink_mission_item_message(
             target_system, target_component, self.seq, self.frame, self.command, self.current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4, x, y, self.z,
-            mavlink.MAV_MISSION_TYPE_MISSION)
+            mission_type)
 
 
 def ack(msg, result: int, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION):
@@ -141,7 +143,10 @@ class MissionServer:
     """Holds the mission items and runs transfers. ``on_change(items)`` fires after an upload."""
 
     def __init__(self, items: list[Item] | None = None, max_items: int = MAX_ITEMS, on_change=None,
-                 legacy_requests: bool = True):
+                 legacy_requests: bool = True, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION):
+        # MAV_MISSION_TYPE_MISSION, or _FENCE: ArduPilot runs one MissionItemProtocol per type
+        # (MissionItemProtocol_Waypoints, MissionItemProtocol_Fence), each its own transfers
+        self.mission_type = int(mission_type)
         self.items: list[Item] = [replace(it, seq=i) for i, it in enumerate(items or [])]
         self.max_items = max_items
         self.on_change = on_change
@@ -162,7 +167,7 @@ class MissionServer:
     def handle(self, msg, now: float) -> list:
         kind = msg.get_type()
         mission_type = getattr(msg, "mission_type", mavlink.MAV_MISSION_TYPE_MISSION)
-        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+        if mission_type != self.mission_type:
             return [ack(msg, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
         if kind == "MISSION_COUNT":
             return self._count_msg(msg, now)
@@ -170,26 +175,26 @@ class MissionServer:
             return self._item(msg, now)
         if kind == "MISSION_REQUEST_LIST":
             if self.receiving:
-                return [ack(msg, mavlink.MAV_MISSION_DENIED)]
+                return [ack(msg, mavlink.MAV_MISSION_DENIED, self.mission_type)]
             return [mavlink.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                          len(self.items), mavlink.MAV_MISSION_TYPE_MISSION)]
+                                                          len(self.items), self.mission_type)]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             if self.receiving:
-                return [ack(msg, mavlink.MAV_MISSION_DENIED)]
+                return [ack(msg, mavlink.MAV_MISSION_DENIED, self.mission_type)]
             if not 0 <= msg.seq < len(self.items):
                 # MissionItemProtocol_Waypoints::get_item: INVALID_SEQUENCE; the INT handler
                 # tells the GCS the real count first (handle_mission_request_int)
-                refuse = [ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE)]
+                refuse = [ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE, self.mission_type)]
                 if kind == "MISSION_REQUEST_INT":
                     return [mavlink.MAVLink_mission_count_message(
                         msg.get_srcSystem(), msg.get_srcComponent(), len(self.items),
-                        mavlink.MAV_MISSION_TYPE_MISSION)] + refuse
+                        self.mission_type)] + refuse
                 return refuse
             item = self.items[msg.seq]
             self.read_through = max(self.read_through, int(msg.seq))
             if kind == "MISSION_REQUEST_INT":
-                return [item.to_int_msg(msg.get_srcSystem(), msg.get_srcComponent())]
-            return [item.to_float_msg(msg.get_srcSystem(), msg.get_srcComponent())]
+                return [item.to_int_msg(msg.get_srcSystem(), msg.get_srcComponent(), self.mission_type)]
+            return [item.to_float_msg(msg.get_srcSystem(), msg.get_srcComponent(), self.mission_type)]
         if kind == "MISSION_ACK":
             # the GCS closing a download: nothing is pending on our side
             if msg.type == mavlink.MAV_MISSION_ACCEPTED:
@@ -200,14 +205,14 @@ class MissionServer:
     def _count_msg(self, msg, now: float) -> list:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self.receiving and src != self._dest:
-            return [ack(msg, mavlink.MAV_MISSION_DENIED)]
+            return [ack(msg, mavlink.MAV_MISSION_DENIED, self.mission_type)]
         if msg.count > self.max_items:
             self.receiving = False
-            return [ack(msg, mavlink.MAV_MISSION_NO_SPACE)]
+            return [ack(msg, mavlink.MAV_MISSION_NO_SPACE, self.mission_type)]
         if msg.count == 0:
             self.receiving = False
             self._replace([])
-            return [ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
+            return [ack(msg, mavlink.MAV_MISSION_ACCEPTED, self.mission_type)]
         self.receiving = True
         self._incoming = []
         self._count = msg.count
@@ -217,24 +222,24 @@ class MissionServer:
 
     def _item(self, msg, now: float) -> list:
         if not self.receiving:
-            return [ack(msg, mavlink.MAV_MISSION_ERROR)]
+            return [ack(msg, mavlink.MAV_MISSION_ERROR, self.mission_type)]
         if msg.seq != len(self._incoming):
-            return [ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE)]
+            return [ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE, self.mission_type)]
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self._dest:
-            return [ack(msg, mavlink.MAV_MISSION_DENIED)]
+            return [ack(msg, mavlink.MAV_MISSION_DENIED, self.mission_type)]
         item = Item.from_msg(msg)
         result = item.check()
         if result != mavlink.MAV_MISSION_ACCEPTED:
             # ArduPilot abandons the upload when an item cannot be stored.
             self.receiving = False
-            return [ack(msg, result)]
+            return [ack(msg, result, self.mission_type)]
         self._incoming.append(replace(item, current=0))
         self._last_receive = now
         if len(self._incoming) == self._count:
             self.receiving = False
             self._replace(self._incoming)
             self.uploads += 1
-            return [ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
+            return [ack(msg, mavlink.MAV_MISSION_ACCEPTED, self.mission_type)]
         return [self._request(now)]
 
     def _request(self, now: float):
@@ -242,7 +247,7 @@ class MissionServer:
         # MissionItemProtocol::queued_request_send: mavlink_msg_mission_request_send
         make = (mavlink.MAVLink_mission_request_message if self.legacy_requests
                 else mavlink.MAVLink_mission_request_int_message)
-        return make(self._dest[0], self._dest[1], len(self._incoming), mavlink.MAV_MISSION_TYPE_MISSION)
+        return make(self._dest[0], self._dest[1], len(self._incoming), self.mission_type)
 
     def tick(self, now: float) -> list:
         if not self.receiving:
@@ -251,7 +256,7 @@ class MissionServer:
             self.receiving = False
             return [mavlink.MAVLink_mission_ack_message(self._dest[0], self._dest[1],
                                                         mavlink.MAV_MISSION_OPERATION_CANCELLED,
-                                                        mavlink.MAV_MISSION_TYPE_MISSION)]
+                                                        self.mission_type)]
         if now - self._last_request > REQUEST_RETRY_S:
             return [self._request(now)]
         return []
