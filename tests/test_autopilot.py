@@ -356,8 +356,13 @@ def test_transfer_conflicts_and_limits():
     assert only(ap.handle(big, 100.4), "MISSION_ACK").type == mavlink.MAV_MISSION_NO_SPACE
     beyond = gcs(mavlink.MAVLink_mission_request_int_message(1, 1, 99, 0))
     assert only(ap.handle(beyond, 100.5), "MISSION_ACK").type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    # the fence is a transfer of its own (MissionItemProtocol_Fence: simlink.fake.fence), not
+    # blocked by the mission's upload; rally points are not modelled
     fence = gcs(mavlink.MAVLink_mission_request_list_message(1, 1, mavlink.MAV_MISSION_TYPE_FENCE))
-    assert only(ap.handle(fence, 100.6), "MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
+    count = only(ap.handle(fence, 100.6), "MISSION_COUNT")
+    assert count.count == 0 and count.mission_type == mavlink.MAV_MISSION_TYPE_FENCE
+    rally = gcs(mavlink.MAVLink_mission_request_list_message(1, 1, mavlink.MAV_MISSION_TYPE_RALLY))
+    assert only(ap.handle(rally, 100.7), "MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
 
 
 def test_clear_all_is_refused_while_the_mission_runs():
