@@ -136,3 +136,17 @@ def test_under_the_service_no_aircraft_leaves_its_fence_where_the_apf_alone_take
     w2, a2, b2, _ = fenced_head_on(serve_fence=False)
     assert w2.vehicle(1).envelope is None
     assert a2.fence.breaches + b2.fence.breaches >= 1          # the field alone took one out: RTL
+
+
+def test_no_bearing_whose_flown_turn_leaves_the_fence_and_none_at_all_when_every_turn_does():
+    """On ArduPlane SITL an aircraft heading for the fence's edge, taken with a target 18 m
+    inside it, breached on its turn to the target. The check flies each candidate's turn
+    (predict.toward_goals_turning): heading east 50 m from the margin line, every turn needs
+    more room than that, and no target is given; 150 m from it, the nearest bearing that
+    keeps the turn inside is."""
+    from groundstation.avoid.params import PAPER
+    env = Envelope(inclusion=[SQUARE], margin=10.0)        # east edge at x = 500, kept from at 490
+    assert inside_bearing(env, 440.0, 0.0, 0.0, 360.0) == 0.0                # the straight line: fine
+    assert inside_bearing(env, 440.0, 0.0, 0.0, 360.0, flight=(90.0, 24.0, 0.0, PAPER)) is None
+    b = inside_bearing(env, 340.0, 0.0, 60.0, 360.0, flight=(90.0, 24.0, 0.0, PAPER))
+    assert b is not None and b != 60.0 and env.path_inside(340.0, 0.0, b, 360.0)

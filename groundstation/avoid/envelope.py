@@ -95,14 +95,37 @@ class Envelope:
 
 
 def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: float,
-                   step_deg: float = 15.0) -> float | None:
+                   step_deg: float = 15.0, flight: tuple | None = None) -> float | None:
     """``bearing`` if its leg stays inside; else the nearest bearing (turning either way, in
-    ``step_deg`` steps) whose leg does; None when none does (the aircraft is outside, or boxed
-    in: the caller then keeps the bearing and the alert says why)."""
+    ``step_deg`` steps) whose leg does; None when none does.
+
+    ``flight`` (heading deg, speed m/s, turn rate deg/s, Params): the leg is the one the
+    aircraft flies to the target, turning from its heading as the live airframe turns
+    (``predict.toward_goals_turning``), sampled each second until it is there, not the
+    straight line: an aircraft heading for the edge needs its turn's room inside (on ArduPlane
+    SITL a target 18 m inside the fence was reached only after a breach, the aircraft swinging
+    out on its turn to it). None again when no flown path stays inside: no target is to be sent
+    (an aircraft on its mission is not taken; one held keeps the target it has)."""
     offsets = np.concatenate([[0.0], np.repeat(np.arange(step_deg, 180.0 + 1e-9, step_deg), 2)
                               * np.tile([1.0, -1.0], int(round(180.0 / step_deg)))])
     bearings = np.mod(bearing + offsets, 360.0)
-    ok = env.path_inside(np.full(len(bearings), x0), np.full(len(bearings), y0), bearings,
-                         np.full(len(bearings), dist))
-    k = np.flatnonzero(ok)
-    return float(bearings[k[0]]) if len(k) else None
+    n = len(bearings)
+    if flight is None:
+        ok = env.path_inside(np.full(n, x0), np.full(n, y0), bearings, np.full(n, dist))
+        k = np.flatnonzero(ok)
+        return float(bearings[k[0]]) if len(k) else None
+    from groundstation.avoid.predict import toward_goals_turning
+    heading, speed, rate, p = flight
+    speed = max(float(speed), 1.0)
+    gx = x0 + dist * np.sin(np.radians(bearings))
+    gy = y0 + dist * np.cos(np.radians(bearings))
+    x, y = np.full(n, float(x0)), np.full(n, float(y0))
+    h, r = np.full(n, float(heading)), np.full(n, float(rate))
+    steps = max(int(np.ceil(dist / speed)), 1)
+    first_out = np.where(env.inside(gx, gy), steps + 1, 0)     # a target outside is worst
+    for s in range(1, steps + 1):
+        x, y, h, r = toward_goals_turning(x, y, h, r, np.full(n, speed), gx, gy, np.ones(n), p)
+        out = ~env.inside(x, y) & (first_out > s)
+        first_out = np.where(out, s, first_out)
+    ok = np.flatnonzero(first_out == steps + 1)
+    return float(bearings[ok[0]]) if len(ok) else None

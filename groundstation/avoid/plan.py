@@ -132,11 +132,13 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     not the APF's. Its ``sense`` is updated in place (the caller keeps it per aircraft).
     Without it, or under horizontal, the target is at ``alt``.
 
-    ``envelopes[k]`` (an ``envelope.Envelope``, or None): no target is sent whose leg leaves it;
-    a bearing that would is turned to the nearest one that does not (``inside_bearing``), and
-    the altitude kept within its band. Where no bearing stays inside (the aircraft is outside
-    already, or boxed in), the decision's bearing is kept: the autopilot's own fence action
-    then applies, and the core reports the breach."""
+    ``envelopes[k]`` (an ``envelope.Envelope``, or None): no target is sent whose flight (the
+    aircraft's turn to it, predicted) leaves it; a bearing that would is turned to the nearest
+    one that does not (``inside_bearing``), and the altitude kept within its band. Where no
+    bearing's flight stays inside (the aircraft is outside already, or heading for the edge
+    within its turn), no target is sent: one on its mission is not taken (its autopilot flies
+    it, and its own fence action applies), one held keeps the target it has; the core reports
+    a breach."""
     vert = vertical is not None and vertical.resolve in ("vertical", "both")
     repelled = d.repelled
     if vert and vertical.early is not None:
@@ -168,8 +170,13 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
             env = envelopes[k] if envelopes is not None else None
             if env is not None:
                 if env.horizontal:
-                    inside = inside_bearing(env, pic.fleet.x[k], pic.fleet.y[k], b, dist[k])
-                    b = b if inside is None else inside
+                    f = pic.fleet
+                    rate = float(f.turn_rate[k]) if f.turn_rate is not None else 0.0
+                    inside = inside_bearing(env, f.x[k], f.y[k], b, dist[k],
+                                            flight=(float(f.heading[k]), float(pic.speed[k]), rate, pic.p))
+                    if inside is None:
+                        continue          # no target whose flight stays inside: none is sent
+                    b = inside
                 a = env.clamp_alt(a)
             tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], b, dist[k])
             actions.append(Steer(int(k), float(tlat), float(tlon), a))
