@@ -17,7 +17,7 @@ from groundstation.avoid import policy
 from groundstation.shell.course import CourseError
 from groundstation.avoid.params import PAPER
 
-from simlink.experiments import experiment, published
+from simlink.experiments import experiment
 from simlink.world import sim
 from simlink.experiments.runs import RunsFailed
 
@@ -291,7 +291,8 @@ def cmd_course(args) -> int:
                     "Waypoints per plane": args.waypoints, "North-west corner": f"{course.NW_CORNER}",
                     "Altitude range": "400 - 400", "Seed": args.seed}
         course.save(c, args.output, settings)
-        print(f"wrote {args.output}: {args.planes} planes, {args.waypoints} waypoints each, {args.field} m field, seed {args.seed}")
+        print(f"wrote {args.output}: {args.planes} planes, {args.waypoints} waypoints each, {args.field} m field, "
+              f"seed {args.seed}")
         return 0
     if args.course_command == "check":
         for p in args.courses:

@@ -145,7 +145,8 @@ def _config(args) -> FleetConfig:
     imp = Impairment(latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, loss=args.loss,
                      duplicate=args.duplicate, reorder=args.reorder)
     return FleetConfig(gcs=args.gcs, bind=args.bind, base_port=args.base_port, rate_hz=args.rate, impairment=imp,
-                       seed=args.seed, speed=args.speed, clock_origin=args.clock_origin, personality=args.personality, start_mode=args.start_mode,
+                       seed=args.seed, speed=args.speed, clock_origin=args.clock_origin, personality=args.personality,
+                       start_mode=args.start_mode,
                        airframe=args.airframe, airframe_params=overrides,
                        preset=args.preset or ("easystar" if args.airframe == "arduplane" else None),
                        delete_on_collision=args.delete_on_collision, duration=args.duration,

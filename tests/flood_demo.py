@@ -280,7 +280,8 @@ def main(argv=None) -> int:
         return 0
     ap = argparse.ArgumentParser(prog="tests/flood_demo.py", description=__doc__.split("\n\n")[0],
                                  epilog="examples:\n  .venv/bin/python tests/flood_demo.py --baseline\n"
-                                        "  flock /tmp/heavy.lock .venv/bin/python tests/flood_demo.py --duration 120 --rate 50000\n"
+                                        "  flock /tmp/heavy.lock .venv/bin/python tests/flood_demo.py "
+                                        "--duration 120 --rate 50000\n"
                                         "  .venv/bin/python tests/flood_demo.py --rate 50000 --garbage 1.0 --json",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--course", type=Path, default=DEMO, help="course file (default: the demo's, 8 aircraft)")

@@ -12,7 +12,6 @@ aircraft's state (``snapshot`` before and after).
 from __future__ import annotations
 
 import enum
-import math
 import os
 import random
 import struct

@@ -127,7 +127,8 @@ def changed_lines(diff: str) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("modules", nargs="*", default=list(MODULES), metavar="MODULE", help=f"of: {', '.join(MODULES)} (default: all)")
+    ap.add_argument("modules", nargs="*", default=list(MODULES), metavar="MODULE",
+                    help=f"of: {', '.join(MODULES)} (default: all)")
     ap.add_argument("--budget", type=float, default=300.0, help="seconds for the whole run (default 300)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON too")
     args = ap.parse_args(argv)

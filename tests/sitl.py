@@ -17,7 +17,8 @@ What the binary does, and so what this module does (measured on ArduPlane V4.7.0
   5763+10N, and a UDP socket on 5501+10N (SITL's RC input: AP_RCProtocol_UDP binds
   ``sitl->rcin_port``, 5501 + 10 N from SITL_cmdline.cpp). Nothing else is bound: the
   FlightGear-view (5503) and IRLock (9005) ports only send, and ``--model plane`` is SITL's
-  internal physics, so the simulator ports 9002/9003 are unused. All four are bound on 0.0.0.0 (``ss -ltnup`` while one runs), so :func:`pick_instances` probes all
+  internal physics, so the simulator ports 9002/9003 are unused. All four are bound on 0.0.0.0 (``ss -ltnup`` while
+  one runs), so :func:`pick_instances` probes all
   four on 0.0.0.0 before it starts anything, starts far from 0 (instances 40..) and holds a lock
   file per instance in the temp dir so that two launchers on one machine never take the same one.
 - It does not boot until something connects to SERIAL0, and only then loads ``--defaults``. We

@@ -489,7 +489,8 @@ def main(argv=None) -> int:
     if why:
         print(f"cannot run: {why}", file=sys.stderr)
         return 2
-    r = run(a.planes, a.cruise if len(a.cruise) > 1 else a.cruise[0], a.seconds, not a.no_service, a.speedup, a.service_arg, a.radius, a.keep,
+    r = run(a.planes, a.cruise if len(a.cruise) > 1 else a.cruise[0], a.seconds, not a.no_service, a.speedup,
+            a.service_arg, a.radius, a.keep,
             progress=lambda s: print(s, file=sys.stderr, flush=True), layers=layers)
     print(table(r), flush=True)
     if a.json:

@@ -275,7 +275,8 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
                   "collisions_after_service2_exit": sum(e["collision"] for e in truth["encounters"] if e["t"] > end2),
                   "encounters_under_12m": [e for e in guarded if e["collision"]],
                   "final_modes": truth["positions"][-1]["mode"]},
-        "service2": {"interventions": s2["interventions"], "held_at_exit": [a["sysid"] for a in s2["aircraft"] if a["held_at_exit"]],
+        "service2": {"interventions": s2["interventions"],
+                     "held_at_exit": [a["sysid"] for a in s2["aircraft"] if a["held_at_exit"]],
                      "handbacks": sum(a["handbacks"] for a in s2["aircraft"]), "aircraft": len(s2["aircraft"])},
         "service1": {"interventions": s1["interventions"], "ticks": s1["ticks"]},
         "killed_wall": killed_wall,
@@ -291,7 +292,8 @@ def report(r: dict) -> str:
     lines = [f"course {r['course']}, {r['seconds']:.0f} s at speed {r['speed']:g}; files in {r['workdir']}",
              f"service 2 started at {r['service2_started_s']} s, standing by at {r['service2_standby_s']} s "
              f"(nonces: service 1 {r['nonces'][0]}, service 2 {r['nonces'][1]})",
-             f"kill -9 of service 1 at {r['killed_at_s']} s, holding {r['held_at_kill']}; service 2 was {r['service2_role_at_kill']}",
+             f"kill -9 of service 1 at {r['killed_at_s']} s, holding {r['held_at_kill']}; "
+             f"service 2 was {r['service2_role_at_kill']}",
              f"commands sent: service 1 {r['commands'][0]}, service 2 {r['commands'][1]} "
              f"({r['service2_commands_before_kill']} of them before the kill)",
              f"ticks in which both commanded the same aircraft: {r['both_commanded_ticks']}; closest two commands "

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from groundstation.avoid import apf
-from groundstation.avoid.fleet import APFState, Fleet
+from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.params import PAPER as P
 
 FAR = 5000.0

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
 from groundstation.avoid.params import PAPER
-from simlink.fake.autopilot import ARDUPLANE, PX4, STEP_MS, Autopilot, Mode, Packer, px4_custom_mode
+from simlink.fake.autopilot import PX4, STEP_MS, Autopilot, Mode, Packer, px4_custom_mode
 from simlink.fake.mission_server import REQUEST_RETRY_S, UPLOAD_TIMEOUT_S, Item
 
 GCS_SYS, GCS_COMP = 255, 190

@@ -7,7 +7,6 @@ sub-step at a time in plain Python; the tests hold the vectorised planner to it.
 
 import math
 
-import time
 
 import numpy as np
 import pytest

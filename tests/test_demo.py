@@ -1,7 +1,6 @@
 """The demo's progress thread reads the service's published status, never its live state (issue 13)."""
 
 import json
-import threading
 from types import SimpleNamespace
 
 from groundstation.tools import demo

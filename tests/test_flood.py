@@ -8,7 +8,6 @@ process even when it fails."""
 from __future__ import annotations
 
 import random
-import selectors
 import socket
 import subprocess
 import sys
@@ -221,9 +220,12 @@ def test_flood_on_loopback_does_not_starve_a_well_behaved_aircraft(kind):
         got = {b for b, _ in svc.positions}
         lost = [b for b in sent_positions if b not in got]
         late = max(lat for _, lat in svc.positions)
-        print(f"\n{kind}: flood {flood_sent} datagrams in {flood_s:.2f} s; link took {getattr(link, 'datagrams', '?')} datagrams, "
+        print(f"\n{kind}: flood {flood_sent} datagrams in {flood_s:.2f} s; "
+              f"link took {getattr(link, 'datagrams', '?')} datagrams, "
               f"dropped {getattr(link, 'dropped', '?')} ({getattr(link, 'dropped_bytes', '?')} B), bad {link.bad}; well-behaved: "
-              f"{len(sent_positions)} positions sent ({len([b for b in sent_positions if 0 <= b / 1000.0 - (flood_started - svc.t0) <= flood_s])} during the flood), {len(lost)} lost, worst latency {late * 1000:.0f} ms")
+              f"{len(sent_positions)} positions sent "
+              f"({len([b for b in sent_positions if 0 <= b / 1000.0 - (flood_started - svc.t0) <= flood_s])} during the flood), "
+              f"{len(lost)} lost, worst latency {late * 1000:.0f} ms")
         assert flood_sent > 50_000
         during = [b for b in sent_positions if 0 <= b / 1000.0 - (flood_started - svc.t0) <= flood_s]
         assert len(during) >= 4, "the flood was over too soon to show anything"

@@ -16,7 +16,8 @@ value = st.recursive(scalar, lambda kids: st.lists(kids, max_size=4) | st.dictio
                      max_leaves=12)
 entry = st.fixed_dictionaries({"link": st.one_of(st.integers(-3, 1030), value), "sysid": st.one_of(st.integers(-3, 260), value),
                                "state": st.one_of(st.sampled_from(sorted(HELD_STATES)), value),
-                               "target": st.one_of(st.none(), st.lists(st.one_of(st.floats(-200, 200), st.just(math.nan)), min_size=2, max_size=4), value),
+                               "target": st.one_of(st.none(), st.lists(st.one_of(st.floats(-200, 200), st.just(math.nan)),
+                                                                       min_size=2, max_size=4), value),
                                "resume_seq": st.one_of(st.integers(-3, 70000), value)},
                               optional={"since": st.one_of(st.floats(allow_nan=True, allow_infinity=True), value)})
 documents = st.one_of(

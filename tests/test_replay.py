@@ -1,7 +1,6 @@
 """Replay of .tlog files: tracks by log time, the original rules, damage reported (issue 6)."""
 
 import json
-import math
 
 import pytest
 

@@ -10,13 +10,11 @@ even when a test fails.
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.tools.replay import read_tlog

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

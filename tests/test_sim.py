@@ -5,7 +5,6 @@ import pytest
 
 from groundstation.shell import course
 from groundstation.avoid import geo
-from groundstation.avoid.params import PAPER as P
 from simlink.fake import airframe
 from simlink.experiments import scorefile
 from simlink.world import sim
@@ -129,7 +128,8 @@ def test_no_avoidance_totals_within_half_a_percent_of_published():
     published = np.array([1703, 742, 147])
     # 18 of the 24 courses reproduce their score file exactly; the other six differ by a few
     # waypoints and conflicts either way (the 32-plane courses most), which in sum is 4
-    # waypoints (0.23 %) and 3 conflicts (0.40 %) short and no collision off. 0.5 % (8 waypoints, 3.7 conflicts) and one collision leave no room for
+    # waypoints (0.23 %) and 3 conflicts (0.40 %) short and no collision off. 0.5 % (8 waypoints, 3.7 conflicts) and one
+    # collision leave no room for
     # another course to go wrong by more than a couple of events.
     assert np.all(np.abs(tot[:2] - published[:2]) <= 0.005 * published[:2]), tot
     assert abs(tot[2] - published[2]) <= 1, tot

@@ -780,7 +780,8 @@ def commanded(r, k, after=-math.inf, before=math.inf):
 
 def test_behind_mavproxy_the_later_service_stands_by_hearing_the_first_through_the_aircraft():
     a, b = head_on(gap=700.0)
-    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], nonce=500), ServiceConfig(connect=["sim"], nonce=100)], starts=[0.0, 5.0])
+    r = MavProxy([a, b], [ServiceConfig(connect=["sim"], nonce=500), ServiceConfig(connect=["sim"], nonce=100)],
+                 starts=[0.0, 5.0])
     r.run(60.0)
     first, second = r.cores
     # the later one stands by though its nonce is the lower: it heard an active service first

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.avoid import apf, geo, policy, separation
+from groundstation.avoid import geo, policy, separation
 from groundstation.tools import replay
 from groundstation.avoid.fleet import Fleet
 from groundstation.shell.links import TlogWriter, mavlink

@@ -14,7 +14,7 @@ from groundstation.mav.handover import State
 
 
 def vehicle_status(gs, v: Vehicle, now: float) -> dict:
-    return {**v.track.status(now, gs.cfg.lost_timeout), "autopilot": v.profile.name,
+    return {**v.track.status(now, gs.cfg.lost_timeout), "autopilot": v.profile.name, "phase": v.phase.value,
             "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
             "mission_items": len(v.place.items or []), "mission_current": v.place.reported,
             "mission_expected": v.place.expected, "guided": v.guided.summary(),
@@ -68,14 +68,15 @@ def snapshot(gs, now: float, recent: int = 50) -> dict:
              "path": [[round(float(px_[k]), 1), round(float(py_[k]), 1)] for px_, py_ in path],
              "loss": st["packet_loss"], "rtt_s": st["rtt_s"]}
         if v is None:
-            e.update(mode="ADS-B", held=False, target=None, telemetry_hz=None, mission=[], state=None)
+            e.update(mode="ADS-B", held=False, target=None, telemetry_hz=None, mission=[], state=None, phase=None)
         else:
             g = v.guided
             tgt = (g.want_target or g.flying_target) if g.holding else None
             if tgt is not None:
                 tx, ty = frame.to_local(np.array([tgt.lat]), np.array([tgt.lon]))
                 tgt = {"lat": tgt.lat, "lon": tgt.lon, "alt": tgt.alt, "x": round(float(tx[0]), 1),
-                       "y": round(float(ty[0]), 1), "acknowledged": g.flying_target is not None and g.flying_target == g.want_target}
+                       "y": round(float(ty[0]), 1),
+                       "acknowledged": g.flying_target is not None and g.flying_target == g.want_target}
             ahead = [it for it in (v.place.items or []) if v.place.expected is None or it[0] >= v.place.expected][:3]
             if ahead:
                 mx, my = frame.to_local(np.array([it[1] for it in ahead]), np.array([it[2] for it in ahead]))
@@ -84,7 +85,7 @@ def snapshot(gs, now: float, recent: int = 50) -> dict:
                 mission = []
             mode = "lost" if st["lost"] else ("held" if g.state is State.HELD_ELSEWHERE or g.overridden
                                               else g.modes.name())
-            e.update(mode=mode, held=g.holding, state=g.state.value, target=tgt,
+            e.update(mode=mode, held=g.holding, state=g.state.value, target=tgt, phase=v.phase.value,
                      telemetry_hz=v.telemetry.summary()["measured_hz"], mission=mission)
         craft.append(e)
     return {"time": round(now + gs.unix_offset, 3), "uptime_s": round(now - (gs.started if gs.started is not None else now), 2),

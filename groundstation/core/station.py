@@ -32,20 +32,20 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from typing import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.avoid import geo, policy, separation
-from groundstation.avoid.fleet import APFState, Fleet
-from groundstation.avoid.plan import Picture, Steer, Vertical, plan
-from groundstation.core import decisions as dec, reports
+from groundstation.avoid import geo, policy
+from groundstation.avoid.fleet import APFState
+from groundstation.avoid.plan import Picture
+from groundstation.core import reports
+from groundstation.core.acting import Acting
 from groundstation.core.alerting import Alerting
 from groundstation.core.config import Config
 from groundstation.core.decisions import DecisionBook
-from groundstation.core.output import FORWARD, Output, Send
+from groundstation.core.output import Output, Send
 from groundstation.core.percentiles import Percentiles
 from groundstation.core.picture import picture
 from groundstation.core.roles import Roles
@@ -53,8 +53,7 @@ from groundstation.core.routing import Router
 from groundstation.core.vehicle import Vehicle, known_goal
 from groundstation.mav import fence
 from groundstation.mav.autopilots import profile_for
-from groundstation.mav.codec import statustext
-from groundstation.mav.commands import Target, copies_for_loss
+from groundstation.mav.commands import copies_for_loss
 from groundstation.mav.peers import Beacon, Role, heartbeat_message, heartbeat_sign, is_peer_heartbeat
 from groundstation.mav.performance import sized
 from groundstation.mav.phase import Phase
@@ -92,16 +91,15 @@ class GroundStation:
         self.timed_out_ticks = 0      # decisions whose wall-clock budget degraded clusters to tuned
         self.last_rx = 0.0
         self.invalid_positions = 0
-        self.interventions = 0
         # bounded, for long runs: the decisions' costs in a fixed histogram, the last interventions
         self.decision_ms = Percentiles()
         self.decision_latency_ms = Percentiles()
-        self.interventions_log: deque[dict] = deque(maxlen=256)
         self.sized_params = self.p
         self.roles = Roles(cfg, links, self.vehicles, inherited)
         self.router = Router(cfg, self.unix_offset)
         self.book = DecisionBook(cfg, self.unix_offset)
         self.alerting = Alerting(self.p)
+        self.acting = Acting(cfg, self.book, self.alerting)
         self.last_picture: Picture | None = None
         self.last_tracks: list[Track] = []
         self._tick_soon = False
@@ -305,6 +303,14 @@ class GroundStation:
         return self.router.rejected
 
     @property
+    def interventions(self) -> int:
+        return self.acting.interventions
+
+    @property
+    def interventions_log(self):
+        return self.acting.log
+
+    @property
     def commanding(self) -> bool:
         return self.roles.commanding
 
@@ -385,7 +391,7 @@ class GroundStation:
         goals = [known_goal(v, waypoints[k], now) for k, v in enumerate(vehicles)]
         for v in vehicles:
             if v is not None:
-                v.update_phase(cfg.flying_speed, self._floor(v), self.p.alt_safe)
+                v.update_phase(cfg.flying_speed, self.acting.floor(v), self.p.alt_safe)
                 v.update_envelope(self.frame)
         controlled = np.array([v is not None and not t.is_lost(now, cfg.lost_timeout) and t.custom_mode is not None
                                and t.flying(cfg.flying_speed)       # never an aircraft on the ground
@@ -415,12 +421,13 @@ class GroundStation:
         new_state = d.state()
         for k, t in enumerate(tracks):
             self.apf_state[t.key] = new_state.row(k)
-        self._monitor(tracks, vehicles, pic.fleet)
+        self.acting.monitor(tracks, vehicles, pic.fleet)
         self.last_tracks, self.last_picture = tracks, pic
         out += self.alerting.assess(d, pic, tracks, vehicles, self._ours(), now)
-        out += self._breaches(vehicles, pic, now)
+        out += self.acting.breaches(vehicles, pic, now)
         if cfg.avoidance != "none" and self.commanding:
-            out += self._act(d, pic, tracks, vehicles, controlled, now)
+            out += self.acting.act(d, pic, tracks, vehicles, controlled, now, self.role is Role.STOPPING,
+                                   self._log_events, self.started)
         if t0 is not None:
             ms = (self.timer() - t0) * 1000
             self.decision_ms.add(ms)
@@ -428,160 +435,8 @@ class GroundStation:
                 self.decision_latency_ms.add((now - self.last_rx) * 1000 + ms)
         return self._output(out, now)
 
-    def _breaches(self, vehicles, pic: Picture, now: float) -> list[Send]:
-        """An aircraft outside its envelope (predicted to now): reported once a breach, to the
-        log and a forwarded GCS; the autopilot flies its own FENCE_ACTION."""
-        out: list[Send] = []
-        for k, v in enumerate(vehicles):
-            if v is None or v.envelope is None or not v.envelope.horizontal:
-                continue
-            outside = not bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))
-            if outside and not v.breaching:
-                log.warning("%s: outside its fence (phase %s)", v.track.name, v.phase.value)
-                out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} outside its fence",
-                                                          mavlink.MAV_SEVERITY_WARNING)))
-            v.breaching = outside
-        return out
-
     def _ours(self) -> set:
         return {v.sysid for v in self.vehicles.values()}
-
-    def _floor(self, v: Vehicle) -> float:
-        """No target below this (m above home): --alt-floor, else the aircraft's own."""
-        return self.cfg.alt_floor if self.cfg.alt_floor is not None else v.place.floor(self.p.alt_safe)
-
-    def _level(self, v: Vehicle | None, t: Track) -> float:
-        """A horizontal resolution's target altitude: level at the mission leg's altitude (the
-        fix's when no leg is known), within the aircraft's floor and --alt-ceiling."""
-        alt = t.fix.alt if t.fix is not None else 100.0
-        if v is None:
-            return alt
-        leg = v.place.current_alt()
-        alt = max(leg if leg is not None else alt, self._floor(v))
-        alt = alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
-        return alt if v.envelope is None else v.envelope.clamp_alt(alt)
-
-    def _vertical(self, d, pic: Picture, tracks, vehicles, alt) -> Vertical | None:
-        """What plan needs to resolve vertically (--resolve vertical|both), or None."""
-        cfg = self.cfg
-        if cfg.resolve == "horizontal":
-            return None
-        mission_alt = [v.place.current_alt() if v is not None else None for v in vehicles]
-        perf = [v.params.perf if v is not None else None for v in vehicles]
-        return Vertical(
-            cfg.resolve, np.array([a if m is None else m for a, m in zip(alt, mission_alt)], float),
-            np.array([t.sysid for t in tracks]),
-            np.array([f.climb_limit if f is not None else 0.0 for f in perf], float),
-            np.array([f.sink_limit if f is not None else 0.0 for f in perf], float),
-            np.array([v.sense if v is not None else 0 for v in vehicles], int),
-            policy.step(pic.fleet, None, pic.p, "none").bearing,
-            np.array([self._floor(v) if v is not None else -np.inf for v in vehicles], float), cfg.alt_ceiling,
-            # (coordinated's own search is not run twice: its fallback, tuned, looks further)
-            policy.step(pic.fleet, d.state(), pic.p.replace(cpa_horizon=pic.p.cpa_horizon + pic.p.resolve_horizon_s),
-                        "tuned" if cfg.avoidance == "coordinated" else cfg.avoidance))
-
-    def _act(self, d, pic: Picture, tracks, vehicles, controlled, now: float) -> list[Send]:
-        cfg = self.cfg
-        held = np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
-        if self.role is Role.STOPPING:
-            controlled = controlled & held      # stopping: only what we hold is still steered (and released when clear)
-        last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
-        resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
-        alt = [self._level(v, t) for t, v in zip(tracks, vehicles)]
-        vertical = self._vertical(d, pic, tracks, vehicles, alt)
-        # stopping, even the steer policy lets each aircraft go once nothing repels it
-        policy_now = "intervene" if self.role is Role.STOPPING else cfg.policy
-        # stopping, what is held goes back at exit_grace_s anyway: no test of its mission
-        check_mission = self.role is not Role.STOPPING and pic.p.handback_horizon > 0
-        envelopes = [v.envelope if v is not None else None for v in vehicles]
-        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
-                             cfg.lookahead_s, vertical, check_mission=check_mission, envelopes=envelopes)
-        for k, v in enumerate(vehicles):
-            if v is not None:
-                v.last_repelled = float(last[k])
-                if vertical is not None:
-                    v.sense = int(vertical.sense[k])
-        out: list[Send] = []
-        for a in actions:
-            v = vehicles[a.row]
-            msgs: list = []
-            if v.guided.holding and v.track.fix is not None:
-                # position-target has no ack: the track turning toward the point is its ack
-                f = v.track.fix
-                v.guided.observe_track(f.lat, f.lon, f.heading, now)
-            if isinstance(a, Steer):
-                msgs += self._steer(v, a, d, tracks, pic, vertical, now)
-            else:
-                msgs += v.guided.release(a.seq, now)
-                if msgs:
-                    log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
-                    msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
-                    why = f"to {v.place.resume_note()}: clear of every field for the hold time"
-                    if check_mission:
-                        why += (f", its mission predicted {pic.p.handback_d_safe:.0f} m clear for "
-                                f"{pic.p.handback_horizon:g} s")
-                    self.book.handback(v, a.seq, now, why)
-            out += [Send(v.link, v.sysid, m) for m in msgs]
-            self._log_events(v, now)
-        return out
-
-    def _steer(self, v: Vehicle, a: Steer, d, tracks, pic: Picture, vertical, now: float) -> list:
-        wanted = Target(a.lat, a.lon, a.alt)
-        starting = not v.guided.holding
-        target = self._rate_limited(v, wanted, starting, now)
-        msgs = v.guided.steer(target, now)
-        sent = bool(msgs)
-        if starting and v.guided.holding:
-            msgs += self._announce(v, a.row, d, tracks, target, pic.fleet, now,
-                                   vertical.early if vertical is not None else None)
-        if v.guided.holding and v.guided.want_target == target and target is wanted and (sent or starting):
-            self.book.target(v, a.row, d, tracks, target, pic.fleet, self.alerting.alerts, self.alerting.measures,
-                             now, dec.INTERVENTION if starting else dec.TARGET_CHANGE)
-        return msgs
-
-    def _rate_limited(self, v: Vehicle, target: Target, starting: bool, now: float) -> Target:
-        """The target to send: ``target``, or the one already sent while the command interval
-        since it runs (within half a tick: a late tick must not make the next one wait a whole
-        period more); the first target of a hold goes at once."""
-        held = v.guided.want_target
-        if starting or held is None or held.key == target.key:
-            if starting:
-                v.target_set_at = now
-            return target
-        if now - v.target_set_at < self.cfg.command_interval_s - 0.5 / self.cfg.tick_hz:
-            v.targets_held_back += 1
-            return held                  # the one sent stands until the interval is up
-        v.target_set_at = now
-        return target
-
-    def _announce(self, v: Vehicle, k: int, d, tracks, target: Target, fleet: Fleet, now: float,
-                  early=None) -> list:
-        j, dist = int(d.threat[k]), d.threat_dist[k]
-        if j < 0 and early is not None and early.threat[k] >= 0:
-            # held for a climb or descent on the longer horizon (--resolve vertical|both)
-            j, dist = int(early.threat[k]), early.threat_dist[k]
-        if j >= 0:
-            brg = float(geo.compass(fleet.x[j] - fleet.x[k], fleet.y[j] - fleet.y[k]))
-            why = f"intruder {tracks[j].name} at {dist:.0f} m bearing {brg:03.0f}"
-        else:
-            why = "steer policy"
-        what = (f"GUIDED {v.form.value} to {target.lat:.6f},{target.lon:.6f} at {target.alt:.0f} m "
-                f"(bearing {d.bearing[k]:03.0f}, turn {d.turn[k]:+.1f})")
-        log.info("%s: %s: %s", v.track.name, why, what)
-        self.interventions += 1
-        self.interventions_log.append({"t": round(now - (self.started or now), 2), "aircraft": v.track.name,
-                                       "why": why, "what": what})
-        return [statustext(f"APF: {why}"[:50])]
-
-    def _monitor(self, tracks, vehicles, fleet: Fleet) -> None:
-        if len(tracks) < 2:
-            return
-        sep = separation.min_separation(fleet.x, fleet.y)
-        for k, v in enumerate(vehicles):
-            if v is not None:
-                v.min_sep = min(v.min_sep, float(sep[k]))
-                if sep[k] < self.p.d_conflict:
-                    v.conflicts += 1
 
     # -- the end ----------------------------------------------------------------------------------
     def release_all(self, now: float) -> Output:

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.mav.mission import MISSION
 
 def command_result_name(code: int) -> str:
     entry = mavlink.enums["MAV_RESULT"].get(int(code))

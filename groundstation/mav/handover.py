@@ -58,7 +58,8 @@ from groundstation.avoid import geo
 from groundstation.mav.autopilots import ARDUPLANE, AutopilotProfile, ModeTracker
 from groundstation.mav.channel import Answer, CommandChannel, Kind, PendingCommand
 from groundstation.mav.commands import CommandForm, RetryPolicy, Target
-from groundstation.mav.codec import encode_do_set_mode, encode_guided_item, encode_position_target, encode_reposition, encode_set_mode
+from groundstation.mav.codec import (encode_do_set_mode, encode_guided_item, encode_position_target,
+                                     encode_reposition, encode_set_mode)
 from groundstation.mav.mission import set_current_message
 from groundstation.mav.rtt import RttEstimator
 

@@ -101,7 +101,7 @@ class Service:
         self.core = GroundStation(cfg, len(self.links), inherited=inherited,
                                   unix_offset=self.clock.unix() - self.clock(), timer=time.perf_counter,
                                   decision_budget_s=budget)
-        self.senders = {l.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for l in self.links}
+        self.senders = {lk.index: mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid) for lk in self.links}
         if cfg.signing_key:
             # everything we send is signed, one signing stream per link (link id = link index)
             for index, mav in self.senders.items():
@@ -228,7 +228,7 @@ class Service:
         # on a grid, so that the loop's wake-up jitter does not lengthen every period
         self._next_publish = self._next_publish + period if real - self._next_publish < period else real + period
         snap = self.core.snapshot(now)
-        snap["links"] = [self._link_status(l) for l in self.links]
+        snap["links"] = [self._link_status(lk) for lk in self.links]
         snap["forward"] = None if self.forward is None else self._link_status(self.forward)
         self.web.publish(snap)
 
@@ -333,10 +333,10 @@ class Service:
                 self._open(link, now)
         # a udpin link reads fairly within a budget and may keep bytes queued (links.py,
         # UdpInLink.read): read those again now, without waiting for the socket to be readable
-        queued = [l for l in self.links + ([self.forward] if self.forward else [])
-                  if l.up and getattr(l, "pending", 0)]
+        queued = [lk for lk in self.links + ([self.forward] if self.forward else [])
+                  if lk.up and getattr(lk, "pending", 0)]
         ready = [key.data for key, _ in self.sel.select(0.0 if queued else self.clock.real(timeout))]
-        for link in ready + [l for l in queued if l not in ready]:
+        for link in ready + [lk for lk in queued if lk not in ready]:
             try:
                 msgs = link.read()
             except LinkError as exc:
@@ -408,7 +408,7 @@ class Service:
 
     # -- reports --------------------------------------------------------------------------------
     def write_status(self, now: float) -> None:
-        data = {"time": time.time(), **self.core.status(now), "links": [self._link_status(l) for l in self.links]}
+        data = {"time": time.time(), **self.core.status(now), "links": [self._link_status(lk) for lk in self.links]}
         journal.write_atomic(self.cfg.status, json.dumps(data, indent=1, default=str))
 
     def write_summary(self, now: float, final: bool) -> None:
@@ -416,10 +416,10 @@ class Service:
         power cut leaves the last whole one, its "final" false."""
         journal.write_atomic(self.cfg.summary, json.dumps({**self.summary(now), "final": final}, default=str))
 
-    def _link_status(self, l: Link) -> dict:
-        return {"index": l.index, "url": l.url, "up": l.up, "messages": l.messages, "bad": l.bad,
-                "sent": l.sent, "error": l.error, "dropped": getattr(l, "dropped", 0),
-                "dropped_bytes": getattr(l, "dropped_bytes", 0)}
+    def _link_status(self, lk: Link) -> dict:
+        return {"index": lk.index, "url": lk.url, "up": lk.up, "messages": lk.messages, "bad": lk.bad,
+                "sent": lk.sent, "error": lk.error, "dropped": getattr(lk, "dropped", 0),
+                "dropped_bytes": getattr(lk, "dropped_bytes", 0)}
 
     def summary(self, now: float) -> dict:
         core = self.core
@@ -436,9 +436,9 @@ class Service:
             "role": core.role.value, "nonce": core.nonce, "role_changes": core.role_changes,
             "aircraft": core.aircraft_summary(), "traffic": len(core.traffic),
             "interventions": core.interventions,
-            "garbled_bytes_events": sum(l.bad for l in self.links), "invalid_positions": core.invalid_positions,
+            "garbled_bytes_events": sum(lk.bad for lk in self.links), "invalid_positions": core.invalid_positions,
             "signing_rejected": dict(core.rejected),
-            "links": [self._link_status(l) for l in self.links], "link_events": self.link_events,
+            "links": [self._link_status(lk) for lk in self.links], "link_events": self.link_events,
             "exit": self.exit_report,
             "decision_ms_p50": pct(core.decision_ms, 50), "decision_ms_p99": pct(core.decision_ms, 99),
             "decision_latency_ms_p50": pct(core.decision_latency_ms, 50),

@@ -129,8 +129,9 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                    help="a MAVLink link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
                         "or a serial DEVICE,BAUD (repeatable)")
     r.add_argument("--avoidance", choices=policy.MODES, default="tuned",
-                   help="APF mode, as in simlink score: tuned (default), paper (CSSE11-03 as published), "
-                        "or none (monitor only, command nothing)")
+                   help="APF mode, as in simlink score: tuned (default), coordinated (a joint manoeuvre per "
+                        "conflict cluster, degraded to tuned past half a tick's wall time), paper (CSSE11-03 as "
+                        "published), or none (monitor only, command nothing)")
     r.add_argument("--policy", choices=("intervene", "steer"), default="intervene",
                    help="intervene: GUIDED only while repelled (default); steer: every aircraft every tick")
     r.add_argument("--command", choices=("guided-item", "reposition", "position-target"), default=None,
@@ -168,9 +169,11 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                         "does the two; the higher of a pair climbs and the lower descends (ties by sysid), "
                         "and each returns to its mission altitude on hand-back (default horizontal)")
     r.add_argument("--alt-floor", type=float, default=None, metavar="M",
-                   help="with --resolve vertical|both: no target below M metres above home")
+                   help="no target below M metres above home (default: each aircraft's lowest en-route "
+                        "waypoint, else 50 m)")
     r.add_argument("--alt-ceiling", type=float, default=None, metavar="M",
-                   help="with --resolve vertical|both: no target above M metres above home")
+                   help="no target above M metres above home (default: none; a fence's FENCE_ALT_MAX "
+                        "bounds it too)")
     r.add_argument("--hold", type=float, default=3.0, metavar="S",
                    help="intervene: seconds an aircraft stays in GUIDED after the last repulsion (default 3)")
     r.add_argument("--tick-hz", type=float, default=1.0,
@@ -202,8 +205,8 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                         "(default 30; 0: hand every aircraft back at once; a second Ctrl-C: at once)")
     r.add_argument("--web", metavar="HOST:PORT",
                    help="serve the operator's page here (port 0: any free one; the log says which): the live "
-                        "map, alert levels, links and decisions, streamed over a WebSocket 4 times a second, "
-                        "and GET /api/state, /api/decisions?since=T for scripts")
+                        "map, alert levels, links and decisions, streamed over a WebSocket 5 times a second "
+                        "while a page is open, and GET /api/state, /api/decisions?since=T for scripts")
     r.add_argument("--tiles", metavar="URL", help="with --web: draw over map tiles from this {z}/{x}/{y} URL")
     r.add_argument("--decisions", metavar="FILE.jsonl",
                    help="append one JSON line per decision: intervention, target change, hand-back, lost "
@@ -315,8 +318,10 @@ def cmd_run(args) -> int:
         raise ValueError(f"--command-interval {args.command_interval}: must not be negative")
     cfg = ServiceConfig(connect=args.connect, tick_hz=args.tick_hz, command_interval_s=args.command_interval,
                  avoidance=args.avoidance, policy=args.policy,
-                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state, size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
-                 signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid, compid=args.compid, course=course,
+                 command=args.command, telemetry_hz=args.telemetry_hz, state=args.state,
+                 size_to_aircraft=not args.no_sizing, standby=args.standby, require_signing=args.require_signing,
+                 signing_key=read_key(args.signing_key) if args.signing_key else None, sysid=args.sysid,
+                 compid=args.compid, course=course,
                  forward=args.forward, tlog=args.tlog, status=args.status, summary=args.summary, duration=args.duration,
                  exit_grace_s=args.exit_grace, web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,

@@ -11,13 +11,13 @@ GLOBAL_POSITION_INT, interpolated to every whole second of the log (the original
 original rules; an encounter is a run of seconds a pair spends inside the conflict zone, with
 its closest approach. Beside them, the 3-D counts (issue 19): the same, only when the pair is
 also within ``h_conflict`` / ``h_collision`` vertically (GLOBAL_POSITION_INT ``alt``, MSL,
-interpolated like the position); a flat log's 3-D counts are its 2-D ones. At each second the APF is run over the reconstructed fleet, and the
+interpolated like the position); a flat log's 3-D counts are its 2-D ones. At each second the APF is run over the
+reconstructed fleet, and the
 advisories the service would have issued are listed.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import struct

@@ -234,7 +234,7 @@ def table(rows: list[LinkRun]) -> str:
     for planes, field in cells:
         lines.append(f"{planes} planes / {field} m (sum of {len({r.course for r in rows if r.planes == planes})} courses): "
                      "waypoints / conflicts / collisions (3-D: conflicts / collisions)")
-        lines.append(f"| latency | loss | compensation on | compensation off |")
+        lines.append("| latency | loss | compensation on | compensation off |")
         lines.append("|---|---|---|---|")
         for lat in sorted({r.latency_ms for r in rows}):
             for loss in sorted({r.loss for r in rows}):

@@ -564,5 +564,6 @@ class Fleet:
         lines.append(
             f"fleet: {s['planes']} aircraft, {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s "
             f"(speed {s['speed']:g}, achieved {s['achieved_speed']}), waypoints {s['waypoints']}, "
-            f"conflicts {s['conflicts']}, collisions {s['collisions']} (3-D: {s['conflicts_3d']}, {s['collisions_3d']}), ignored {s['ignored']} ({s['stop_reason']})")
+            f"conflicts {s['conflicts']}, collisions {s['collisions']} (3-D: {s['conflicts_3d']}, {s['collisions_3d']}), "
+            f"ignored {s['ignored']} ({s['stop_reason']})")
         return lines

@@ -117,7 +117,8 @@ def main() -> int:
     base = results[0]["service_cpu"]
     print(f"{a.planes} aircraft, {a.seconds:.0f} s measured after {a.warmup:.0f} s, real time, 4 Hz telemetry")
     for r in results:
-        line = f"  {r['variant']:<9} service CPU {r['service_cpu'] * 100:5.1f}% of a core ({r['service_cpu'] / base:4.2f}x no-web)"
+        line = (f"  {r['variant']:<9} service CPU {r['service_cpu'] * 100:5.1f}% of a core "
+                f"({r['service_cpu'] / base:4.2f}x no-web)")
         if "age_p50" in r:
             line += (f"; page drew {r['drawn']} aircraft, {r['draws_hz']:.1f} snapshots/s, position age "
                      f"p50 {r['age_p50'] * 1000:.0f} ms, p99 {r['age_p99'] * 1000:.0f} ms ({r['ages']} drawn positions)")

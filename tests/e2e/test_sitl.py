@@ -9,7 +9,6 @@ decoder accepts, from component 1 of sysids 1 and 2.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import pytest

@@ -26,7 +26,8 @@ def test_two_services_behind_mavproxy_one_commands_and_the_standby_takes_over_wi
     print(sm.report(r))
     # the later one stood by, and service 1 was killed mid-intervention
     assert r["service2_role_at_kill"] == "standby" and r["held_at_kill"], r
-    assert r["roles"]["service1_last"] == "active" and [c[1] for c in r["roles"]["service2_changes"]] in (["standby", "active"], ["standby", "active", "stopping"])
+    assert r["roles"]["service1_last"] == "active"
+    assert [c[1] for c in r["roles"]["service2_changes"]] in (["standby", "active"], ["standby", "active", "stopping"])
     # exactly one commands: the standby sent nothing before the kill, and no second of the run
     # saw both command one aircraft
     assert r["service2_commands_before_kill"] == 0 and r["commands"][0] > 0

@@ -7,7 +7,8 @@ change is unwrapped from it, signed (+ right). ``t90``/``t180``: first time the 
 90/180 degrees in the direction of the first turn. Radius: ``r_fit`` is a least-squares circle
 (Kasa) through the positions while the change is between 15 and 75 degrees (the steady part
 of the first turn), ``advance``/``transfer`` the displacement along/across the initial course
-from the command to the 90-degree point (both R for a circle entered at once), ``r_rate`` is ground speed / turn rate at the fastest 1 s of that turn;
+from the command to the 90-degree point (both R for a circle entered at once), ``r_rate`` is ground speed / turn rate
+at the fastest 1 s of that turn;
 ``r_bank`` = V^2 / (g tan(peak roll)) for comparison.
 """
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))          # tests/
 import sitl                                                            # noqa: E402
-from sitl import AUTO, GUIDED, GCS_COMPID, GCS_SYSID, Home, M, Sitl, bearing, distance, offset  # noqa: E402
+from sitl import GUIDED, GCS_COMPID, GCS_SYSID, Home, M, Sitl, distance, offset  # noqa: E402
 from pymavlink import mavutil                                          # noqa: E402
 
 HOME = Home(-35.363262, 149.165237, 584.0, 0.0)
@@ -84,7 +84,8 @@ def main(argv=None) -> int:
                       if m.get_type() in ("HEARTBEAT", "GLOBAL_POSITION_INT")}))
         for name, log in (("SERIAL0", s0), ("SERIAL1", l1), ("SERIAL2", l2)):
             print(f"default GLOBAL_POSITION_INT on {name}: {rate(log)[0]:.2f} Hz ({rate(log)[1]} msgs); "
-                  f"ATTITUDE {rate(log, 'ATTITUDE')[0]:.2f} Hz; HEARTBEAT {len([m for m in log if m.get_type() == 'HEARTBEAT'])}/20 s")
+                  f"ATTITUDE {rate(log, 'ATTITUDE')[0]:.2f} Hz; "
+                  f"HEARTBEAT {len([m for m in log if m.get_type() == 'HEARTBEAT'])}/20 s")
 
         ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 4)
         print("SET_MESSAGE_INTERVAL(33, 250000 us) on SERIAL0 ->", ack.to_dict())
@@ -97,7 +98,7 @@ def main(argv=None) -> int:
 
         # REQUEST_DATA_STREAM on SERIAL1 (no interval override there)
         s1.conn.mav.request_data_stream_send(ac.sysid, 1, M.MAV_DATA_STREAM_POSITION, 4, 1)
-        t_req = time.monotonic()
+        _ = time.monotonic()
         s0, (l1, l2) = window(fleet, [s1, s2], 10)
         kinds = sorted({m.get_type() for m in l1} - {m.get_type() for m in l2})
         print("REQUEST_DATA_STREAM(POSITION, 4 Hz, start) on SERIAL1 -> message types on SERIAL1 not on SERIAL2:",

@@ -1,0 +1,191 @@
+"""Acting on a decision: the plan's actions become guided targets and hand-backs, each
+within the aircraft's floor, ceiling and envelope, rate-limited, announced and logged; and the
+separation monitor and fence-breach reports that go with them. Part of the sans-IO core
+(groundstation.core.station calls it once a tick)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from groundstation.avoid import geo, policy, separation
+from groundstation.avoid.fleet import Fleet
+from groundstation.avoid.plan import Picture, Steer, Vertical, plan
+from groundstation.core import decisions as dec
+from groundstation.core.output import FORWARD, Send
+from groundstation.core.vehicle import Vehicle
+from groundstation.mav.codec import statustext
+from groundstation.mav.commands import Target
+from groundstation.mav.tracks import Track
+
+log = logging.getLogger("groundstation")
+
+
+class Acting:
+    def __init__(self, cfg, book, alerting):
+        self.cfg, self.book, self.alerting = cfg, book, alerting
+        self.interventions = 0
+        self.log: deque[dict] = deque(maxlen=256)      # the last interventions, for the status file
+        self.started: float | None = None
+
+    def breaches(self, vehicles, pic: Picture, now: float) -> list[Send]:
+        """An aircraft outside its envelope (predicted to now): reported once a breach, to the
+        log and a forwarded GCS; the autopilot flies its own FENCE_ACTION."""
+        out: list[Send] = []
+        for k, v in enumerate(vehicles):
+            if v is None or v.envelope is None or not v.envelope.horizontal:
+                continue
+            outside = not bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))
+            if outside and not v.breaching:
+                log.warning("%s: outside its fence (phase %s)", v.track.name, v.phase.value)
+                out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} outside its fence",
+                                                          mavlink.MAV_SEVERITY_WARNING)))
+            v.breaching = outside
+        return out
+
+    def floor(self, v: Vehicle) -> float:
+        """No target below this (m above home): --alt-floor, else the aircraft's own."""
+        return self.cfg.alt_floor if self.cfg.alt_floor is not None else v.place.floor(self.cfg.params.alt_safe)
+
+    def level(self, v: Vehicle | None, t: Track) -> float:
+        """A horizontal resolution's target altitude: level at the mission leg's altitude (the
+        fix's when no leg is known), within the aircraft's floor and --alt-ceiling."""
+        alt = t.fix.alt if t.fix is not None else 100.0
+        if v is None:
+            return alt
+        leg = v.place.current_alt()
+        alt = max(leg if leg is not None else alt, self.floor(v))
+        alt = alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
+        return alt if v.envelope is None else v.envelope.clamp_alt(alt)
+
+    def vertical(self, d, pic: Picture, tracks, vehicles, alt) -> Vertical | None:
+        """What plan needs to resolve vertically (--resolve vertical|both), or None."""
+        cfg = self.cfg
+        if cfg.resolve == "horizontal":
+            return None
+        mission_alt = [v.place.current_alt() if v is not None else None for v in vehicles]
+        perf = [v.params.perf if v is not None else None for v in vehicles]
+        return Vertical(
+            cfg.resolve, np.array([a if m is None else m for a, m in zip(alt, mission_alt)], float),
+            np.array([t.sysid for t in tracks]),
+            np.array([f.climb_limit if f is not None else 0.0 for f in perf], float),
+            np.array([f.sink_limit if f is not None else 0.0 for f in perf], float),
+            np.array([v.sense if v is not None else 0 for v in vehicles], int),
+            policy.step(pic.fleet, None, pic.p, "none").bearing,
+            np.array([self.floor(v) if v is not None else -np.inf for v in vehicles], float), cfg.alt_ceiling,
+            # (coordinated's own search is not run twice: its fallback, tuned, looks further)
+            policy.step(pic.fleet, d.state(), pic.p.replace(cpa_horizon=pic.p.cpa_horizon + pic.p.resolve_horizon_s),
+                        "tuned" if cfg.avoidance == "coordinated" else cfg.avoidance))
+
+    def act(self, d, pic: Picture, tracks, vehicles, controlled, now: float, stopping: bool,
+            log_events: Callable, started: float | None) -> list[Send]:
+        """The decision to commands: the plan's actions, each a guided target or a hand-back.
+        ``stopping``: the service is stopping (nothing new is taken, no mission test on a
+        release); ``log_events(v, now)`` drains a vehicle's machine events after its command."""
+        self.started = started
+        cfg = self.cfg
+        held = np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
+        if stopping:
+            controlled = controlled & held      # stopping: only what we hold is still steered (and released when clear)
+        last = np.array([v.last_repelled if v is not None else -math.inf for v in vehicles], float)
+        resume = [v.place.resume_seq if v is not None else 0 for v in vehicles]
+        alt = [self.level(v, t) for t, v in zip(tracks, vehicles)]
+        vertical = self.vertical(d, pic, tracks, vehicles, alt)
+        # stopping, even the steer policy lets each aircraft go once nothing repels it
+        policy_now = "intervene" if stopping else cfg.policy
+        # stopping, what is held goes back at exit_grace_s anyway: no test of its mission
+        check_mission = not stopping and pic.p.handback_horizon > 0
+        envelopes = [v.envelope if v is not None else None for v in vehicles]
+        last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
+                             cfg.lookahead_s, vertical, check_mission=check_mission, envelopes=envelopes)
+        for k, v in enumerate(vehicles):
+            if v is not None:
+                v.last_repelled = float(last[k])
+                if vertical is not None:
+                    v.sense = int(vertical.sense[k])
+        out: list[Send] = []
+        for a in actions:
+            v = vehicles[a.row]
+            msgs: list = []
+            if v.guided.holding and v.track.fix is not None:
+                # position-target has no ack: the track turning toward the point is its ack
+                f = v.track.fix
+                v.guided.observe_track(f.lat, f.lon, f.heading, now)
+            if isinstance(a, Steer):
+                msgs += self._steer(v, a, d, tracks, pic, vertical, now)
+            else:
+                msgs += v.guided.release(a.seq, now)
+                if msgs:
+                    log.info("%s clear: handing back to AUTO at mission item %d", v.track.name, a.seq)
+                    msgs.append(statustext(f"APF: clear, AUTO at item {a.seq}"))
+                    why = f"to {v.place.resume_note()}: clear of every field for the hold time"
+                    if check_mission:
+                        why += (f", its mission predicted {pic.p.handback_d_safe:.0f} m clear for "
+                                f"{pic.p.handback_horizon:g} s")
+                    self.book.handback(v, a.seq, now, why)
+            out += [Send(v.link, v.sysid, m) for m in msgs]
+            log_events(v, now)
+        return out
+
+    def _steer(self, v: Vehicle, a: Steer, d, tracks, pic: Picture, vertical, now: float) -> list:
+        wanted = Target(a.lat, a.lon, a.alt)
+        starting = not v.guided.holding
+        target = self._rate_limited(v, wanted, starting, now)
+        msgs = v.guided.steer(target, now)
+        sent = bool(msgs)
+        if starting and v.guided.holding:
+            msgs += self._announce(v, a.row, d, tracks, target, pic.fleet, now,
+                                   vertical.early if vertical is not None else None)
+        if v.guided.holding and v.guided.want_target == target and target is wanted and (sent or starting):
+            self.book.target(v, a.row, d, tracks, target, pic.fleet, self.alerting.alerts, self.alerting.measures,
+                             now, dec.INTERVENTION if starting else dec.TARGET_CHANGE)
+        return msgs
+
+    def _rate_limited(self, v: Vehicle, target: Target, starting: bool, now: float) -> Target:
+        """The target to send: ``target``, or the one already sent while the command interval
+        since it runs (within half a tick: a late tick must not make the next one wait a whole
+        period more); the first target of a hold goes at once."""
+        held = v.guided.want_target
+        if starting or held is None or held.key == target.key:
+            if starting:
+                v.target_set_at = now
+            return target
+        if now - v.target_set_at < self.cfg.command_interval_s - 0.5 / self.cfg.tick_hz:
+            v.targets_held_back += 1
+            return held                  # the one sent stands until the interval is up
+        v.target_set_at = now
+        return target
+
+    def _announce(self, v: Vehicle, k: int, d, tracks, target: Target, fleet: Fleet, now: float,
+                  early=None) -> list:
+        j, dist = int(d.threat[k]), d.threat_dist[k]
+        if j < 0 and early is not None and early.threat[k] >= 0:
+            # held for a climb or descent on the longer horizon (--resolve vertical|both)
+            j, dist = int(early.threat[k]), early.threat_dist[k]
+        if j >= 0:
+            brg = float(geo.compass(fleet.x[j] - fleet.x[k], fleet.y[j] - fleet.y[k]))
+            why = f"intruder {tracks[j].name} at {dist:.0f} m bearing {brg:03.0f}"
+        else:
+            why = "steer policy"
+        what = (f"GUIDED {v.form.value} to {target.lat:.6f},{target.lon:.6f} at {target.alt:.0f} m "
+                f"(bearing {d.bearing[k]:03.0f}, turn {d.turn[k]:+.1f})")
+        log.info("%s: %s: %s", v.track.name, why, what)
+        self.interventions += 1
+        self.log.append({"t": round(now - (self.started or now), 2), "aircraft": v.track.name,
+                                       "why": why, "what": what})
+        return [statustext(f"APF: {why}"[:50])]
+
+    def monitor(self, tracks, vehicles, fleet: Fleet) -> None:
+        if len(tracks) < 2:
+            return
+        sep = separation.min_separation(fleet.x, fleet.y)
+        for k, v in enumerate(vehicles):
+            if v is not None:
+                v.min_sep = min(v.min_sep, float(sep[k]))
+                if sep[k] < self.cfg.params.d_conflict:
+                    v.conflicts += 1
