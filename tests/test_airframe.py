@@ -67,7 +67,8 @@ def test_every_arduplane_parameter_is_on_the_protocol_and_flies_at_once():
     names = [m.param_id for m in ap.handle(gcs(mavlink.MAVLink_param_request_list_message(1, 1)), 0.0)
              if m.get_type() == "PARAM_VALUE"]
     # the airframe's, then the fence's (simlink.fake.fence: ArduPlane's FENCE_* group)
-    assert names == list(ARDUPLANE_PRESETS["stock"]) + ["FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_MARGIN"]
+    assert names == list(ARDUPLANE_PRESETS["stock"]) + ["FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_MARGIN",
+                                                        "ADSB_ICAO_ID"]
     ap.handle(gcs(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000,
                                                        0, 0, 0, 0, 0)), 0.0)
@@ -95,7 +96,8 @@ def test_easystar_keeps_its_three_names_and_its_kinematics():
     # no NAVL1_PERIOD: it has no L1 controller and turns at once (a service sizing by the
     # period must add no response time for it)
     ap = Autopilot(1, (LAT0, LON0, 100.0), [], 0.0)
-    assert [n for n in ap.params if not n.startswith("FENCE_")] == ["AIRSPEED_CRUISE", "ROLL_LIMIT_DEG", "WP_LOITER_RAD"]
+    assert [n for n in ap.params if not n.startswith(("FENCE_", "ADSB_"))] == ["AIRSPEED_CRUISE", "ROLL_LIMIT_DEG",
+                                                                               "WP_LOITER_RAD"]
     assert ap.params["AIRSPEED_CRUISE"] == PAPER.d_onesec
     e = Easystar(PAPER)
     lat, lon, hdg, dist = e.step(LAT0, LON0, 0.0, Leg((LAT0, LON0), point(90.0, 1000.0)), 1.0, geo.WGS84)

@@ -150,3 +150,27 @@ def test_no_bearing_whose_flown_turn_leaves_the_fence_and_none_at_all_when_every
     assert inside_bearing(env, 440.0, 0.0, 0.0, 360.0, flight=(90.0, 24.0, 0.0, PAPER)) is None
     b = inside_bearing(env, 340.0, 0.0, 60.0, 360.0, flight=(90.0, 24.0, 0.0, PAPER))
     assert b is not None and b != 60.0 and env.path_inside(340.0, 0.0, b, 360.0)
+
+
+def test_the_target_is_checked_where_it_is_placed_from_the_fix_not_the_prediction():
+    """On SITL some targets lay up to 7.6 m outside the fence: the check measured the leg from
+    where the aircraft was predicted to be, the target was placed from its fix."""
+    from groundstation.avoid import apf
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.avoid.params import PAPER
+    from groundstation.avoid.plan import Picture, plan
+    frame = geo.LocalFrame(LAT0, LON0)
+    env = Envelope(inclusion=[SQUARE], margin=10.0)
+    # predicted 40 m west of its fix (x 300 -> 260), flying north; the wanted bearing east, 200 m
+    f = Fleet.make(np.array([260.0]), np.array([0.0]), np.array([0.0]), np.array([5000.0]), np.array([0.0]),
+                   controlled=np.array([True]), speed=np.array([200.0 / 15.0]))
+    lat, lon = frame.to_geo(np.array([300.0]), np.array([0.0]))
+    pic = Picture(f, PAPER, np.atleast_1d(lat), np.atleast_1d(lon), np.array([200.0 / 15.0]), np.array([100.0]),
+                  np.array([300.0]), np.array([0.0]))
+    d = apf.step(f, None, PAPER, "none")
+    d.bearing[:] = 90.0
+    _, acts = plan(d, pic, np.array([True]), np.array([True]), np.array([0.0]), [1], [100.0], now=10.0, policy="steer",
+                   hold_s=3.0, lookahead_s=15.0, check_mission=False, envelopes=[env])
+    assert acts, "a bearing that stays inside exists (north)"
+    tx, ty = frame.to_local(np.array([acts[0].lat]), np.array([acts[0].lon]))
+    assert env.inside(tx, ty)[0], (tx, ty)

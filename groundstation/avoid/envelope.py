@@ -95,7 +95,7 @@ class Envelope:
 
 
 def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: float,
-                   step_deg: float = 15.0, flight: tuple | None = None) -> float | None:
+                   step_deg: float = 15.0, flight: tuple | None = None, target_from: tuple | None = None) -> float | None:
     """``bearing`` if its leg stays inside; else the nearest bearing (turning either way, in
     ``step_deg`` steps) whose leg does; None when none does.
 
@@ -105,7 +105,11 @@ def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: fl
     straight line: an aircraft heading for the edge needs its turn's room inside (on ArduPlane
     SITL a target 18 m inside the fence was reached only after a breach, the aircraft swinging
     out on its turn to it). None again when no flown path stays inside: no target is to be sent
-    (an aircraft on its mission is not taken; one held keeps the target it has)."""
+    (an aircraft on its mission is not taken; one held keeps the target it has).
+
+    ``target_from`` (x, y): where the target is measured from, when not where the flight starts
+    (the core places a target from the aircraft's fix, and predicts its flight from where it
+    will be when the command lands)."""
     offsets = np.concatenate([[0.0], np.repeat(np.arange(step_deg, 180.0 + 1e-9, step_deg), 2)
                               * np.tile([1.0, -1.0], int(round(180.0 / step_deg)))])
     bearings = np.mod(bearing + offsets, 360.0)
@@ -117,8 +121,9 @@ def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: fl
     from groundstation.avoid.predict import toward_goals_turning
     heading, speed, rate, p = flight
     speed = max(float(speed), 1.0)
-    gx = x0 + dist * np.sin(np.radians(bearings))
-    gy = y0 + dist * np.cos(np.radians(bearings))
+    tx, ty = target_from if target_from is not None else (x0, y0)
+    gx = tx + dist * np.sin(np.radians(bearings))
+    gy = ty + dist * np.cos(np.radians(bearings))
     x, y = np.full(n, float(x0)), np.full(n, float(y0))
     h, r = np.full(n, float(heading)), np.full(n, float(rate))
     steps = max(int(np.ceil(dist / speed)), 1)

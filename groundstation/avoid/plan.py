@@ -29,6 +29,10 @@ class Picture:
     lon: np.ndarray
     speed: np.ndarray
     alt: np.ndarray | None = None   # the fixes' altitudes above home (targets are given in these)
+    # lat/lon in the fleet's local metres (targets are placed from here; the fleet's x/y are
+    # where the aircraft will be when the commands land); None: the fleet's x/y
+    x0: np.ndarray | None = None
+    y0: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -172,7 +176,8 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
                 if env.horizontal:
                     f = pic.fleet
                     rate = float(f.turn_rate[k]) if f.turn_rate is not None else 0.0
-                    inside = inside_bearing(env, f.x[k], f.y[k], b, dist[k],
+                    origin = None if pic.x0 is None else (float(pic.x0[k]), float(pic.y0[k]))
+                    inside = inside_bearing(env, f.x[k], f.y[k], b, dist[k], target_from=origin,
                                             flight=(float(f.heading[k]), float(pic.speed[k]), rate, pic.p))
                     if inside is None:
                         continue          # no target whose flight stays inside: none is sent

@@ -61,6 +61,12 @@ class Config:
     resolve: str = "horizontal"     # how a threat is resolved: turn, climb/descend, or both (RESOLVE)
     alt_floor: float | None = None  # m above home: no guided target below (vertical resolution)
     alt_ceiling: float | None = None  # m above home: none above
+    # own aircraft heard as ADS-B traffic (groundstation.core.ownship): ICAO address -> sysid,
+    # and the agreement that merges one without: within adsb_own_m and adsb_own_mps for adsb_own_s
+    adsb_own: dict | None = None
+    adsb_own_m: float = 30.0
+    adsb_own_mps: float = 3.0
+    adsb_own_s: float = 3.0
 
     def check(self) -> None:
         if self.avoidance not in policy.MODES:

@@ -83,7 +83,7 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
                        z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan,
                        turn_rate=turn_rate)
-    return Picture(fleet, p, lat, lon, speed, alt)
+    return Picture(fleet, p, lat, lon, speed, alt, x0, y0)
 
 
 def local(frame: geo.LocalFrame, points: list):

@@ -46,6 +46,7 @@ from groundstation.core.alerting import Alerting
 from groundstation.core.config import Config
 from groundstation.core.decisions import DecisionBook
 from groundstation.core.output import Output, Send
+from groundstation.core.ownship import OwnShip
 from groundstation.core.percentiles import Percentiles
 from groundstation.core.picture import picture
 from groundstation.core.roles import Roles
@@ -100,6 +101,7 @@ class GroundStation:
         self.book = DecisionBook(cfg, self.unix_offset)
         self.alerting = Alerting(self.p)
         self.acting = Acting(cfg, self.book, self.alerting)
+        self.ownship = OwnShip(cfg)
         self.last_picture: Picture | None = None
         self.last_tracks: list[Track] = []
         self._tick_soon = False
@@ -279,6 +281,8 @@ class GroundStation:
             log.info("ADS-B traffic %06X %s", msg.ICAO_address, msg.callsign)
         if not t.on_adsb_vehicle(msg, now):
             self.invalid_positions += 1
+            return
+        self.ownship.observe(msg.ICAO_address, t, list(self.vehicles.values()), now)
 
     def _log_events(self, v: Vehicle, now: float | None = None) -> None:
         for e in v.guided.drain_events():
@@ -365,7 +369,7 @@ class GroundStation:
     def live(self, now: float) -> list[Track]:
         """Every track that is still avoided: cooperative and ADS-B, not forgotten."""
         out = [v.track for v in self.vehicles.values() if v.track.fix is not None]
-        out += [t for t in self.traffic.values() if t.fix is not None]
+        out += [t for icao, t in self.traffic.items() if t.fix is not None and not self.ownship.ours(icao)]
         return [t for t in out if t.age(now) <= self.cfg.forget_after]
 
     def tick(self, now: float) -> Output:

@@ -103,7 +103,9 @@ ARDUPLANE = AutopilotProfile(
     performance_params={"AIRSPEED_CRUISE": "cruise_mps", "ROLL_LIMIT_DEG": "bank_limit_deg",
                         "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
                         "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
-                        "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps"})
+                        "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps",
+                        # AP_ADSB's ADSB_ICAO_ID: its own address, to know its own ADS-B report
+                        "ADSB_ICAO_ID": "adsb_icao_id"})
 
 PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_OFFBOARD = px4_mode(4, 3), px4_mode(4, 4), px4_mode(4, 5), px4_mode(6)
 PX4 = AutopilotProfile(

@@ -36,6 +36,7 @@ class Performance:
     roll_tc_s: float | None = None         # RLL2SRV_TCONST / FW_R_TC
     climb_mps: float | None = None         # TECS_CLMB_MAX / FW_T_CLMB_MAX
     sink_mps: float | None = None          # TECS_SINK_MAX / FW_T_SINK_MAX
+    adsb_icao_id: float | None = None      # ADSB_ICAO_ID (ArduPilot): its own ADS-B address
     observed_mps: float | None = None      # ground speed, smoothed over its fixes
     read: dict = field(default_factory=dict)   # parameter name -> value, as the aircraft sent it
 

@@ -168,6 +168,10 @@ def _add_run_args(r: argparse.ArgumentParser) -> None:
                         "TECS_SINK_MAX (PX4 FW_T_CLMB_MAX/FW_T_SINK_MAX) while keeping to its course, both "
                         "does the two; the higher of a pair climbs and the lower descends (ties by sysid), "
                         "and each returns to its mission altitude on hand-back (default horizontal)")
+    r.add_argument("--adsb-own", type=_adsb_own, action="append", default=[], metavar="ICAO=SYSID",
+                   help="this ICAO address (hex, e.g. A1B2C3) is our aircraft SYSID's own ADS-B report: never "
+                        "avoided as traffic (repeatable; without it an own report is merged once its position "
+                        "and velocity agree with one aircraft's for 3 s, or by the aircraft's ADSB_ICAO_ID)")
     r.add_argument("--alt-floor", type=float, default=None, metavar="M",
                    help="no target below M metres above home (default: each aircraft's lowest en-route "
                         "waypoint, else 50 m)")
@@ -303,6 +307,17 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _adsb_own(text: str) -> tuple[int, int]:
+    try:
+        icao, sysid = text.split("=")
+        pair = int(icao, 16), int(sysid)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give ICAO=SYSID, the address in hex (A1B2C3=4)") from None
+    if not (0 < pair[0] <= 0xFFFFFF and 1 <= pair[1] <= 255):
+        raise argparse.ArgumentTypeError(f"{text!r}: the address is 24 bits, the sysid 1..255")
+    return pair
+
+
 def setup_logging(quiet: bool) -> None:
     logging.basicConfig(level=logging.WARNING if quiet else logging.INFO,
                         format="%(asctime)s %(levelname).1s %(message)s", datefmt="%H:%M:%S", stream=sys.stderr)
@@ -326,7 +341,8 @@ def cmd_run(args) -> int:
                  exit_grace_s=args.exit_grace, web=args.web, tiles=args.tiles, decisions=args.decisions,
                  compensate=not args.no_compensation, lookahead_s=args.lookahead, hold_s=args.hold, params=params,
                  download_missions=course is None, redundancy=args.redundancy, resolve=args.resolve,
-                 alt_floor=args.alt_floor, alt_ceiling=args.alt_ceiling)
+                 alt_floor=args.alt_floor, alt_ceiling=args.alt_ceiling,
+                 adsb_own=dict(args.adsb_own) or None)
     from groundstation.shell.clock import parse as parse_clock
     svc = Service(cfg, parse_clock(args.sim_clock))
     svc.install_signals()

@@ -338,6 +338,9 @@ class Autopilot:
         if self.fence is not None:
             self.params.update(self.fence.params)
             self.fence.params = self.params          # one table: PARAM_SET of FENCE_* reaches the fence
+            # AP_ADSB's var_info (ADSB_ICAO_ID, default 0: none set), in every ArduPlane with ADS-B
+            # compiled in (HAL_ADSB_ENABLED, as SITL is)
+            self.params["ADSB_ICAO_ID"] = 0.0
         # GCS_Signing: with a key, only signed frames are acted on (RADIO_STATUS excepted)
         self.key: bytes | None = None
         self.key_timestamp = 0                       # SETUP_SIGNING's initial_timestamp (Packer)
