@@ -40,6 +40,10 @@ One decision:
 
 ``oracle_min_separation`` replays a plan against the same flight model, one aircraft and one
 small time step at a time in plain Python: the slow, obviously correct check the tests use.
+
+Size: over the 600-line file limit on purpose: the planner and its plain-Python oracle
+(``oracle_min_separation``, the reference the tests hold the vectorised planner to) are kept in
+one file so that a change to one is read beside the other.
 """
 
 from __future__ import annotations

@@ -51,9 +51,8 @@ from groundstation.core.percentiles import Percentiles
 from groundstation.core.picture import picture
 from groundstation.core.roles import Roles
 from groundstation.core.routing import Router
-from groundstation.core.vehicle import Vehicle, known_goal
+from groundstation.core.vehicle import Vehicle, discover, known_goal
 from groundstation.mav import fence
-from groundstation.mav.autopilots import profile_for
 from groundstation.mav.commands import copies_for_loss
 from groundstation.mav.peers import Beacon, Role, heartbeat_message, heartbeat_sign, is_peer_heartbeat
 from groundstation.mav.performance import sized
@@ -156,7 +155,7 @@ class GroundStation:
                 if kind == "ADSB_VEHICLE":
                     self._on_adsb(msg, now)
                 return self._output([])
-            v = self.vehicles[(link, sysid)] = self._discover(link, sysid, compid, msg)
+            v = self.vehicles[(link, sysid)] = discover(link, sysid, compid, msg, self.cfg)
             self.router.route(v, source)
         if source is not None and v.source is not None and source != v.source:
             moved, alert = self.router.another_source(v, source, msg, signed, now)
@@ -242,20 +241,6 @@ class GroundStation:
         v.params.perf.observe_speed(speed)
         if v.guided.holding:
             v.place.advance_past(f.lat, f.lon, self.p.d_thres)
-
-    def _discover(self, link: int, sysid: int, compid: int, hb) -> Vehicle:
-        profile = profile_for(hb.autopilot)
-        v = Vehicle(link, sysid, compid, profile, self.cfg)
-        log.info("discovered sysid %d on link %d (type %d, %s), steering by %s",
-                 sysid, link, hb.type, profile.name, v.form.value)
-        if self.cfg.command is not None and v.form.value != self.cfg.command:
-            log.warning("sysid %d: %s does not steer by %s; using %s instead", sysid, profile.name,
-                        self.cfg.command, v.form.value)
-        c = self.cfg.course
-        if c is not None and sysid - 1 in c.routes:
-            # a course file's waypoints are the vehicle's mission items 1..n (seq 0 is HOME)
-            v.place.items = [(k + 1, lat, lon, alt) for k, (lat, lon, alt) in enumerate(c.routes[sysid - 1].waypoints)]
-        return v
 
     def _on_timesync(self, v: Vehicle, msg, now: float) -> list[Send]:
         # TIMESYNC: our request carries tc1=0 and a Beacon in ts1; the answer echoes ts1 with

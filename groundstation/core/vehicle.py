@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
 from groundstation.core.config import Config
-from groundstation.mav.autopilots import AutopilotProfile
+from groundstation.mav.autopilots import AutopilotProfile, profile_for
 from groundstation.mav.channel import CommandChannel
 from groundstation.mav.commands import CommandForm, RetryPolicy
 from groundstation.mav.handover import Handover
@@ -221,3 +221,20 @@ def known_goal(v: Vehicle | None, waypoint, now: float):
         t = v.guided.believed_target(now)
         return None if t is None else (t.lat, t.lon)
     return waypoint
+
+
+def discover(link: int, sysid: int, compid: int, hb, cfg: Config) -> Vehicle:
+    """A new aircraft, from its first HEARTBEAT: its autopilot's table, its command form, and its
+    mission from a course file when one is given."""
+    profile = profile_for(hb.autopilot)
+    v = Vehicle(link, sysid, compid, profile, cfg)
+    log.info("discovered sysid %d on link %d (type %d, %s), steering by %s",
+             sysid, link, hb.type, profile.name, v.form.value)
+    if cfg.command is not None and v.form.value != cfg.command:
+        log.warning("sysid %d: %s does not steer by %s; using %s instead", sysid, profile.name,
+                    cfg.command, v.form.value)
+    c = cfg.course
+    if c is not None and sysid - 1 in c.routes:
+        # a course file's waypoints are the vehicle's mission items 1..n (seq 0 is HOME)
+        v.place.items = [(k + 1, lat, lon, alt) for k, (lat, lon, alt) in enumerate(c.routes[sysid - 1].waypoints)]
+    return v

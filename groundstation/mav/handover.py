@@ -44,6 +44,10 @@ whose ``command`` is 11, SET_MODE's message id (GCS_MAVLINK::handle_set_mode). R
 mode the vehicle is in is harmless: Plane::set_mode returns at once "if we are already in the
 correct mode". Nothing is commanded before the first HEARTBEAT, nor after a MAV_MISSION_ERROR
 until a fresh heartbeat says which mode the vehicle is in (it may be a pilot who just took it).
+
+Size: over the 400-line class limit on purpose: the transition table names the machine's own
+action methods, and each action reads and writes the machine's state; split across classes the
+table would no longer be readable in one place, which is the point of having one.
 """
 
 from __future__ import annotations

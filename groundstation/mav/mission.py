@@ -38,6 +38,9 @@ ArduPilot facts this code relies on (libraries/GCS_MAVLink/MissionItemProtocol.c
   ArduPilot for exactly this reason, and so do we.
 - MISSION_SET_CURRENT is answered with MISSION_CURRENT(seq) ("Some GCSs use the fact we return
   exactly the same mission sequence number in this packet as an ACK").
+
+Size: at the 600-line file limit: the item record, the client machine and its message
+constructors are one protocol (mavlink-devguide services/mission.md) and are kept together.
 """
 
 from __future__ import annotations

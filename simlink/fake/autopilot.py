@@ -56,6 +56,11 @@ What it does, and where the behaviour comes from:
   GLOBAL_POSITION_INT carries the altitude and ``vz``;
 * ground truth, for the fleet's scoring: ``truth_reached`` counts the course's waypoints reached
   within 12 m by the original evaluator's rule, whoever was steering.
+
+Size: over both limits (file 1,100 lines, ``Autopilot`` 850), and not for a good reason: its
+planned split into personalities, navigation, streams, commands and parameters (each its own
+module under ``simlink/fake/``, this class a facade over them) is not done yet. The geofence and
+the mission transfers already live beside it (``fence.py``, ``mission_server.py``).
 """
 
 from __future__ import annotations
