@@ -167,6 +167,10 @@ class Service:
         for m in msgs:
             frame = pack_frame(mav, m)
             link.send(frame, sysid)
+            if not link.up:
+                # a send to a peer that hung up fails before a read sees it go: the same death
+                self._drop(link, link.error or "send failed", self.clock())
+                return
             if self.tlog:
                 self.tlog.write(frame)
             if self.forward is not None and self.forward.up:
