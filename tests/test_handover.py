@@ -265,6 +265,33 @@ def test_the_heartbeat_confirms_the_mode_when_the_ack_is_lost():
     assert c.stats.results["HEARTBEAT"] == 1 and ap.mode is Mode.GUIDED and flies_toward(ap, T1)
 
 
+@pytest.mark.parametrize("pending", ["mode", "target", "set-current"])
+def test_a_pilots_mode_change_cancels_every_retry_still_due(pending):
+    """The pilot (or a failsafe) takes the aircraft while one of our commands is still unanswered
+    and due to be sent again: not one more copy of it goes out (the service never fights the
+    pilot). Its answers are dropped on the way down, so its retries would still be due."""
+    # the mode command lost on its way up (the aircraft stays in AUTO, nothing answers); the
+    # target's ack and the set-current's echo lost on their way down
+    lost = {"mode": ("up", "COMMAND_LONG"), "target": ("down", "MISSION_ACK"),
+            "set-current": ("down", "MISSION_CURRENT")}[pending]
+    ap = plane(Mode.AUTO, cls=NoEcho if pending == "set-current" else Autopilot)
+    c = controller(retry=RetryPolicy(base=1.0, cap=1.0, max_attempts=10))
+    h = started(c, ap, drop=lambda direction, msg, k: (direction, msg.get_type()) == lost)
+    h.send("up", c.steer(T1, h.now))
+    h.advance(1.5)
+    if pending == "set-current":
+        h.send("up", c.release(3, h.now))
+        h.advance(0.2)
+    assert c.channel.pending, c.state           # something is still due for a retry
+    ap.set_mode(Mode.RTL, h.now)
+    h.advance(1.1)                               # the next heartbeat shows RTL
+    assert c.state is State.OVERRIDDEN
+    n = len(h.log)
+    h.advance(5.0)
+    assert not [x for x in h.log[n:] if x[1] == "up"], [x[2].get_type() for x in h.log[n:] if x[1] == "up"]
+    assert ap.mode is Mode.RTL
+
+
 # ------------------------------------------------------------------------------------------
 # FREE -> OVERRIDDEN, held -> OVERRIDDEN, OVERRIDDEN -> FREE
 # ------------------------------------------------------------------------------------------

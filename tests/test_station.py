@@ -58,6 +58,7 @@ class World:
         self.next_tick = self.now + 1.0
         self.sent = []            # (time, sysid or None, message) from the core
         self.handed = []          # (time, sysid, seq) of MISSION_SET_CURRENT sent
+        self.where_sent = {}      # id(message) -> (lat, lon, heading) of its aircraft when it was sent
         self.extra_ticks = False  # take the decisions the core asks for off the schedule (Output.tick_soon)
         self.tick_soon = False    # the core asked for one
         self.read_journal = None  # the last journal read the core asked of the shell
@@ -73,6 +74,9 @@ class World:
         for s in sends:
             frame = pack_frame(self.gcs, s.msg)
             self.sent.append((self.now, s.sysid, s.msg))
+            if s.sysid in self.planes:
+                p = self.planes[s.sysid]
+                self.where_sent[id(s.msg)] = (p.lat, p.lon, p.heading)     # where it was when sent
             for sysid in ([s.sysid] if s.sysid is not None else list(self.planes)):
                 self.up[sysid].send(frame, self.now)
 
@@ -129,10 +133,12 @@ def test_head_on_each_aircraft_is_steered_off_to_its_right_and_forward_and_they_
         targets = w.sent_to(sysid, "MISSION_ITEM_INT")
         assert targets, f"aircraft {sysid} was never steered"
         t0, first = targets[0]
-        # the first target, seen from where the aircraft flew: ahead (not behind it) and to the
-        # right of its course (the tuned field's head-on bias, as the rules of the air turn)
+        # the first target, seen from where the aircraft was when it was sent: ahead (not behind
+        # it) and to the right of its course (the tuned field's head-on bias, as the rules of the
+        # air turn)
         lat, lon = first.x / 1e7, first.y / 1e7
-        rel = float(geo.wrap180(float(geo.bearing(LAT0 if sysid == 1 else east(700.0)[0], ap.home[1], lat, lon)) - course))
+        at_lat, at_lon, _ = w.where_sent[id(first)]
+        rel = float(geo.wrap180(float(geo.bearing(at_lat, at_lon, lat, lon)) - course))
         assert 0.0 < rel < 90.0, (sysid, rel)
     assert min(closest) > separation_floor(), min(closest)
     # and without the service they would have met within a collision
@@ -424,8 +430,9 @@ def test_adsb_traffic_is_avoided_and_never_commanded():
     assert all(s in (1, None) for _, s, _ in w.sent)          # nothing addressed to the traffic
     assert w.vehicle(1).guided.interventions >= 1
     t, first = w.sent_to(1, "MISSION_ITEM_INT")[0]
-    rel = float(geo.wrap180(float(geo.bearing(LAT0, LON0, first.x / 1e7, first.y / 1e7)) - 90.0))
-    assert rel > 0.0                                          # off to the right, not into it
+    at_lat, at_lon, _ = w.where_sent[id(first)]
+    rel = float(geo.wrap180(float(geo.bearing(at_lat, at_lon, first.x / 1e7, first.y / 1e7)) - 90.0))
+    assert 0.0 < rel < 90.0, rel                              # ahead and off to the right, not into it
 
 
 def test_each_aircraft_gets_the_copies_its_own_link_loss_calls_for():

@@ -51,6 +51,15 @@ def test_the_vertical_threshold_grows_with_the_closure_rate():
     assert not policy.step(head_on_fleet(z=[100.0, 160.0], vz=[-5.0, 5.0]), None, P, "tuned").repelled.any()
 
 
+def test_a_pair_climbing_and_descending_through_each_other_is_a_threat():
+    """100 m apart, closing at 20 m/s over a 12 s horizon: at the end they are 140 m apart the
+    other way round, farther than now, but they pass through one level on the way."""
+    p = P.replace(cpa_horizon=12.0)
+    assert policy.step(head_on_fleet(z=[100.0, 200.0], vz=[10.0, -10.0]), None, p, "tuned").repelled.all()
+    # the same separation and rate, opening: no threat
+    assert not policy.step(head_on_fleet(z=[100.0, 200.0], vz=[-10.0, 10.0]), None, p, "tuned").repelled.any()
+
+
 def test_separation_we_gave_does_not_end_the_encounter():
     # 50 m apart now only because they were sent up and down: their mission altitudes are one
     assert not policy.step(head_on_fleet(z=[75.0, 125.0]), None, P, "tuned").repelled.any()

@@ -169,3 +169,26 @@ def test_an_aircraft_at_flying_speed_since_its_disarmed_heartbeat_is_taken_as_fl
     t.on_heartbeat(hb(True), 11.0)
     t.on_global_position_int(gpi(1.9, vn=0.0), 11.1)
     assert t.armed and t.flying(6.0)                            # armed: flying whatever its speed
+
+
+def test_a_stale_tracks_uncertainty_widens_what_it_is_avoided_by():
+    """A track not heard for a while may have turned unseen: its pad (the distance it can have
+    strayed) widens the separation kept from it, in the picture and in the field."""
+    import numpy as np
+    from groundstation.avoid import geo, policy
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.core.picture import picture
+    fresh, stale = Track(0, 1), Track(0, 2)
+    fresh.on_global_position_int(gpi(1.0), 10.0)
+    stale.on_global_position_int(gpi(1.0), 10.0)
+    frame = geo.LocalFrame(fresh.fix.lat, fresh.fix.lon)
+    pic = picture([fresh], [None], [None], np.array([True]), frame, 10.0, P, True, "tuned", 0.0, 0.0)
+    old = picture([stale], [None], [None], np.array([True]), frame, 14.0, P, True, "tuned", 0.0, 0.0)
+    assert pic.fleet.pad[0] == pytest.approx(0.0, abs=1e-9) and old.fleet.pad[0] > 20.0
+    # an intruder passing 60 m to one side, head-on: clear of the tuned field's 44 m when fresh,
+    # a threat with the pad a stale track carries
+    args = (np.array([0.0, 60.0]), np.array([0.0, 60.0]), np.array([0.0, 180.0]), np.array([0.0, 60.0]),
+            np.array([5000.0, -5000.0]))
+    kw = dict(controlled=np.array([True, False]), speed=np.array([11.176, 11.176]))
+    assert not policy.step(Fleet.make(*args, **kw), None, P, "tuned").repelled[0]
+    assert policy.step(Fleet.make(*args, **kw, pad=np.array([0.0, old.fleet.pad[0]])), None, P, "tuned").repelled[0]
