@@ -464,7 +464,7 @@ def test_every_frame_the_service_sends_carries_the_next_sequence_number():
     frames = []
 
     class Wire:
-        index = 0
+        index, up = 0, True
 
         def send(self, frame, sysid=None):
             frames.append(frame)
