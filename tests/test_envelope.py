@@ -174,3 +174,4 @@ def test_the_target_is_checked_where_it_is_placed_from_the_fix_not_the_predictio
     assert acts, "a bearing that stays inside exists (north)"
     tx, ty = frame.to_local(np.array([acts[0].lat]), np.array([acts[0].lon]))
     assert env.inside(tx, ty)[0], (tx, ty)
+

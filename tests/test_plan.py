@@ -1,0 +1,29 @@
+"""The plan step (groundstation.avoid.plan): decisions to steer and release actions."""
+
+import numpy as np
+
+from groundstation.avoid import geo
+
+LAT0, LON0 = -35.36, 149.16
+
+
+def test_the_hand_back_test_takes_the_others_on_the_bearings_they_are_being_steered_on():
+    """A, clear of every field for the hold time, would be released; but B, being steered west
+    this decision (its mission runs north, clear of A's), crosses A's mission ahead: A is kept."""
+    from groundstation.avoid import apf
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.avoid.params import PAPER
+    from groundstation.avoid.plan import Picture, Steer, plan
+    frame = geo.LocalFrame(LAT0, LON0)
+    v = 11.176
+    f = Fleet.make(np.array([0.0, 200.0]), np.array([0.0, 200.0]), np.array([0.0, 0.0]),
+                   np.array([0.0, 200.0]), np.array([3000.0, 3000.0]), controlled=np.array([True, True]),
+                   speed=np.array([v, v]))
+    lat, lon = frame.to_geo(f.x, f.y)
+    pic = Picture(f, PAPER, np.asarray(lat), np.asarray(lon), np.array([v, v]), np.array([100.0, 100.0]))
+    d = apf.step(f, None, PAPER, "none")
+    d.bearing[1] = 270.0
+    d.n_emitters[1] = 1                    # B repelled (by a third aircraft) and steered west
+    _, acts = plan(d, pic, np.array([True, True]), np.array([True, True]), np.array([0.0, 0.0]), [1, 1],
+                   [100.0, 100.0], now=100.0, policy="intervene", hold_s=3.0, lookahead_s=15.0)
+    assert [type(a) for a in acts if a.row == 0] == [Steer]
