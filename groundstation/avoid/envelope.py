@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from groundstation.avoid.predict import toward_goals_turning
+
 
 def _inside_polygon(x: np.ndarray, y: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Even-odd rule (AP_Math's Polygon_outside, negated), every point against one polygon."""
@@ -118,7 +120,6 @@ def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: fl
         ok = env.path_inside(np.full(n, x0), np.full(n, y0), bearings, np.full(n, dist))
         k = np.flatnonzero(ok)
         return float(bearings[k[0]]) if len(k) else None
-    from groundstation.avoid.predict import toward_goals_turning
     heading, speed, rate, p = flight
     speed = max(float(speed), 1.0)
     tx, ty = target_from if target_from is not None else (x0, y0)

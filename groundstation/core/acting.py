@@ -54,14 +54,14 @@ class Acting:
 
     def level(self, v: Vehicle | None, t: Track) -> float:
         """A horizontal resolution's target altitude: level at the mission leg's altitude (the
-        fix's when no leg is known), within the aircraft's floor and --alt-ceiling."""
+        fix's when no leg is known), within the aircraft's floor and --alt-ceiling (the fence's
+        band is applied by the plan, to every target it steers)."""
         alt = t.fix.alt if t.fix is not None else 100.0
         if v is None:
             return alt
         leg = v.place.current_alt()
         alt = max(leg if leg is not None else alt, self.floor(v))
-        alt = alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
-        return alt if v.envelope is None else v.envelope.clamp_alt(alt)
+        return alt if self.cfg.alt_ceiling is None else min(alt, self.cfg.alt_ceiling)
 
     def vertical(self, d, pic: Picture, tracks, vehicles, alt) -> Vertical | None:
         """What plan needs to resolve vertically (--resolve vertical|both), or None."""

@@ -267,7 +267,7 @@ class GroundStation:
         if not t.on_adsb_vehicle(msg, now):
             self.invalid_positions += 1
             return
-        self.ownship.observe(msg.ICAO_address, t, list(self.vehicles.values()), now)
+        self.ownship.observe(msg.ICAO_address, t, self.vehicles.values(), now)
 
     def _log_events(self, v: Vehicle, now: float | None = None) -> None:
         for e in v.guided.drain_events():

@@ -96,7 +96,6 @@ class Service:
             # a decision may use decision_budget_share of a tick's wall time (a simulated clock
             # running faster leaves it less)
             budget = cfg.decision_budget_share / (cfg.tick_hz * self.clock.speed)
-        self.decision_budget_s = budget
         self.tick_soon = False          # the core asked for a decision before the next tick
         self.core = GroundStation(cfg, len(self.links), inherited=inherited,
                                   unix_offset=self.clock.unix() - self.clock(), timer=time.perf_counter,

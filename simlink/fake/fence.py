@@ -55,6 +55,7 @@ class FakeFence:
         self.enabled_now: bool | None = None      # DO_FENCE_ENABLE's run-time state (None: the parameter's)
         self.in_recovery = False
         self.breaches = 0
+        self._zones_for, self._zones_cache = None, None     # the items the zones were built from
 
     @property
     def enabled(self) -> bool:
@@ -69,6 +70,13 @@ class FakeFence:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _zones(self):
+        """The zones of the fence items, built again only when the items were replaced (an
+        upload, or a test setting them): a breach is checked at every step."""
+        if self._zones_for is not self.server.items:
+            self._zones_for, self._zones_cache = self.server.items, self._build_zones()
+        return self._zones_cache
+
+    def _build_zones(self):
         polys, kind, count, out = [], None, 0, {"inclusion": [], "exclusion": [], "inc_circles": [], "exc_circles": []}
         for it in self.server.items:
             if it.command in (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
