@@ -225,7 +225,7 @@ def run_once(course: Path, duration: float, rate: float, garbage: float, workdir
         "collisions": t["collisions"], "conflicts": t["conflicts"], "waypoints": t["waypoints"],
         "service_cpu_pct": round(100.0 * (cpu1 - cpu0) / (cpu_t1 - cpu_t0), 1) if cpu0 is not None and cpu_t1 > cpu_t0 else None,
         "service_cpu_window_s": round(cpu_t1 - cpu_t0, 1),
-        "link": {k: link[k] for k in ("messages", "bad", "dropped", "dropped_bytes")},
+        "link": {k: link[k] for k in ("messages", "bad", "dropped", "dropped_bytes", "dropped_sources")},
         "missed_ticks": summary["missed_ticks"], "ticks": summary["ticks"],
         "decision_latency_ms_p99": summary["decision_latency_ms_p99"], "interventions": summary["interventions"],
         "workdir": str(workdir),

@@ -20,8 +20,10 @@ session and stopped (SIGTERM, then SIGKILL) whatever happens:
 
 Service 1 is killed with SIGKILL as soon as it holds ``--kill-holding`` aircraft (and service 2
 has stood by for 2 s, and ``--kill-after`` seconds of the shared clock have passed), or at 60 %
-of the run if it never does. Service 2 runs on, and stops by
---duration 8 s before the fleet does, handing back what it holds while the fleet still flies.
+of the run if it never does. Service 2 runs on, and is stopped (SIGTERM, as an operator or
+systemd stops it) 8 s of the shared clock before the fleet ends, handing back what it holds
+while the fleet still flies (a --duration would count from its own start, which a busy machine
+delays).
 
 Figures, every one from a record of the run, not from a service's word about itself:
 
@@ -205,7 +207,7 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
                                      "--truth", str(work / "baseline.json"), *fleet_args])
         wait_for("service 1 to go active", lambda: status(1).get("role") == "active", 30 / speed + 10, [gs1, fleet])
         t2 = sim_now()
-        gs2 = service(2, seconds - 8.0 - t2)
+        gs2 = service(2, seconds - t2)             # a backstop: it is stopped 8 s before the fleet ends
         wait_for("service 2 to stand by", lambda: status(2).get("role") == "standby", 30 / speed + 10, [gs2, gs1])
         standby_at = sim_now()
         out["service2_started_s"], out["service2_standby_s"] = round(t2, 2), round(standby_at, 2)
@@ -225,10 +227,14 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
         killed_wall = time.time()
         gs1.wait(5)
         out["killed_at_s"] = round(killed_at, 3)
+        while sim_now() < seconds - 8.0 and gs2.poll() is None:
+            time.sleep(0.05)
+        gs2.send_signal(signal.SIGTERM)
+        gs2.wait(60)
+        end2 = sim_now()                                            # service 2's exit, on the shared clock
         fleet.wait(seconds / speed + 60)
         if baseline:
             procs.procs["baseline"][0].wait(60)
-        gs2.wait(60)
         time.sleep(1.0)                                             # MAVProxy's log writer is a thread with a queue
         procs.stop("mavproxy", signal.SIGINT)
     finally:
@@ -238,7 +244,6 @@ def run(course: Path = DEMO, seconds: float = 90.0, speed: float = 1.0, kill_hol
     s1 = read_json(files[1]["summary.json"])                       # the last one it wrote before the kill
     s2 = last_json(procs.text("gs2", "out"))
     truth = json.loads((work / "truth.json").read_text())
-    end2 = t2 + s2["duration_s"]                                    # service 2's exit, on the shared clock
     guarded = [e for e in truth["encounters"] if e["t"] <= end2]
     nonce1, nonce2 = s1["nonce"], s2["nonce"]
     c1, c2 = commands(files[1]["tlog"], to_sim), commands(files[2]["tlog"], to_sim)

@@ -422,7 +422,9 @@ class Service:
     def _link_status(self, lk: Link) -> dict:
         return {"index": lk.index, "url": lk.url, "up": lk.up, "messages": lk.messages, "bad": lk.bad,
                 "sent": lk.sent, "error": lk.error, "dropped": getattr(lk, "dropped", 0),
-                "dropped_bytes": getattr(lk, "dropped_bytes", 0)}
+                "dropped_bytes": getattr(lk, "dropped_bytes", 0),
+                # how many source addresses those were: a flood is one, an aircraft starved is more
+                "dropped_sources": len(getattr(lk, "dropped_from", {}))}
 
     def summary(self, now: float) -> dict:
         core = self.core

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import random
 import selectors
@@ -194,6 +195,7 @@ class Fleet:
         self.conflicts_3d = 0            # also within h_conflict / h_collision vertically (issue 19)
         self.collisions_3d = 0
         self.sim_time = 0.0
+        self.started_at = 0.0
         self.stop_reason = ""
         if config.launch not in LAUNCHES:
             raise FleetError(f"unknown launch {config.launch!r}; choose {', '.join(LAUNCHES)}")
@@ -225,6 +227,12 @@ class Fleet:
             except OSError as exc:
                 raise FleetError(f"--tlog {cfg.tlog_path}: {exc.strerror}") from None
         now = self.clock.now()
+        self.started_at = now
+        if not self.gated:
+            # "now" is the fleet's own start: on a clock shared with a service (--clock-origin)
+            # that is not 0 but however long the fleet took to be started, so `duration` and the
+            # score run from here, not from the origin
+            self.launched_at = now
         self._sel = selectors.DefaultSelector()
         try:
             for index, pid in enumerate(self.course.plane_ids):
@@ -319,7 +327,8 @@ class Fleet:
 
     def _loop(self) -> None:
         clock, cfg = self.clock, self.cfg
-        next_sample = 0.0
+        # the whole simulated seconds from the fleet's start (0 on its own clock)
+        next_sample = float(math.ceil(self.started_at - 1e-3))
         while not self._stop:
             now = clock.now()
             end = self._end()

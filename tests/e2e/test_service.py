@@ -120,8 +120,10 @@ def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet
     s = svc.summary()
     without, with_ = json.loads(without_truth.read_text()), json.loads(with_truth.read_text())
     assert without["collisions"] >= 1, "the course must have a collision without the service"
-    # the fleets fly on after the service has handed them back: score its 72 s only
-    guarded = [e for e in with_["encounters"] if e["t"] <= 72.0]
+    # the fleets fly on after the service has handed them back: score its 72 s only (to its
+    # stop, on the shared clock: a service slow to start, on a busy machine, stops later)
+    stopping = next(t for t, role in s["role_changes"] if role == "stopping")
+    guarded = [e for e in with_["encounters"] if e["t"] <= stopping]
     fleet = last_json(f_with.stdout)
     # PX4's setpoint stream must never have lapsed for COM_OF_LOSS_T: a lapse drops the aircraft
     # into Hold, a manoeuvre the service did not plan
