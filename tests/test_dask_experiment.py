@@ -117,6 +117,23 @@ def test_runs_jsonl_keeps_one_row_per_run_and_survives_a_cut_line(tmp_path):
     assert log.done == {} and not path.exists() and len(list(tmp_path.glob("runs-*.jsonl"))) == 1
 
 
+def test_experiment_json_records_the_libraries_and_cpu_and_another_machine_resumes(tmp_path, monkeypatch):
+    import numpy
+    from simlink.experiments import cluster
+    rows = experiment.run_matrix(COURSES[:1], ["none"], PAPER, progress=False, where=Local(1))
+    log = RunLog(tmp_path, lambda d: experiment.Row(**d), _row_key, {"a": 1})
+    log.append(rows[0])
+    rt = json.loads((tmp_path / "experiment.json").read_text())["runtime"]
+    assert len(rt) == 1 and rt[0]["numpy"] == numpy.__version__ and rt[0]["simd"]["baseline"]
+    # another machine's libraries: the runs are resumed (not set aside) and both are recorded
+    other = {**cluster.runtime(), "numpy": "0.0-other"}
+    monkeypatch.setattr(cluster, "runtime", lambda: other)
+    log = RunLog(tmp_path, lambda d: experiment.Row(**d), _row_key, {"a": 1})
+    assert list(log.done.values()) == rows
+    rt = json.loads((tmp_path / "experiment.json").read_text())["runtime"]
+    assert [r["numpy"] for r in rt] == [numpy.__version__, "0.0-other"]
+
+
 def _boom(x):
     if x == 2:
         raise OSError("no port")

@@ -82,6 +82,26 @@ def identity() -> dict:
                 pymavlink=getattr(pymavlink, "__version__", None), host=socket.gethostname(), path=str(ROOT))
 
 
+def runtime() -> dict:
+    """The libraries and the CPU a result was computed with (experiment.json's "runtime"): the
+    many-aircraft dynamics are chaotic, and a last-bit difference in a library or in the SIMD
+    path numpy dispatches to can turn a pass into a collision. The SIMD extensions are those
+    numpy.show_runtime() reports (baseline, found, not found)."""
+    import numpy
+    import pymavlink
+    import scipy
+    out = dict(python=platform.python_version(), numpy=numpy.__version__, scipy=scipy.__version__,
+               pymavlink=getattr(pymavlink, "__version__", None), machine=platform.machine())
+    try:
+        from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
+        out["simd"] = {"baseline": list(__cpu_baseline__),
+                       "found": [f for f in __cpu_dispatch__ if __cpu_features__.get(f)],
+                       "not_found": [f for f in __cpu_dispatch__ if not __cpu_features__.get(f)]}
+    except ImportError:                                      # another numpy's layout: versions only
+        out["simd"] = None
+    return out
+
+
 # what must match for the results to be the same code's: refused when they differ
 MUST_MATCH = ("version", "source")
 # what can change the last digits of a result: warned about

@@ -117,10 +117,20 @@ class RunLog:
 
     def _check_manifest(self, config: dict) -> None:
         config = json.loads(json.dumps(config))           # as it reads back: tuples become lists
+        # the libraries and CPU (cluster.runtime) are recorded, not compared: another machine
+        # resumes the folder (cluster.identity's SHOULD_MATCH warns where they differ)
+        # resumes the folder (cluster.identity's SHOULD_MATCH warns where they differ); each
+        # distinct one that wrote runs here is kept
+        from simlink.experiments.cluster import runtime
+        mine = json.loads(json.dumps(runtime()))
+        record = {**config, "runtime": [mine]}
         manifest = self.folder / MANIFEST_FILE
         if manifest.exists():
             old = json.loads(manifest.read_text())
+            seen = old.pop("runtime", [])
             if old == config:
+                if mine not in seen:
+                    manifest.write_text(json.dumps({**config, "runtime": seen + [mine]}, indent=1, sort_keys=True) + "\n")
                 return
             # other settings or other code: those runs are not this experiment's. They are set
             # aside, not mixed in (and not lost), and every run flies again.
@@ -133,7 +143,7 @@ class RunLog:
             print(f"{self.folder}: its runs were made with other settings ({'; '.join(diffs)[:400]}); "
                   f"set aside as runs-{stamp}.jsonl, starting over", file=sys.stderr)
         # a folder from before the manifest (runs.jsonl alone) is resumed as it was then
-        manifest.write_text(json.dumps(config, indent=1, sort_keys=True) + "\n")
+        manifest.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
 
     def _load(self) -> None:
         text = self.path.read_text()
