@@ -36,6 +36,8 @@ SCORE_EPILOG = """examples:
   simlink score ../shared/courses/au2011/final_8_500m_1.course --avoidance none
   simlink score missions/matrix/*.course --avoidance tuned --json
   simlink score my.course --avoidance paper --ghost --param alpha=6
+  simlink score ../shared/courses/au2011/*.course --avoidance tuned --jitter 1 --copies 4
+      an ensemble: 4 copies of every course, each start moved about 1 m, the spread per cell
 """
 
 EXPERIMENT_EPILOG = """examples:
@@ -43,6 +45,8 @@ EXPERIMENT_EPILOG = """examples:
       the original courses under every mode, beside the published numbers
   simlink experiment --modes paper,tuned --no-plots
       the project's 24-course matrix (missions/)
+  simlink experiment --courses missions/holdout17 --modes tuned,coordinated --jitter 1 --copies 4 --out results/ens
+      an ensemble per mode: every cell as the mean and the least and most over 4 jittered copies
   simlink experiment --mavlink --out results/links
       latency x loss over UDP, the service against simlink fleet
   simlink experiment --mavlink --latencies 0,500 --losses 0.1 --duration 120 --jobs 1
@@ -85,6 +89,23 @@ def _param_args(p: argparse.ArgumentParser) -> None:
                    help="override an APF constant by its paper name, e.g. --param alpha=6 (repeatable)")
 
 
+def _jitter_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--jitter", type=float, default=None, metavar="SIGMA",
+                   help="fly an ensemble instead: --copies perturbed copies of every course, each aircraft's start "
+                        "moved by a normal offset of SIGMA metres east and north (seeded: the same copies everywhere); "
+                        "reported per cell as the mean and the least and most over the copies")
+    p.add_argument("--copies", type=int, default=4, metavar="K", help="--jitter: copies of every course (default 4)")
+    p.add_argument("--jitter-seed", type=int, default=0, metavar="N", help="--jitter: the copies' seed (default 0)")
+
+
+def _jitter(args) -> tuple[float, int, int] | None:
+    if args.jitter is None:
+        return None
+    if not args.jitter > 0 or args.copies < 1:
+        raise ValueError("--jitter must be a positive number of metres and --copies at least 1")
+    return (args.jitter, args.copies, args.jitter_seed)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="simlink", description="The simulated world for the APF ground station.",
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -98,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=int, default=sim.DURATION_S, help="seconds (default 600)")
     s.add_argument("--ghost", action="store_true", help="ignore collisions (the ghost upper bound)")
     s.add_argument("--json", action="store_true", help="one JSON object per line")
+    _jitter_args(s)
     _param_args(s)
 
     e = sub.add_parser("experiment", help="every course in a folder under every avoidance mode",
@@ -142,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "cross product; one results folder and table per point under --out")
     e.add_argument("--no-plots", action="store_true")
     e.add_argument("--no-progress", action="store_true")
+    _jitter_args(e)
     _param_args(e)
 
     c = sub.add_parser("course", help="course files", epilog=COURSE_EPILOG,
@@ -174,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_score(args) -> int:
     params = PAPER.with_overrides(args.param)
+    jitter = _jitter(args)
+    if jitter is not None:
+        return _score_ensemble(args, params, jitter)
     from groundstation.shell import course
     courses = [course.load(p) for p in args.courses]     # all read and checked before flying
     for c, path in zip(courses, args.courses):
@@ -185,6 +211,24 @@ def cmd_score(args) -> int:
         else:
             print(f"{path.name}: {r.planes} planes, {args.avoidance}: waypoints {r.waypoints}, conflicts {r.conflicts}, "
                   f"collisions {r.collisions}, dead {r.dead}, path ratio {r.path_ratio:.4f}", flush=True)
+    return 0
+
+
+def _score_ensemble(args, params, jitter) -> int:
+    """simlink score --jitter: every copy of every course flown (two processes), then the
+    ensemble's table."""
+    from simlink.experiments import ensemble
+    if args.duration != sim.DURATION_S or args.ghost:
+        raise ValueError("--jitter scores the full 600 s with collisions counted (no --duration, no --ghost)")
+    rows = experiment.run_matrix(args.courses, [args.avoidance], params, progress=not args.json, jitter=jitter)
+    for r in rows:
+        if args.json:
+            print(json.dumps(r.__dict__), flush=True)
+    sigma, k, seed = jitter
+    to = sys.stderr if args.json else sys.stdout          # --json: stdout holds the rows only
+    print(f"{len(args.courses)} courses x {k} copies (starts jittered by {sigma:g} m, seed {seed}), {args.avoidance}: "
+          "waypoints / conflicts / collisions per cell, mean [least-most] over the copies", file=to)
+    print(ensemble.table(rows), file=to)
     return 0
 
 
@@ -265,17 +309,30 @@ def cmd_experiment(args) -> int:
         if m not in policy.MODES:
             raise ValueError(f"--modes: unknown mode {m!r}; choose from {', '.join(policy.MODES)}")
     sweep = [(point_folder(args.out, pt), PAPER.with_overrides(args.param + pt)) for pt in points]
+    jitter = _jitter(args)
     with _where(args) as where:
         results = experiment.run_sweep(paths, modes, sweep, progress=not args.no_progress,
-                                       ghost_bound=args.ghost_bound, workers=args.jobs, where=where)
+                                       ghost_bound=args.ghost_bound, workers=args.jobs, where=where, jitter=jitter)
     for pt, (out, _), rows in zip(points, sweep, results):
-        compare = all(r.course.startswith("final_") for r in rows)
+        compare = jitter is None and all(r.course.startswith("final_") for r in rows)
         if pt:
             print(_point_header(pt))
-        print(f"{len(paths)} courses from {folder}: waypoints / conflicts / collisions, summed per cell"
-              + (f" ({', '.join(pt)})" if pt else ""))
-        print(experiment.table(rows, with_published=compare))
-        written = experiment.write_results(rows, out)
+        written = []
+        if jitter is None:
+            print(f"{len(paths)} courses from {folder}: waypoints / conflicts / collisions, summed per cell"
+                  + (f" ({', '.join(pt)})" if pt else ""))
+            print(experiment.table(rows, with_published=compare))
+        else:
+            from simlink.experiments import ensemble
+            text = ensemble.table(rows)
+            print(f"{len(paths)} courses from {folder} x {jitter[1]} copies (starts jittered by {jitter[0]:g} m, seed "
+                  f"{jitter[2]}): waypoints / conflicts / collisions per cell, mean [least-most] over the copies"
+                  + (f" ({', '.join(pt)})" if pt else ""))
+            print(text)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "ensemble.md").write_text(text + "\n")
+            written.append(out / "ensemble.md")
+        written += experiment.write_results(rows, out)
         if not args.no_plots:
             written += experiment.plot(rows, out)
         print("wrote " + ", ".join(str(p) for p in written))

@@ -85,42 +85,56 @@ def settings(params: Params) -> dict:
 
 def run_matrix(paths: list[Path], modes: list[str], params: Params = PAPER, progress: bool = True,
                ghost_bound: bool = False, workers: int | None = None, where=None,
-               out: Path | None = None) -> list[Row]:
+               out: Path | None = None, jitter: tuple[float, int, int] | None = None) -> list[Row]:
     """Every course under every mode (and, with ``ghost_bound``, "none" with collisions ignored).
 
     Rows come back in job order whatever the number of workers or where they ran, so results
     are identical with one process, two, or a Dask cluster. ``where``: a runs.Local or a
     cluster.DaskPool (default: ``workers`` local processes). ``out``: keep each run in
-    out/runs.jsonl as it finishes and resume from it.
+    out/runs.jsonl as it finishes and resume from it. ``jitter`` (sigma m, copies, seed): fly
+    that many perturbed copies of every course instead (simlink.experiments.ensemble).
     """
-    return run_sweep(paths, modes, [(out, params)], progress, ghost_bound, workers, where)[0]
+    return run_sweep(paths, modes, [(out, params)], progress, ghost_bound, workers, where, jitter)[0]
+
+
+def course_texts(paths: list[Path], jitter: tuple[float, int, int] | None = None) -> dict[str, str]:
+    """Every course to fly, by file name, as text (a worker on another machine has the package,
+    not the folder): each file as it is, or its ``jitter`` copies (sigma m, copies, seed), each
+    named for its copy. Every file is read and checked before anything flies."""
+    from simlink.experiments import ensemble
+    texts = {}
+    for p in paths:
+        c = course_mod.load(p)
+        if jitter is None:
+            texts[Path(p).name] = Path(p).read_text(encoding="utf-8")
+            continue
+        sigma, k, seed = jitter
+        for cc in ensemble.copies(c, sigma, k, seed):
+            texts[cc.name + ".course"] = course_mod.dumps(cc)
+    return texts
 
 
 def run_sweep(paths: list[Path], modes: list[str], points: list[tuple[Path | None, Params]],
               progress: bool = True, ghost_bound: bool = False, workers: int | None = None,
-              where=None) -> list[list[Row]]:
+              where=None, jitter: tuple[float, int, int] | None = None) -> list[list[Row]]:
     """The matrix once per (results folder, parameter object), every run of every point one task
     in one pool; the rows of each point in job order."""
     from simlink.experiments.runs import Local, Run, RunLog, carry_out
-    texts = {}
-    for p in paths:                                  # every file checked before anything flies
-        course_mod.load(p)
-        texts[p] = Path(p).read_text(encoding="utf-8")
+    texts = course_texts(paths, jitter)
     if where is None:
         where = Local(default_workers() if workers is None else workers)
     logs, runs, order = {}, [], []
     for folder, params in points:
         logs[folder] = RunLog(folder, lambda d: Row(**d), row_key, settings(params))
-        jobs = [(p, m, False) for p in paths for m in modes]
+        jobs = [(name, m, False) for name in texts for m in modes]
         if ghost_bound:
-            jobs += [(p, "none", True) for p in paths]
+            jobs += [(name, "none", True) for name in texts]
         keys = []
-        for p, m, ghost in jobs:
-            name = Path(p).name
-            planes = len(course_mod.parse(texts[p], name))
-            key = (Path(p).stem, m + ("-ghost" if ghost else ""))
+        for name, m, ghost in jobs:
+            planes = len(course_mod.parse(texts[name], name))
+            key = (Path(name).stem, m + ("-ghost" if ghost else ""))
             keys.append(key)
-            runs.append(Run(key, folder, _fly, ((name, texts[p], m, ghost, params),), label=f"{key[0]} {key[1]}",
+            runs.append(Run(key, folder, _fly, ((name, texts[name], m, ghost, params),), label=f"{key[0]} {key[1]}",
                             prefix="fly", priority=planes))
         order.append((folder, keys))
     rows = carry_out(runs, logs, where, progress=progress, desc="courses")
