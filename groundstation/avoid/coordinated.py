@@ -196,15 +196,22 @@ def trajectory_cost(ax, ay, bx, by, pad, reach, p: Params) -> np.ndarray:
     it costs nothing and its closest approach is not computed."""
     e = len(ax)
     rx, ry = ax - bx, ay - by
-    d = np.hypot(rx, ry)
     thr = (p.coord_d_safe + pad)[:, None]
     if not p.coord_continuous:
-        dd = d[:, 1:]
+        dd = np.hypot(rx, ry)[:, 1:]
         hit = dd < thr
         ee, kk = np.nonzero(hit)
         return np.bincount(ee, weights=step_cost(dd[ee, kk], pad[ee], p), minlength=e)
-    lo = np.minimum(d[:, :-1], d[:, 1:]) - reach[:, None] / 2.0
-    ee, kk = np.nonzero(lo < thr)
+    # which steps can cost: first by squared distances against a bound a part in 10^9 wide
+    # (no hypot over every step), then exactly as stated above on those alone, so the steps
+    # taken are the same to the last bit
+    sq = rx * rx + ry * ry
+    bound = (thr + reach[:, None] / 2.0) * (1.0 + 1e-9)
+    ee, kk = np.nonzero(np.minimum(sq[:, :-1], sq[:, 1:]) < bound * bound)
+    if len(ee):
+        lo = np.minimum(np.hypot(rx[ee, kk], ry[ee, kk]), np.hypot(rx[ee, kk + 1], ry[ee, kk + 1])) - reach[ee] / 2.0
+        keep = lo < thr[ee, 0]
+        ee, kk = ee[keep], kk[keep]
     if len(ee) == 0:
         return np.zeros(e)
     r0x, r0y = rx[ee, kk], ry[ee, kk]
@@ -371,15 +378,25 @@ class _Plan:
         qq, aa, bb = np.nonzero(live)
         self.work += len(todo) * self.m * self.m * n_steps(p) * (3 if self.lost else 1)
         flat = np.zeros(len(qq))
+        m, k1 = self.m, self.x.shape[2]
+        # every trajectory a row of an (n * M, K + 1) view: one take per entry's row
+        rows_of = {id(a): a.reshape(-1, k1) for a in ([self.x, self.y] + ([self.lx, self.ly] if self.lost else []))}
         for s0 in range(0, len(qq), chunk):
             sl = slice(s0, s0 + chunk)
-            ii, jj, a, b = i[qq[sl]], j[qq[sl]], aa[sl], bb[sl]
+            ii, jj = i[qq[sl]], j[qq[sl]]
+            ra_, rb_ = ii * m + aa[sl], jj * m + bb[sl]
             pad = self.pad[todo[qq[sl]]]
-
             reach = (self.v[ii] + self.v[jj]) * p.coord_dt
+            got: dict = {}
+
+            def traj(a, rows):
+                key = (id(a), id(rows))
+                if key not in got:               # each trajectory gathered once for all variants
+                    got[key] = rows_of[id(a)].take(rows, axis=0)
+                return got[key]
 
             def cost(ax, ay, bx, by):
-                return trajectory_cost(ax[ii, a], ay[ii, a], bx[jj, b], by[jj, b], pad, reach, p)
+                return trajectory_cost(traj(ax, ra_), traj(ay, ra_), traj(bx, rb_), traj(by, rb_), pad, reach, p)
 
             t = cost(self.x, self.y, self.x, self.y)
             if self.lost:
@@ -460,16 +477,15 @@ class _Plan:
         inside = np.zeros(len(self.fleet), bool)
         inside[members] = True
         q = self.incident(members)
-        out = []
-        for q1 in q.tolist():
-            a, b = int(self.i[q1]), int(self.j[q1])
-            if inside[a] and inside[b] or nominal_conflict[q1]:
-                continue
-            d = step_separation(self.x[a, self.choice[a]], self.y[a, self.choice[a]],
-                                self.x[b, self.choice[b]], self.y[b, self.choice[b]], self.p.coord_continuous)
-            if np.min(d) < self.p.coord_d_safe + self.pad[q1]:
-                out.append(b if inside[a] else a)
-        return np.unique(np.array(out, dtype=np.intp))
+        a, b = self.i[q], self.j[q]
+        keep = ~(inside[a] & inside[b] | nominal_conflict[q])
+        q, a, b = q[keep], a[keep], b[keep]
+        if len(q) == 0:
+            return np.zeros(0, dtype=np.intp)
+        ca, cb = self.choice[a], self.choice[b]
+        d = step_separation(self.x[a, ca], self.y[a, ca], self.x[b, cb], self.y[b, cb], self.p.coord_continuous)
+        near = np.min(d, axis=1) < self.p.coord_d_safe + self.pad[q]
+        return np.unique(np.where(inside[a], b, a)[near]).astype(np.intp)
 
 
 def step(fleet: Fleet, state: APFState | None, p: Params, expired: Callable[[], bool] | None = None) -> apf.Decision:
