@@ -229,6 +229,8 @@ def _score_ensemble(args, params, jitter) -> int:
     print(f"{len(args.courses)} courses x {k} copies (starts jittered by {sigma:g} m, seed {seed}), {args.avoidance}: "
           "waypoints / conflicts / collisions per cell, mean [least-most] over the copies", file=to)
     print(ensemble.table(rows), file=to)
+    print("interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies", file=to)
+    print(ensemble.table(rows, ("takes", "needless")), file=to)
     return 0
 
 
@@ -328,9 +330,12 @@ def cmd_experiment(args) -> int:
             print(f"{len(paths)} courses from {folder} x {jitter[1]} copies (starts jittered by {jitter[0]:g} m, seed "
                   f"{jitter[2]}): waypoints / conflicts / collisions per cell, mean [least-most] over the copies"
                   + (f" ({', '.join(pt)})" if pt else ""))
+            took = ensemble.table(rows, ("takes", "needless"))
             print(text)
+            print("interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies")
+            print(took)
             out.mkdir(parents=True, exist_ok=True)
-            (out / "ensemble.md").write_text(text + "\n")
+            (out / "ensemble.md").write_text(text + "\n\ninterventions: takes / needless\n\n" + took + "\n")
             written.append(out / "ensemble.md")
         written += experiment.write_results(rows, out)
         if not args.no_plots:

@@ -155,6 +155,11 @@ class Params:
     # coord_horizon), so a released aircraft is not taken again by the next decision or the one
     # after; live, handback_d_safe grows with the link as coord_d_safe does (core.picture.picture).
     handback_horizon: float = 20.0    # s of mission flight checked (0: no check)
+    # the 1 Hz world's count of needless interventions (simlink.world.sim): an aircraft taken
+    # (repelled, having not been) whose pair, both flown on from that second with no avoidance
+    # for this long, would not have come within d_conflict. A minute: far longer than any mode
+    # looks ahead (coord_horizon, handback_horizon), short of a chance meeting later in the missions
+    needless_horizon: float = 60.0
     handback_d_safe: float = 40.0     # m: the separation it must keep (coord_d_safe 34 + 6 of hysteresis)
 
     # --- the live airframe's turn (not in the paper; groundstation/avoid/predict.py) ---------------

@@ -50,6 +50,8 @@ class Row:
     path_ratio: float
     distance: float
     min_travel: float
+    takes: int = 0                 # interventions begun, and of them the needless (simlink.world.sim)
+    needless: int = 0
 
 
 def _fly(job) -> Row:
@@ -63,7 +65,7 @@ def _fly(job) -> Row:
     r = sim.score(c, mode, params, ghost=ghost)
     return Row(c.name, r.planes, field_size(c), r.avoidance, r.waypoints, r.conflicts, r.collisions,
                r.dead, r.path_ratio, sum(p.distance for p in r.per_plane),
-               sum(p.min_travel for p in r.per_plane))
+               sum(p.min_travel for p in r.per_plane), r.takes, r.needless)
 
 
 def default_workers() -> int:

@@ -7,6 +7,13 @@ great circle; waypoints within 12 m are reached (several in one step if they lie
 then every pair closer than 24 m is a conflict and every pair closer than 12 m a collision,
 whose planes are deleted after the step's checks.
 
+Interventions, which the original evaluator did not count: an aircraft is *taken* in the second
+its decision first repels it (``Decision.repelled``: some other aircraft acts on it, after a
+second in which none did). A take is *needless* when its pair (``Decision.threat``, the
+aircraft acting on it most), flown on from that second by both with no avoidance (mode
+``none``: straight to their waypoints) for ``needless_horizon`` seconds, would not have come
+within ``d_conflict`` at any whole second, as the scorer samples.
+
 Scoring, as the original score files have it (``courses/au2011/scores``):
 * the first record of a plane is its start and is not scored;
 * "Distance Traveled" is the distance flown up to the last waypoint reached, "Minimum Travel"
@@ -52,11 +59,14 @@ class RunResult:
     path_ratio: float
     per_plane: list[PlaneScore] = field(default_factory=list)
     min_separation: float = float("inf")
+    takes: int = 0                # interventions begun (see the module's docstring)
+    needless: int = 0             # of them, those whose pair would have kept d_conflict unaided
 
     def summary(self) -> dict:
         """The keys of ``simlink score --json``."""
         return {k: getattr(self, k) for k in
-                ("course", "planes", "avoidance", "waypoints", "conflicts", "collisions", "dead", "path_ratio")}
+                ("course", "planes", "avoidance", "waypoints", "conflicts", "collisions", "dead", "path_ratio",
+                 "takes", "needless")}
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -93,6 +103,9 @@ class Simulation:
         self.conflicts = 0
         self.collisions = 0
         self.min_sep = float("inf")
+        self.repelled = np.zeros(n, bool)                  # last second's Decision.repelled
+        self.takes = 0
+        self.needless = 0
 
     # -- the arrays the policy sees ----------------------------------------------------------
     def current_waypoints(self) -> np.ndarray:
@@ -119,6 +132,7 @@ class Simulation:
         fleet = self.fleet(rows)
         decision = policy.step(fleet, self.state.take(rows), p, self.avoidance)
         self.state.put(rows, decision.state())
+        self._count_takes(rows, decision)
 
         lat, lon, hdg, dist = airframe.step(self.lat[rows], self.lon[rows], self.heading[rows],
                                             decision.bearing, 1.0, p, self.geod)
@@ -126,6 +140,45 @@ class Simulation:
         self.odometer[rows] += dist
         self._reach_waypoints(rows)
         self._separation(rows)
+
+    def _count_takes(self, rows: np.ndarray, decision) -> None:
+        """Takes and needless takes (see the module's docstring), before this second is flown."""
+        now = decision.repelled
+        taken = np.flatnonzero(now & ~self.repelled[rows])
+        self.repelled[:] = False
+        self.repelled[rows] = now
+        for k in taken.tolist():
+            self.takes += 1
+            other = int(decision.threat[k])
+            if other < 0:
+                continue
+            if self.unaided_min_separation(rows[[k, other]], self.p.needless_horizon) >= self.p.d_conflict:
+                self.needless += 1
+
+    def unaided_min_separation(self, rows: np.ndarray, seconds: float) -> float:
+        """The closest the two ``rows`` come at the whole seconds of the next ``seconds``, flown
+        from now with no avoidance, as this world flies them (straight to each waypoint in turn)."""
+        shadow = Simulation.__new__(Simulation)
+        shadow.p, shadow.geod, shadow.frame = self.p, self.geod, self.frame
+        shadow.ids = self.ids[rows]
+        shadow.wps = [self.wps[r] for r in rows]
+        for name in ("lat", "lon", "heading", "wp_idx", "odometer", "distance", "min_travel", "reached", "last_point"):
+            setattr(shadow, name, getattr(self, name)[rows].copy())
+        shadow.alive = np.ones(len(rows), bool)
+        shadow.state = APFState.empty(len(rows))
+        best = float("inf")
+        all_rows = np.arange(len(rows))
+        for _ in range(int(round(seconds))):
+            fleet = shadow.fleet(all_rows)
+            d = policy.step(fleet, shadow.state, self.p, "none")
+            shadow.lat, shadow.lon, shadow.heading, dist = airframe.step(shadow.lat, shadow.lon, shadow.heading,
+                                                                         d.bearing, 1.0, self.p, self.geod)
+            shadow.odometer += dist
+            shadow._reach_waypoints(all_rows)
+            # the scorer's distance (great circles on this world's sphere): _separation's
+            best = min(best, float(np.min(geo.distance(shadow.lat[:-1], shadow.lon[:-1], shadow.lat[1:],
+                                                       shadow.lon[1:], self.geod))))
+        return best
 
     def _reach_waypoints(self, rows: np.ndarray) -> None:
         p = self.p
@@ -175,7 +228,7 @@ class Simulation:
         ratio = float(self.distance.sum() / mt) if mt > 0 else float("nan")
         return RunResult(self.course.name, len(self.ids), self.avoidance + ("-ghost" if self.ghost else ""),
                          int(self.reached.sum()), self.conflicts, self.collisions,
-                         int(np.count_nonzero(~self.alive)), ratio, per, self.min_sep)
+                         int(np.count_nonzero(~self.alive)), ratio, per, self.min_sep, self.takes, self.needless)
 
 
 def score(course: Course, avoidance: str = "paper", params: Params = PAPER, duration: int = DURATION_S,
