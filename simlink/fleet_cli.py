@@ -19,7 +19,7 @@ from groundstation.shell.keyfile import read_key
 
 from simlink.fake.airframe import AIRFRAMES, ARDUPLANE_PARAM_NAMES, ARDUPLANE_PRESETS
 from simlink.fake.autopilot import PERSONALITIES, Mode
-from simlink.world.fleet import LAUNCHES, Fleet, FleetConfig, FleetError
+from simlink.world.fleet import LAUNCHES, FleetConfig, FleetError, MavlinkFleet
 from simlink.world.impair import Impairment
 
 PROG = "simlink fleet"
@@ -166,7 +166,7 @@ def run(args) -> int:
         return _fail(str(exc))
     quiet = getattr(args, "quiet", False)
     try:
-        fleet = Fleet(course, cfg, out=(lambda line: None) if quiet else None)
+        fleet = MavlinkFleet(course, cfg, out=(lambda line: None) if quiet else None)
         fleet.open()
     except FleetError as exc:
         return _fail(str(exc))

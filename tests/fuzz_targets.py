@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import fuzzgen
 from groundstation.shell import course as course_mod
-from groundstation.mav.autopilots import ARDUPLANE, PX4
+from groundstation.mav.profiles import ARDUPLANE, PX4
 from groundstation.mav.channel import CommandChannel, Kind, PendingCommand
 from groundstation.mav.commands import RetryPolicy, Target
 from groundstation.mav.handover import Handover

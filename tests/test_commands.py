@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.mav.autopilots import ARDUPLANE, PX4, PX4_AUTO_MISSION
+from groundstation.mav.profiles import ARDUPLANE, PX4, PX4_AUTO_MISSION
 from groundstation.mav.codec import (POSITION_ONLY_TYPE_MASK, encode_do_set_mode, encode_guided_item,
                                      encode_position_target, encode_reposition, encode_set_mode)
 from groundstation.mav.commands import RetryPolicy, Target, copies_for_loss

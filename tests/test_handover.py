@@ -17,8 +17,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
-from groundstation.mav.autopilots import PX4 as PX4_PROFILE
-from groundstation.mav.autopilots import PX4_AUTO_LOITER, PX4_AUTO_MISSION
+from groundstation.mav.profiles import PX4 as PX4_PROFILE
+from groundstation.mav.profiles import PX4_AUTO_LOITER, PX4_AUTO_MISSION
 from groundstation.mav.commands import CommandForm, RetryPolicy, Target
 from groundstation.mav.handover import TRANSITIONS, Event, Handover, State
 from groundstation.mav.codec import pack_frame

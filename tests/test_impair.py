@@ -6,7 +6,7 @@ from collections import Counter
 
 import pytest
 
-from simlink.world.impair import Impairment, Link
+from simlink.world.impair import ImpairedLink, Impairment
 
 
 def packets(n):
@@ -29,7 +29,7 @@ def send_all(link, pkts, spacing=0.01):
 
 
 def test_clean_link_delivers_at_once_in_order():
-    link = Link(Impairment(), seed=1)
+    link = ImpairedLink(Impairment(), seed=1)
     assert Impairment().clean
     for p in packets(5):
         link.send(p, 1.0)
@@ -38,7 +38,7 @@ def test_clean_link_delivers_at_once_in_order():
 
 
 def test_latency_is_exact_and_nothing_arrives_early():
-    link = Link(Impairment(latency_ms=250), seed=1)
+    link = ImpairedLink(Impairment(latency_ms=250), seed=1)
     link.send(b"a", 10.0)
     assert link.due(10.249) == []
     assert link.next_due() == pytest.approx(10.25)
@@ -46,7 +46,7 @@ def test_latency_is_exact_and_nothing_arrives_early():
 
 
 def test_jitter_stays_in_its_band_and_keeps_order():
-    link = Link(Impairment(latency_ms=100, jitter_ms=50), seed=7)
+    link = ImpairedLink(Impairment(latency_ms=100, jitter_ms=50), seed=7)
     pkts = packets(500)
     send_all(link, pkts, spacing=0.005)
     got = drain(link, 4.0)
@@ -59,7 +59,7 @@ def test_jitter_stays_in_its_band_and_keeps_order():
 
 def test_loss_rate_and_the_seed_repeats_a_run():
     def lost_set(seed):
-        link = Link(Impairment(loss=0.2), seed=seed)
+        link = ImpairedLink(Impairment(loss=0.2), seed=seed)
         pkts = packets(10000)
         for p in pkts:
             link.send(p, 0.0)
@@ -74,7 +74,7 @@ def test_loss_rate_and_the_seed_repeats_a_run():
 
 
 def test_duplicates_are_identical_copies():
-    link = Link(Impairment(duplicate=0.3, latency_ms=20, jitter_ms=10), seed=5)
+    link = ImpairedLink(Impairment(duplicate=0.3, latency_ms=20, jitter_ms=10), seed=5)
     pkts = packets(2000)
     send_all(link, pkts, spacing=0.002)
     got = [p for _, p in drain(link, 5.0)]
@@ -89,7 +89,7 @@ def test_duplicates_are_identical_copies():
 
 
 def test_reorder_swaps_but_never_loses():
-    link = Link(Impairment(reorder=0.2, latency_ms=30), seed=11)
+    link = ImpairedLink(Impairment(reorder=0.2, latency_ms=30), seed=11)
     pkts = packets(1000)
     send_all(link, pkts, spacing=0.01)
     got = [p for _, p in drain(link, 12.0)]
@@ -99,7 +99,7 @@ def test_reorder_swaps_but_never_loses():
 
 
 def test_a_held_packet_is_released_when_nothing_follows():
-    link = Link(Impairment(reorder=1.0, reorder_hold_s=0.2), seed=0)
+    link = ImpairedLink(Impairment(reorder=1.0, reorder_hold_s=0.2), seed=0)
     link.send(b"only", 1.0)
     assert link.due(1.1) == []
     assert link.next_due() == pytest.approx(1.2)

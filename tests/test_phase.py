@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
 from groundstation.core.vehicle import MissionPlace
-from groundstation.mav.autopilots import ARDUPLANE, PX4, PX4_AUTO_MISSION, PX4_AUTO_RTL, px4_mode
+from groundstation.mav.profiles import ARDUPLANE, PX4, PX4_AUTO_MISSION, PX4_AUTO_RTL, px4_mode
 from groundstation.mav.phase import Phase, landing_sequence, phase_of
 from groundstation.shell.service import ServiceConfig
 

@@ -1,6 +1,6 @@
 """The ground station's sans-IO core against simlink's autopilots: no socket, simulated time.
 
-A :class:`World` holds ``simlink.fake.autopilot.Autopilot`` aircraft and a ``simlink.world.impair.Link``
+A :class:`World` holds ``simlink.fake.autopilot.Autopilot`` aircraft and a ``simlink.world.impair.ImpairedLink``
 each way per aircraft; every message is packed to bytes and parsed back, as the shell would.
 The core's ``on_message``/``poll``/``tick`` are called on the world's clock, and what they
 return is delivered to the aircraft it names. Nothing here is a hand-written plane.
@@ -23,7 +23,7 @@ from groundstation.core.station import GroundStation
 from groundstation.core.vehicle import MissionPlace
 from groundstation.mav.peers import heartbeat_message
 from simlink.fake.autopilot import Autopilot, Mode, Packer
-from simlink.world.impair import Impairment, Link
+from simlink.world.impair import ImpairedLink, Impairment
 
 LAT0, LON0 = -35.36, 149.16
 
@@ -50,8 +50,8 @@ class World:
         self.planes = {p.sysid: p for p in planes}
         self.pack = {p.sysid: Packer(p.sysid) for p in planes}
         self.gcs = mavlink.MAVLink(None, srcSystem=self.cfg.sysid, srcComponent=self.cfg.compid)
-        self.down = {s: Link(impairment, f"down{s}") for s in self.planes}
-        self.up = {s: Link(impairment, f"up{s}") for s in self.planes}
+        self.down = {s: ImpairedLink(impairment, f"down{s}") for s in self.planes}
+        self.up = {s: ImpairedLink(impairment, f"up{s}") for s in self.planes}
         self.parser = {s: mavlink.MAVLink(None) for s in self.planes}
         self.aparser = {s: mavlink.MAVLink(None) for s in self.planes}
         self.now, self.dt = float(now), dt
@@ -438,7 +438,7 @@ def test_adsb_traffic_is_avoided_and_never_commanded():
 def test_each_aircraft_gets_the_copies_its_own_link_loss_calls_for():
     a, b = head_on(gap=3000.0)
     w = World([a, b])
-    w.down[2] = Link(Impairment(loss=0.3), "lossy")
+    w.down[2] = ImpairedLink(Impairment(loss=0.3), "lossy")
     w.run(60.0)
     lb = w.vehicle(2).track.loss.fraction
     assert lb == pytest.approx(0.3, abs=0.05)

@@ -29,7 +29,7 @@ class Config:
     command_interval_s: float = 1.0
     avoidance: str = "tuned"
     policy: str = "intervene"
-    command: str | None = None      # None: each autopilot's own default form (autopilots.py)
+    command: str | None = None      # None: each autopilot's own default form (mav/profiles.py)
     sysid: int = 255
     compid: int = 190
     # a groundstation.shell.course.Course, or None: its routes are the aircraft's missions 1..n

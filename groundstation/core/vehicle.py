@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
 from groundstation.core.config import Config
-from groundstation.mav.autopilots import AutopilotProfile, profile_for
+from groundstation.mav.profiles import AutopilotProfile, profile_for
 from groundstation.mav.channel import CommandChannel
 from groundstation.mav.commands import CommandForm, RetryPolicy
 from groundstation.mav.handover import Handover

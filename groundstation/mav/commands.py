@@ -3,7 +3,7 @@
 The encoders of these forms are :mod:`groundstation.mav.codec`'s.
 
 The machines that send these live elsewhere: :mod:`groundstation.mav.channel` (retries and acks),
-:mod:`groundstation.mav.handover` (the GUIDED/AUTO hand-over) and :mod:`groundstation.mav.autopilots`
+:mod:`groundstation.mav.handover` (the GUIDED/AUTO hand-over) and :mod:`groundstation.mav.profiles`
 (which autopilot takes which form, and its mode numbers).
 
 Three command forms carry a target point (lat, lon, alt above home), because autopilots differ:

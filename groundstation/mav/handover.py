@@ -5,7 +5,7 @@ A :class:`Handover` takes ``steer(target, now)``, ``release(mission_seq, now)``,
 owns no socket and no clock. Three concerns are kept apart:
 
 * the command channel (:mod:`groundstation.mav.channel`): retries, acks, copies, RTT floors;
-* the mode tracker (:class:`groundstation.mav.autopilots.ModeTracker`): what the heartbeats say;
+* the mode tracker (:class:`groundstation.mav.profiles.ModeTracker`): what the heartbeats say;
 * the hand-over policy, here: one :class:`State`, changed only through :data:`TRANSITIONS`.
 
 States::
@@ -59,7 +59,7 @@ from typing import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo
-from groundstation.mav.autopilots import ARDUPLANE, AutopilotProfile, ModeTracker
+from groundstation.mav.profiles import ARDUPLANE, AutopilotProfile, ModeTracker
 from groundstation.mav.channel import Answer, CommandChannel, Kind, PendingCommand
 from groundstation.mav.commands import CommandForm, RetryPolicy, Target
 from groundstation.mav.codec import (encode_do_set_mode, encode_guided_item, encode_position_target,
@@ -127,7 +127,7 @@ TRANSITIONS: dict[tuple[State, Event], tuple[State, str]] = {
 class Handover:
     """Holds one vehicle in GUIDED on a target, and hands it back to AUTO.
 
-    ``profile`` is the autopilot's table (:data:`~groundstation.mav.autopilots.ARDUPLANE`);
+    ``profile`` is the autopilot's table (:data:`~groundstation.mav.profiles.ARDUPLANE`);
     ``form`` the command form (its default if None); ``rtt`` the vehicle's one round-trip
     estimate; ``pipeline`` sends the target right behind the mode command instead of after its
     ack: ModeGuided::_enter aims the aircraft at its present position, so until the target

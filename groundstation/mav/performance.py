@@ -5,7 +5,7 @@ once). A real aircraft is something else: ArduPlane SITL's stock plane cruises a
 banks to 65 deg. :class:`ParamReader` reads, by the parameter protocol
 (mavlink-devguide services/parameter.md: PARAM_REQUEST_READ by name, param_index -1), the few
 parameters that say how an aircraft flies, under its autopilot's own names
-(:data:`~groundstation.mav.autopilots.AutopilotProfile.performance_params`); ArduPilot 4.7 answers
+(:data:`~groundstation.mav.profiles.AutopilotProfile.performance_params`); ArduPilot 4.7 answers
 PARAM_VALUE, or PARAM_ERROR for a name it does not have (GCS_MAVLINK::param_io_timer and
 send_param_error); an older one or PX4 may answer nothing, so a name is retried and then
 given up. :class:`Performance` holds what was read and the speed the aircraft is seen flying.

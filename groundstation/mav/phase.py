@@ -13,7 +13,7 @@ takeoff and landing are navigation states of their own (AUTO_TAKEOFF, AUTO_LAND,
 or a mission's takeoff and land items (navigator's ``MissionBlock``), read the same way.
 
 Which modes mean what is per-autopilot data (:class:`PhaseModes`, one table each in
-``groundstation.mav.autopilots``).
+``groundstation.mav.profiles``).
 """
 
 from __future__ import annotations

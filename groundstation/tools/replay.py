@@ -411,7 +411,7 @@ def frames(path: str, decision_log: list | None = None, p: Params = PAPER, step_
     and the alerts the live service's machines (groundstation.avoid.alerts) raise on it. Times are
     the log's (Unix seconds), as the decision log's are."""
     from groundstation.avoid import alerts
-    from groundstation.mav.autopilots import profile_for
+    from groundstation.mav.profiles import profile_for
     lr = read_tlog(path)
     craft = tracks(lr.records)
     ids = sorted(craft)

@@ -78,7 +78,7 @@ def run_one(course: Path, planes: int, field: int, latency_ms: int, loss: float,
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     lead = 2.0 * speed          # simulated seconds of head start for the service to listen
     # launch "when-active": the fleet's aircraft stand disarmed where the course starts them until
-    # every one has heard the service active (simlink.world.fleet.Fleet._launch_gate), then fly
+    # every one has heard the service active (simlink.world.fleet.MavlinkFleet._launch_gate), then fly
     # `duration` from that instant; the service outlives them and is stopped once they land.
     # "now": they fly from the fleet's start, `duration + lead` in all, as before the gate.
     gated = launch == "when-active"

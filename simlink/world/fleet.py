@@ -15,11 +15,15 @@ a 500 ms latency is 500 simulated ms and time_boot_ms runs ten times faster than
 Ground truth is sampled once per simulated second, as the original evaluator stepped: true
 positions of every aircraft, then pairs closer than d_conflict (24 m) are conflicts and pairs
 closer than d_collision (12 m) collisions (``groundstation.avoid.separation.close_pairs``, geodesics on
-WGS84). Beside them the 3-D counts (issue 19): the same pairs when also within h_conflict /
+WGS84). Beside them the 3-D counts: the same pairs when also within h_conflict /
 h_collision vertically (MSL altitudes), equal to the 2-D ones for a fleet at one altitude.
 Collisions are recorded, not enacted, unless ``delete_on_collision``: then both aircraft of a
 3-D collision fall silent, as the original deleted them. Waypoints are the course's waypoints reached within
 12 m by each aircraft, whoever was steering it (``Autopilot.truth_reached``).
+
+Size: ``MavlinkFleet`` is a few lines over the 400-line class limit; what it holds is one loop's
+state (sockets, links, the launch gate, the truth), each part short, and a split would pass that
+state between classes for nothing.
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ from groundstation.mav.peers import Role, heartbeat_sign, is_peer_heartbeat
 
 from simlink.fake import airframe
 from simlink.fake.autopilot import PERSONALITIES, Autopilot, Mode, Packer
-from simlink.world.impair import Impairment, Link
+from simlink.world.impair import ImpairedLink, Impairment
 
 RECV_SIZE = 65535
 
@@ -144,7 +148,7 @@ class FleetConfig:
     armed: bool = True                      # False: on the ground until armed (SETUP_SIGNING is taken)
     # "now": every aircraft flies from the fleet's start. "when-active": every aircraft waits on the
     # ground (disarmed) until each has heard an active collision-avoidance service, then all are
-    # armed at one instant (see Fleet._launch_gate); `duration` and the score run from then
+    # armed at one instant (see MavlinkFleet._launch_gate); `duration` and the score run from then
     launch: str = "now"
     launch_timeout: float = 60.0            # simulated seconds a gated fleet waits before launching anyway
     params: Params = PAPER
@@ -156,7 +160,7 @@ LAUNCHES = ("now", "when-active")
 class Endpoint:
     """One aircraft on the wire."""
 
-    def __init__(self, plane_id: int, ap: Autopilot, sock: socket.socket, up: Link, down: Link):
+    def __init__(self, plane_id: int, ap: Autopilot, sock: socket.socket, up: ImpairedLink, down: ImpairedLink):
         self.plane_id, self.ap, self.sock = plane_id, ap, sock
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True           # garbage becomes BAD_DATA, never an exception
@@ -171,7 +175,7 @@ class Endpoint:
         self.heard_active = False                   # an active service's HEARTBEAT arrived (the launch gate)
 
 
-class Fleet:
+class MavlinkFleet:
     def __init__(self, course: Course, config: FleetConfig, out=None):
         if config.personality not in PERSONALITIES:
             raise FleetError(f"unknown personality {config.personality!r}; choose {', '.join(PERSONALITIES)}")
@@ -192,7 +196,7 @@ class Fleet:
         self.encounters: list[dict] = []
         self.conflicts = 0
         self.collisions = 0
-        self.conflicts_3d = 0            # also within h_conflict / h_collision vertically (issue 19)
+        self.conflicts_3d = 0            # also within h_conflict / h_collision vertically
         self.collisions_3d = 0
         self.sim_time = 0.0
         self.started_at = 0.0
@@ -254,8 +258,8 @@ class Fleet:
                                boot_ms=rng.randint(20_000, 120_000), airframe=cfg.airframe, preset=cfg.preset,
                                airframe_params=cfg.airframe_params, signing_key=cfg.signing_key,
                                unix_offset=self.clock.unix() - self.clock.now(), armed=cfg.armed and not self.gated)
-                up = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:up")
-                down = Link(cfg.impairment, seed=f"{cfg.seed}:{sysid}:down")
+                up = ImpairedLink(cfg.impairment, seed=f"{cfg.seed}:{sysid}:up")
+                down = ImpairedLink(cfg.impairment, seed=f"{cfg.seed}:{sysid}:down")
                 ep = Endpoint(pid, ap, sock, up, down)
                 self.endpoints.append(ep)
                 self._sel.register(sock, selectors.EVENT_READ, ep)

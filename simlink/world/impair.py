@@ -66,7 +66,7 @@ class LinkStats:
 
 
 @dataclass
-class Link:
+class ImpairedLink:
     impairment: Impairment = field(default_factory=Impairment)
     seed: int | str = 0
 
