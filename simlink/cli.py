@@ -96,6 +96,9 @@ def _jitter_args(p: argparse.ArgumentParser) -> None:
                         "reported per cell as the mean and the least and most over the copies")
     p.add_argument("--copies", type=int, default=4, metavar="K", help="--jitter: copies of every course (default 4)")
     p.add_argument("--jitter-seed", type=int, default=0, metavar="N", help="--jitter: the copies' seed (default 0)")
+    p.add_argument("--interventions", action="store_true",
+                   help="also count needless interventions: at every take, the pair flown on a minute unaided; "
+                        "a take is needless if they would have kept 24 m apart (several times slower)")
 
 
 def _jitter(args) -> tuple[float, int, int] | None:
@@ -203,7 +206,7 @@ def cmd_score(args) -> int:
     from groundstation.shell import course
     courses = [course.load(p) for p in args.courses]     # all read and checked before flying
     for c, path in zip(courses, args.courses):
-        r = sim.score(c, args.avoidance, params, duration=args.duration, ghost=args.ghost)
+        r = sim.score(c, args.avoidance, params, duration=args.duration, ghost=args.ghost, interventions=args.interventions)
         out = r.summary()
         out["course"] = path.name
         if args.json:
@@ -220,7 +223,8 @@ def _score_ensemble(args, params, jitter) -> int:
     from simlink.experiments import ensemble
     if args.duration != sim.DURATION_S or args.ghost:
         raise ValueError("--jitter scores the full 600 s with collisions counted (no --duration, no --ghost)")
-    rows = experiment.run_matrix(args.courses, [args.avoidance], params, progress=not args.json, jitter=jitter)
+    rows = experiment.run_matrix(args.courses, [args.avoidance], params, progress=not args.json, jitter=jitter,
+                                 interventions=args.interventions)
     for r in rows:
         if args.json:
             print(json.dumps(r.__dict__), flush=True)
@@ -230,7 +234,7 @@ def _score_ensemble(args, params, jitter) -> int:
           "waypoints / conflicts / collisions per cell, mean [least-most] over the copies", file=to)
     print(ensemble.table(rows), file=to)
     print("interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies", file=to)
-    print(ensemble.table(rows, ("takes", "needless")), file=to)
+    print(ensemble.table(rows, ("takes", "needless") if args.interventions else ("takes",)), file=to)
     return 0
 
 
@@ -313,8 +317,8 @@ def cmd_experiment(args) -> int:
     sweep = [(point_folder(args.out, pt), PAPER.with_overrides(args.param + pt)) for pt in points]
     jitter = _jitter(args)
     with _where(args) as where:
-        results = experiment.run_sweep(paths, modes, sweep, progress=not args.no_progress,
-                                       ghost_bound=args.ghost_bound, workers=args.jobs, where=where, jitter=jitter)
+        results = experiment.run_sweep(paths, modes, sweep, progress=not args.no_progress, ghost_bound=args.ghost_bound,
+                                       workers=args.jobs, where=where, jitter=jitter, interventions=args.interventions)
     for pt, (out, _), rows in zip(points, sweep, results):
         compare = jitter is None and all(r.course.startswith("final_") for r in rows)
         if pt:
@@ -330,7 +334,7 @@ def cmd_experiment(args) -> int:
             print(f"{len(paths)} courses from {folder} x {jitter[1]} copies (starts jittered by {jitter[0]:g} m, seed "
                   f"{jitter[2]}): waypoints / conflicts / collisions per cell, mean [least-most] over the copies"
                   + (f" ({', '.join(pt)})" if pt else ""))
-            took = ensemble.table(rows, ("takes", "needless"))
+            took = ensemble.table(rows, ("takes", "needless") if args.interventions else ("takes",))
             print(text)
             print("interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies")
             print(took)

@@ -32,9 +32,12 @@ def _course(routes: list[tuple[tuple[float, float], list[tuple[float, float]]]])
 def test_parallel_traffic_that_never_closes_is_taken_needlessly():
     # side by side 60 m apart, both flying north: the field repels, yet unaided they stay 60 m apart
     c = _course([((0, 0), [(0, 2000)]), ((60, 0), [(60, 2000)])])
-    r = sim.score(c, "paper", PAPER, duration=60)
+    r = sim.score(c, "paper", PAPER, duration=60, interventions=True)
     assert r.conflicts == 0 and r.takes >= 1
     assert r.needless == r.takes, (r.takes, r.needless)
+    # not asked: the takes alone, the same run
+    plain = sim.score(c, "paper", PAPER, duration=60)
+    assert plain.needless is None and plain.takes == r.takes and plain.summary()["waypoints"] == r.waypoints
 
 
 CONVERGING = [((0, 0), [(300, 600), (0, 1400)]), ((600, 0), [(300, 600), (600, 1400)])]
@@ -45,14 +48,14 @@ def test_a_converging_encounter_is_taken_and_was_needed():
     c = _course(CONVERGING)
     none = sim.score(c, "none", PAPER, duration=60)
     assert none.collisions == 1 and none.takes == 0                 # unaided they meet
-    s = sim.Simulation(c, "tuned", PAPER)
+    s = sim.Simulation(c, "tuned", PAPER, interventions=True)
     first = None
     while s.t < 60 and first is None:
         s.step()
         if s.takes:
             first = (s.takes, s.needless)
     assert first is not None and first[1] == 0, first                # the first take was needed
-    r = sim.score(c, "tuned", PAPER, duration=60)
+    r = sim.score(c, "tuned", PAPER, duration=60, interventions=True)
     assert r.collisions == 0 and r.needless < r.takes
 
 

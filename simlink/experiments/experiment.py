@@ -50,8 +50,8 @@ class Row:
     path_ratio: float
     distance: float
     min_travel: float
-    takes: int = 0                 # interventions begun, and of them the needless (simlink.world.sim)
-    needless: int = 0
+    takes: int = 0                 # interventions begun, and of them the needless (simlink.world.sim;
+    needless: int | None = None    # None: not counted, see --interventions)
 
 
 def _fly(job) -> Row:
@@ -60,9 +60,9 @@ def _fly(job) -> Row:
     The course travels as its file's name and text, not a path: a worker on another machine
     has the package, not the course folder.
     """
-    name, text, mode, ghost, params = job
+    name, text, mode, ghost, params, interventions = job
     c = course_mod.parse(text, name)
-    r = sim.score(c, mode, params, ghost=ghost)
+    r = sim.score(c, mode, params, ghost=ghost, interventions=interventions)
     return Row(c.name, r.planes, field_size(c), r.avoidance, r.waypoints, r.conflicts, r.collisions,
                r.dead, r.path_ratio, sum(p.distance for p in r.per_plane),
                sum(p.min_travel for p in r.per_plane), r.takes, r.needless)
@@ -87,7 +87,8 @@ def settings(params: Params) -> dict:
 
 def run_matrix(paths: list[Path], modes: list[str], params: Params = PAPER, progress: bool = True,
                ghost_bound: bool = False, workers: int | None = None, where=None,
-               out: Path | None = None, jitter: tuple[float, int, int] | None = None) -> list[Row]:
+               out: Path | None = None, jitter: tuple[float, int, int] | None = None,
+               interventions: bool = False) -> list[Row]:
     """Every course under every mode (and, with ``ghost_bound``, "none" with collisions ignored).
 
     Rows come back in job order whatever the number of workers or where they ran, so results
@@ -96,7 +97,7 @@ def run_matrix(paths: list[Path], modes: list[str], params: Params = PAPER, prog
     out/runs.jsonl as it finishes and resume from it. ``jitter`` (sigma m, copies, seed): fly
     that many perturbed copies of every course instead (simlink.experiments.ensemble).
     """
-    return run_sweep(paths, modes, [(out, params)], progress, ghost_bound, workers, where, jitter)[0]
+    return run_sweep(paths, modes, [(out, params)], progress, ghost_bound, workers, where, jitter, interventions)[0]
 
 
 def course_texts(paths: list[Path], jitter: tuple[float, int, int] | None = None) -> dict[str, str]:
@@ -118,7 +119,8 @@ def course_texts(paths: list[Path], jitter: tuple[float, int, int] | None = None
 
 def run_sweep(paths: list[Path], modes: list[str], points: list[tuple[Path | None, Params]],
               progress: bool = True, ghost_bound: bool = False, workers: int | None = None,
-              where=None, jitter: tuple[float, int, int] | None = None) -> list[list[Row]]:
+              where=None, jitter: tuple[float, int, int] | None = None,
+              interventions: bool = False) -> list[list[Row]]:
     """The matrix once per (results folder, parameter object), every run of every point one task
     in one pool; the rows of each point in job order."""
     from simlink.experiments.runs import Local, Run, RunLog, carry_out
@@ -127,7 +129,7 @@ def run_sweep(paths: list[Path], modes: list[str], points: list[tuple[Path | Non
         where = Local(default_workers() if workers is None else workers)
     logs, runs, order = {}, [], []
     for folder, params in points:
-        logs[folder] = RunLog(folder, lambda d: Row(**d), row_key, settings(params))
+        logs[folder] = RunLog(folder, lambda d: Row(**d), row_key, {**settings(params), "interventions": interventions})
         jobs = [(name, m, False) for name in texts for m in modes]
         if ghost_bound:
             jobs += [(name, "none", True) for name in texts]
@@ -136,8 +138,8 @@ def run_sweep(paths: list[Path], modes: list[str], points: list[tuple[Path | Non
             planes = len(course_mod.parse(texts[name], name))
             key = (Path(name).stem, m + ("-ghost" if ghost else ""))
             keys.append(key)
-            runs.append(Run(key, folder, _fly, ((name, texts[name], m, ghost, params),), label=f"{key[0]} {key[1]}",
-                            prefix="fly", priority=planes))
+            job = (name, texts[name], m, ghost, params, interventions)
+            runs.append(Run(key, folder, _fly, (job,), label=f"{key[0]} {key[1]}", prefix="fly", priority=planes))
         order.append((folder, keys))
     rows = carry_out(runs, logs, where, progress=progress, desc="courses")
     return [[rows[(folder, k)] for k in keys] for folder, keys in order]

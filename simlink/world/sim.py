@@ -12,7 +12,9 @@ its decision first repels it (``Decision.repelled``: some other aircraft acts on
 second in which none did). A take is *needless* when its pair (``Decision.threat``, the
 aircraft acting on it most), flown on from that second by both with no avoidance (mode
 ``none``: straight to their waypoints) for ``needless_horizon`` seconds, would not have come
-within ``d_conflict`` at any whole second, as the scorer samples.
+within ``d_conflict`` at any whole second, as the scorer samples. Takes are always counted;
+needless ones only when asked (``interventions``): a minute's replay of the pair at every take
+makes a run several times slower.
 
 Scoring, as the original score files have it (``courses/au2011/scores``):
 * the first record of a plane is its start and is not scored;
@@ -60,7 +62,7 @@ class RunResult:
     per_plane: list[PlaneScore] = field(default_factory=list)
     min_separation: float = float("inf")
     takes: int = 0                # interventions begun (see the module's docstring)
-    needless: int = 0             # of them, those whose pair would have kept d_conflict unaided
+    needless: int | None = None   # of them, those whose pair would have kept d_conflict unaided (None: not counted)
 
     def summary(self) -> dict:
         """The keys of ``simlink score --json``."""
@@ -77,7 +79,7 @@ class Simulation:
     """A course in flight. ``step()`` advances one second; ``run()`` flies to the end."""
 
     def __init__(self, course: Course, avoidance: str = "paper", params: Params = PAPER,
-                 ghost: bool = False, earth_radius: float = geo.ORIGINAL_EARTH_RADIUS):
+                 ghost: bool = False, earth_radius: float = geo.ORIGINAL_EARTH_RADIUS, interventions: bool = False):
         if avoidance not in policy.MODES:
             raise ValueError(f"unknown avoidance mode {avoidance!r}; choose one of {', '.join(policy.MODES)}")
         self.course, self.avoidance, self.p, self.ghost = course, avoidance, params, ghost
@@ -105,7 +107,7 @@ class Simulation:
         self.min_sep = float("inf")
         self.repelled = np.zeros(n, bool)                  # last second's Decision.repelled
         self.takes = 0
-        self.needless = 0
+        self.needless = 0 if interventions else None
 
     # -- the arrays the policy sees ----------------------------------------------------------
     def current_waypoints(self) -> np.ndarray:
@@ -147,8 +149,10 @@ class Simulation:
         taken = np.flatnonzero(now & ~self.repelled[rows])
         self.repelled[:] = False
         self.repelled[rows] = now
+        self.takes += len(taken)
+        if self.needless is None:
+            return
         for k in taken.tolist():
-            self.takes += 1
             other = int(decision.threat[k])
             if other < 0:
                 continue
@@ -232,5 +236,5 @@ class Simulation:
 
 
 def score(course: Course, avoidance: str = "paper", params: Params = PAPER, duration: int = DURATION_S,
-          ghost: bool = False) -> RunResult:
-    return Simulation(course, avoidance, params, ghost=ghost).run(duration)
+          ghost: bool = False, interventions: bool = False) -> RunResult:
+    return Simulation(course, avoidance, params, ghost=ghost, interventions=interventions).run(duration)
