@@ -83,14 +83,5 @@ def table(rows, stats=("waypoints", "conflicts", "collisions")) -> str:
             line.append(" / ".join(f"{a[:, i].mean():.4g} [{a[:, i].min():.0f}-{a[:, i].max():.0f}]"
                                    for i in range(len(stats))))
         lines.append(line)
-    widths = [max(len(r[i]) for r in lines) for i in range(len(head))]
-    out = []
-    for n, r in enumerate(lines):
-        out.append("| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |")
-        if n == 0:
-            out.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    return "\n".join(out)
-
-
-def copy_count(rows) -> int:
-    return len({base_and_copy(r.course)[1] for r in rows})
+    from simlink.experiments.experiment import markdown_table
+    return markdown_table(lines)

@@ -201,7 +201,12 @@ def table(rows: list[Row], with_published: bool = True) -> str:
     if with_published:
         line += [" / ".join(map(str, pub_tot["none"])), " / ".join(map(str, pub_tot["apf"]))]
     lines.append(line)
-    widths = [max(len(r[i]) for r in lines) for i in range(len(head))]
+    return markdown_table(lines)
+
+
+def markdown_table(lines: list[list[str]]) -> str:
+    """Rows of cells (the first the header) as a Markdown table, each column padded to its widest."""
+    widths = [max(len(r[i]) for r in lines) for i in range(len(lines[0]))]
     out = []
     for k, r in enumerate(lines):
         out.append("| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |")

@@ -60,28 +60,18 @@ class Stream:
     next_ms: int = 0
 
 
-@dataclass
+# each stream's message, by the method that builds it
+_SENDERS = {mavlink.MAVLINK_MSG_ID_HEARTBEAT: "_heartbeat", mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "_global_position_int",
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: "_attitude", mavlink.MAVLINK_MSG_ID_SYS_STATUS: "_sys_status",
+            mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: "_mission_current", mavlink.MAVLINK_MSG_ID_HOME_POSITION: "_home_position",
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "_autopilot_version"}
 
 
 class StreamsMixin:
     """Telemetry out (a part of Autopilot)."""
 
     def _telemetry(self, msgid: int):
-        if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return self._heartbeat()
-        if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return self._global_position_int()
-        if msgid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return self._attitude()
-        if msgid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            return self._sys_status()
-        if msgid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return self._mission_current()
-        if msgid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            return self._home_position()
-        if msgid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self._autopilot_version()
-        raise KeyError(msgid)
+        return getattr(self, _SENDERS[msgid])()
 
     def _heartbeat(self):
         base = self.personality.base_mode(self.mode)
