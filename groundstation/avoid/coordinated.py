@@ -242,9 +242,9 @@ class _Plan:
         x, y, h, r = rollout(fleet, self.target[:, :1], self.hold[:, :1], p)
         self.x, self.y, self.h = (np.repeat(a, self.m, axis=1) for a in (x, y, h))
         self.reached = np.repeat(r, self.m, axis=1)
-        if self.lost:
-            lx, ly, _, _ = rollout(fleet, self.target[:, :1], self.hold[:, :1], p, pre=self.pre, pre_s=p.coord_t_lost)
-            self.lx, self.ly = np.repeat(lx, self.m, axis=1), np.repeat(ly, self.m, axis=1)
+        # every row's lost-command flight likewise, but only once a table needs it (_lost_flights):
+        # a tick with no predicted conflict never does
+        self.lx = self.ly = None
         self.active = np.zeros(n, bool)
         self.unary = None
         self.reach = pair_reach(fleet, p, p.coord_d_safe)
@@ -267,6 +267,7 @@ class _Plan:
         rows = np.unique(rows)
         rows = rows[~self.active[rows]]
         if len(rows):
+            self._lost_flights()
             p, sub = self.p, self.fleet.subset(rows)
             x, y, h, r = rollout(sub, self.target[rows], self.hold[rows], p)
             self.x[rows], self.y[rows], self.h[rows], self.reached[rows] = x, y, h, r
@@ -278,6 +279,14 @@ class _Plan:
         self.unary = self._unary(self.state, self.reached)
         self.unary[~self.active, 1:] = np.inf
         self._env = None
+
+    def _lost_flights(self) -> None:
+        """Every row's own flight (column 0) if this decision's command is lost, copied to every
+        column, as __init__ does for the flights themselves."""
+        if self.lost and self.lx is None:
+            lx, ly, _, _ = rollout(self.fleet, self.target[:, :1], self.hold[:, :1], self.p, pre=self.pre,
+                                   pre_s=self.p.coord_t_lost)
+            self.lx, self.ly = np.repeat(lx, self.m, axis=1), np.repeat(ly, self.m, axis=1)
 
     def _unary(self, state: APFState, reached) -> np.ndarray:
         p, f = self.p, self.fleet
@@ -309,6 +318,7 @@ class _Plan:
         """Per row and step, a circle holding every candidate's predicted position (and every
         lost-command variant's): its centre (n, K + 1, 2) and radius (n, K + 1). A row not
         expanded flies its one prediction: its circle is that point (lost variant aside)."""
+        self._lost_flights()
         rows = np.flatnonzero(self.active)
         xs = [self.x] + ([self.lx] if self.lost else [])
         ys = [self.y] + ([self.ly] if self.lost else [])
@@ -370,6 +380,7 @@ class _Plan:
         todo = self._missing(q)
         if len(todo) == 0:
             return
+        self._lost_flights()
         p = self.p
         i, j = self.i[todo], self.j[todo]
         ra = self._live_rows(i, j)
