@@ -175,3 +175,32 @@ def test_the_target_is_checked_where_it_is_placed_from_the_fix_not_the_predictio
     tx, ty = frame.to_local(np.array([acts[0].lat]), np.array([acts[0].lon]))
     assert env.inside(tx, ty)[0], (tx, ty)
 
+
+
+def test_an_aircraft_whose_own_mission_leaves_the_fence_is_reported_before_it_breaches(caplog):
+    """One aircraft in AUTO flying east to a waypoint 400 m beyond the fence's eastern edge, which
+    lies 500 m ahead: nobody threatens it, so the service never commands it, but it warns once,
+    fence_predict_s ahead, and then reports the breach once."""
+    import logging
+    from simlink.fake.mission_server import Item
+    from test_station import LAT0 as LA, LON0 as LO, World, wp
+    from simlink.fake.autopilot import Autopilot
+    from groundstation.shell.service import ServiceConfig
+    a = Autopilot(1, (LA, LO, 100.0), [wp(900.0), wp(1500.0)], 0.0, heading=90.0)
+    s, n = geo.destination(LA, LO, 180.0, 1000.0)[0], geo.destination(LA, LO, 0.0, 1000.0)[0]
+    w_, e_ = geo.destination(LA, LO, 270.0, 1000.0)[1], geo.destination(LA, LO, 90.0, 500.0)[1]
+    vertices = [(float(s), float(w_)), (float(s), float(e_)), (float(n), float(e_)), (float(n), float(w_))]
+    a.fence.server.items = [Item(k, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                                 param1=4.0, x=int(la * 1e7), y=int(lo * 1e7)) for k, (la, lo) in enumerate(vertices)]
+    a.fence.enabled_now = True
+    world = World([a], ServiceConfig(connect=["sim"], download_missions=True))
+    with caplog.at_level(logging.WARNING, logger="groundstation"):
+        world.run(60.0)
+    warned = [r for r in caplog.records if "predicted to leave its fence" in r.getMessage()]
+    breached = [r for r in caplog.records if "outside its fence" in r.getMessage()]
+    assert len(warned) == 1 and len(breached) == 1, [r.getMessage() for r in caplog.records]
+    assert warned[0].created <= breached[0].created
+    assert world.gs.interventions == 0
+    # warned with fence_predict_s (20 s) or less to go: "in N s", N at most 20
+    secs = float(warned[0].getMessage().split(" in ")[1].split(" s")[0])
+    assert 0 < secs <= 20.0

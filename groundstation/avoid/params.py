@@ -145,6 +145,11 @@ class Params:
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
     coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
 
+    # --- the fence (issue of the envelope; core.acting.Acting.breaches): an aircraft predicted to
+    # leave its envelope on its own mission within this many seconds raises an alert, in steps
+    # of fence_predict_dt (ArduPlane's own breach check, Plane::fence_check, looks at now only)
+    fence_predict_s: float = 20.0
+    fence_predict_dt: float = 2.0
     # --- the hand-back (not in the paper: it has no AUTO; avoid.plan.plan, coordinated.
     # mission_separation). A held aircraft with nothing acting on it for hold_s goes back to its
     # mission only if that mission, flown from where it is predicted to be, stays this far from

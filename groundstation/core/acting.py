@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from groundstation.avoid import geo, policy, separation
+from groundstation.avoid import geo, policy, predict, separation
 from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.plan import Picture, Steer, Vertical, plan
 from groundstation.core import decisions as dec
@@ -21,6 +21,7 @@ from groundstation.core.output import FORWARD, Send
 from groundstation.core.vehicle import Vehicle
 from groundstation.mav.codec import statustext
 from groundstation.mav.commands import Target
+from groundstation.mav.phase import Phase
 from groundstation.mav.tracks import Track
 
 log = logging.getLogger("groundstation")
@@ -34,18 +35,54 @@ class Acting:
         self.started: float | None = None
 
     def breaches(self, vehicles, pic: Picture, now: float) -> list[Send]:
-        """An aircraft outside its envelope (predicted to now): reported once a breach, to the
-        log and a forwarded GCS; the autopilot flies its own FENCE_ACTION."""
+        """An aircraft outside its envelope (predicted to now), or predicted to leave it on its
+        own mission within fence_predict_s: each reported once an episode, to the log and a
+        forwarded GCS. The autopilot flies its own FENCE_ACTION on a breach; the prediction is
+        the warning ArduPlane does not give (Plane::fence_check looks at the present only)."""
         out: list[Send] = []
-        for k, v in enumerate(vehicles):
-            if v is None or v.envelope is None or not v.envelope.horizontal:
-                continue
+        fenced = [k for k, v in enumerate(vehicles) if v is not None and v.envelope is not None and v.envelope.horizontal]
+        if not fenced:
+            return out
+        exit_in = self._predicted_exit(pic, fenced, [vehicles[k].envelope for k in fenced])
+        for k, t_exit in zip(fenced, exit_in):
+            v = vehicles[k]
             outside = not bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))
             if outside and not v.breaching:
                 log.warning("%s: outside its fence (phase %s)", v.track.name, v.phase.value)
                 out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} outside its fence",
                                                           mavlink.MAV_SEVERITY_WARNING)))
-            v.breaching = outside
+            # predicted only for a flight to its mission's waypoint (en route, not held by us):
+            # in RTL, LOITER or a landing it flies somewhere else
+            on_mission = v.phase is Phase.EN_ROUTE and not v.guided.holding
+            predicted = not outside and on_mission and t_exit is not None
+            if predicted and not v.breach_predicted:
+                log.warning("%s: on its own mission, predicted to leave its fence in %.0f s (phase %s)",
+                            v.track.name, t_exit, v.phase.value)
+                out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} to leave its fence in "
+                                                          f"{t_exit:.0f}s", mavlink.MAV_SEVERITY_WARNING)))
+            v.breaching, v.breach_predicted = outside, predicted
+        return out
+
+    def _predicted_exit(self, pic: Picture, rows: list[int], envelopes: list) -> list[float | None]:
+        """For each of ``rows``, the first second (in steps of fence_predict_dt, up to
+        fence_predict_s) at which its flight to its waypoint (predict.toward_goals_turning, every
+        row at once) is outside its envelope; None where it stays in."""
+        p, f = self.cfg.params, pic.fleet
+        r = np.asarray(rows, dtype=np.intp)
+        x, y, h = f.x[r].astype(float), f.y[r].astype(float), f.heading[r].astype(float)
+        rate = np.zeros(len(r)) if f.turn_rate is None else f.turn_rate[r].astype(float)
+        v = np.full(len(r), p.d_onesec) if f.speed is None else f.speed[r].astype(float)
+        out: list[float | None] = [None] * len(r)
+        t = 0.0
+        while t < p.fence_predict_s - 1e-9:
+            dt = min(p.fence_predict_dt, p.fence_predict_s - t)
+            x, y, h, rate = predict.toward_goals_turning(x, y, h, rate, v, f.wx[r], f.wy[r], dt, p)
+            t += dt
+            for n, env in enumerate(envelopes):
+                if out[n] is None and not bool(env.inside(x[n:n + 1], y[n:n + 1])[0]):
+                    out[n] = t
+            if all(o is not None for o in out):
+                break
         return out
 
     def floor(self, v: Vehicle) -> float:

@@ -148,6 +148,7 @@ class Vehicle:
         self.envelope = None                      # avoid.envelope.Envelope in the core's frame, or None
         self._envelope_key = None
         self.breaching = False                    # outside its envelope (reported once a breach)
+        self.breach_predicted = False             # predicted to leave it on its mission (reported once)
         self.mission_requested_at: float | None = None
         self.lost_reported = False    # its lost track is in the decision log
         self.conflicts = 0
