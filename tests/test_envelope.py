@@ -204,3 +204,18 @@ def test_an_aircraft_whose_own_mission_leaves_the_fence_is_reported_before_it_br
     # warned with fence_predict_s (20 s) or less to go: "in N s", N at most 20
     secs = float(warned[0].getMessage().split(" in ")[1].split(" s")[0])
     assert 0 < secs <= 20.0
+
+
+def test_the_snapshot_carries_each_fence_once_for_the_page():
+    """Both aircraft of the fenced head-on carry the same polygon: the operator's page gets it once,
+    in the core's local metres (the southern edge 20 m south of the track through the origin)."""
+    w, a, b, _ = fenced_head_on(serve_fence=True)
+    snap = w.gs.snapshot(w.now)
+    assert len(snap["fences"]) == 1, snap["fences"]
+    z = snap["fences"][0]
+    assert z["kind"] == "inclusion" and len(z["points"]) == 4 and z["margin_m"] == 10.0
+    ys = sorted(p[1] for p in z["points"])
+    from test_station import LAT0 as LA, LON0 as LO
+    frame_y0 = w.gs.frame.to_local(np.array([LA]), np.array([LO]))[1][0]
+    assert abs(ys[0] - (frame_y0 - 20.0)) < 1.0 and abs(ys[-1] - (frame_y0 + 2000.0)) < 1.0, (ys, frame_y0)
+

@@ -89,11 +89,36 @@ def snapshot(gs, now: float, recent: int = 50) -> dict:
                      telemetry_hz=v.telemetry.summary()["measured_hz"], mission=mission)
         craft.append(e)
     return {"time": round(now + gs.unix_offset, 3), "uptime_s": round(now - (gs.started if gs.started is not None else now), 2),
+            "fences": fences(gs),
             "role": gs.role.value, "avoidance": gs.cfg.avoidance, "policy": gs.cfg.policy,
             "frame": None if frame is None else {"lat0": frame.lat0, "lon0": frame.lon0},
             "zones": {"conflict_m": gs.p.d_conflict, "collision_m": gs.p.d_collision, "horizon_s": round(horizon, 2)},
             "aircraft": craft, "alerts": [a.as_dict() for a in gs.alerting.alerts],
             "decisions": list(gs.book.recent)[-recent:], "interventions": gs.interventions}
+
+
+def fences(gs) -> list[dict]:
+    """Every fence zone the aircraft carry, each once (a fleet usually shares one), in the core's
+    local metres: polygons as points, circles as centre and radius; with the margin kept inside."""
+    out, seen = [], set()
+    for v in gs.vehicles.values():
+        env = v.envelope
+        if env is None or not env.horizontal:
+            continue
+        for kind, polys in (("inclusion", env.inclusion), ("exclusion", env.exclusion)):
+            for poly in polys:
+                pts = [[round(float(a), 1), round(float(b), 1)] for a, b in poly]
+                key = (kind, tuple(map(tuple, pts)))
+                if key not in seen:
+                    seen.add(key)
+                    out.append({"kind": kind, "points": pts, "margin_m": env.margin})
+        for kind, circles in (("inclusion", env.inclusion_circles), ("exclusion", env.exclusion_circles)):
+            for cx, cy, r in circles:
+                key = (kind, round(float(cx), 1), round(float(cy), 1), round(float(r), 1))
+                if key not in seen:
+                    seen.add(key)
+                    out.append({"kind": kind, "circle": list(key[1:]), "margin_m": env.margin})
+    return out
 
 
 def aircraft_summary(gs) -> list[dict]:
