@@ -156,12 +156,17 @@ class Simulation:
             other = int(decision.threat[k])
             if other < 0:
                 continue
-            if self.unaided_min_separation(rows[[k, other]], self.p.needless_horizon) >= self.p.d_conflict:
+            if self.unaided_min_separation(rows[[k, other]], self.p.needless_horizon,
+                                           stop_below=self.p.d_conflict) >= self.p.d_conflict:
                 self.needless += 1
 
-    def unaided_min_separation(self, rows: np.ndarray, seconds: float) -> float:
+    def unaided_min_separation(self, rows: np.ndarray, seconds: float, stop_below: float | None = None) -> float:
         """The closest the two ``rows`` come at the whole seconds of the next ``seconds``, flown
-        from now with no avoidance, as this world flies them (straight to each waypoint in turn)."""
+        from now with no avoidance, as this world flies them (straight to each waypoint in turn).
+
+        ``stop_below``: only whether they come under it matters, so the flight stops once they
+        have, or once they are too far apart to in the time left, closing at both their speeds
+        (the separation then returned is the least so far, not the least over ``seconds``)."""
         shadow = Simulation.__new__(Simulation)
         shadow.p, shadow.geod, shadow.frame = self.p, self.geod, self.frame
         shadow.ids = self.ids[rows]
@@ -172,7 +177,8 @@ class Simulation:
         shadow.state = APFState.empty(len(rows))
         best = float("inf")
         all_rows = np.arange(len(rows))
-        for _ in range(int(round(seconds))):
+        steps = int(round(seconds))
+        for k in range(steps):
             fleet = shadow.fleet(all_rows)
             d = policy.step(fleet, shadow.state, self.p, "none")
             shadow.lat, shadow.lon, shadow.heading, dist = airframe.step(shadow.lat, shadow.lon, shadow.heading,
@@ -180,8 +186,10 @@ class Simulation:
             shadow.odometer += dist
             shadow._reach_waypoints(all_rows)
             # the scorer's distance (great circles on this world's sphere): _separation's
-            best = min(best, float(np.min(geo.distance(shadow.lat[:-1], shadow.lon[:-1], shadow.lat[1:],
-                                                       shadow.lon[1:], self.geod))))
+            d = float(np.min(geo.distance(shadow.lat[:-1], shadow.lon[:-1], shadow.lat[1:], shadow.lon[1:], self.geod)))
+            best = min(best, d)
+            if stop_below is not None and (best < stop_below or d - 2.0 * self.p.d_onesec * (steps - k - 1) >= stop_below):
+                break
         return best
 
     def _reach_waypoints(self, rows: np.ndarray) -> None:
