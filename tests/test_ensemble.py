@@ -67,8 +67,10 @@ def test_the_ensemble_table_is_each_copys_sum_over_the_courses_spread_over_the_c
     table = ensemble.table([experiment.Row(**r) for r in rows])
     total = next(line for line in table.splitlines() if line.startswith("| total"))
     for i in range(3):
-        assert f"{sums[:, i].mean():.4g} [{sums[:, i].min():.0f}-{sums[:, i].max():.0f}]" in total, (total, sums)
+        assert ensemble.spread(sums[:, i]) in total, (total, sums)
     assert len({tuple(s) for s in sums}) > 1 or sums[:, 1].max() == 0, "the copies should differ somewhere"
+    assert ensemble.spread(np.array([19266.0, 19462.0, 19300.0, 19293.0])) == "19330.2 [19266-19462]"
+    assert ensemble.spread(np.array([0.0, 0.0])) == "0 [0-0]"
 
 
 def test_bad_jitter_is_a_clear_error(capsys, tmp_path):

@@ -58,6 +58,12 @@ def copies(c: course_mod.Course, sigma: float, k: int, seed: int) -> list[course
     return [jittered(c, sigma, seed, i) for i in range(k)]
 
 
+def spread(values: np.ndarray) -> str:
+    """``mean [least-most]``: the mean to a tenth (no exponent), the extremes whole."""
+    mean = f"{float(np.mean(values)):.1f}".rstrip("0").rstrip(".")
+    return f"{mean} [{float(np.min(values)):.0f}-{float(np.max(values)):.0f}]"
+
+
 def table(rows, stats=("waypoints", "conflicts", "collisions")) -> str:
     """Per (planes, field) cell and mode: each stat summed over the cell's courses per copy, as
     ``mean [least-most]`` over the copies; the last line is the whole set's. ``rows``: objects
@@ -80,8 +86,7 @@ def table(rows, stats=("waypoints", "conflicts", "collisions")) -> str:
                 line.append("-")
                 continue
             a = np.array(list(by_copy.values()))
-            line.append(" / ".join(f"{a[:, i].mean():.4g} [{a[:, i].min():.0f}-{a[:, i].max():.0f}]"
-                                   for i in range(len(stats))))
+            line.append(" / ".join(spread(a[:, i]) for i in range(len(stats))))
         lines.append(line)
     from simlink.experiments.experiment import markdown_table
     return markdown_table(lines)
