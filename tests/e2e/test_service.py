@@ -417,7 +417,9 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
                         "--status", status, "--tlog", tmp_path / "a.tlog", *clock)
     svc.wait_listening()
     truth, fleet_tlog = tmp_path / "truth.json", tmp_path / "fleet.tlog"
-    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 30, "--truth", truth,
+    # 60 s: it is stopped (SIGTERM) once the restarted service has exited; on a busy machine
+    # the kill, the outage and the restart's start and exit take more than 30 s of it
+    fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 60, "--truth", truth,
                      "--clock-origin", origin, "--speed", speed, "--tlog", fleet_tlog)
     end = time.monotonic() + 15
     held = []
@@ -521,9 +523,11 @@ def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_flee
     key = tmp_path / "key"
     key.write_text("a fleet passphrase\n")
     sign = ("--signing-key", key) if signed else ()
-    # one simulated clock at 3x: the service's 22 s take 7.3 s; the rogue below keeps wall time
+    # one simulated clock at 3x; the rogue below keeps wall time. The service runs until the attack
+    # is over and is then stopped (SIGTERM): a --duration would count from its own start, and on a
+    # busy machine the fleet's start can take most of it (--duration 90 is only a backstop)
     sclock, fclock = shared_clock(3.0)
-    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 22, "--policy", "steer", *sign, *sclock)
+    svc = start_service("--connect", f"udpin:127.0.0.1:{port}", "--duration", 90, "--policy", "steer", *sign, *sclock)
     svc.wait_listening()
     fp = start_fleet(course, f"udpout:127.0.0.1:{port}", "--duration", 90, *sign, *fclock)
     rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -558,6 +562,7 @@ def test_a_rogue_claiming_sysid_1_gets_nothing_meant_for_it(tmp_path, start_flee
                     meant_for_1.append(m.get_type())
     finally:
         rogue.close()
+    svc.proc.send_signal(signal.SIGTERM)
     assert svc.wait(40) == 0, svc.log[-3000:]
     fp.finish()
     s = svc.summary()
