@@ -23,9 +23,10 @@ DEMO = REPO / "missions" / "demo_8_500m.course"
 @pytest.mark.parametrize("compensation", [True, False])
 def test_the_service_measures_a_slow_lossy_link_and_sizes_its_copies_from_it(tmp_path, compensation):
     latency_ms, loss = 250, 0.2
-    # 5x, not 10x: beside other test workers a 15 ms scheduling delay is 150 ms of simulated
-    # round trip at 10x (0.654 s measured once for this link's 0.5 s)
-    r = run_one(DEMO, 8, 500, latency_ms, loss, compensation, tmp_path, speed=5.0, duration=60.0)
+    # 2x, not 10x: what is measured must be the link, not the machine. Beside other test workers
+    # a 15 ms scheduling delay is 150 ms of simulated round trip at 10x (0.654 s measured once
+    # for this link's 0.5 s), and at 5x a fresh clone's CI run measured 0.695 and 0.811 s
+    r = run_one(DEMO, 8, 500, latency_ms, loss, compensation, tmp_path, speed=2.0, duration=60.0)
     tag = f"demo_8_500m_lat{latency_ms}_loss20_{'comp' if compensation else 'nocomp'}"
     s = service_summary(tmp_path / "runs" / tag)
     assert s is not None, (tmp_path / "runs" / tag / "service.err").read_text()[-3000:]
