@@ -407,7 +407,9 @@ def test_a_second_service_on_the_same_port_refuses_to_start(tmp_path, start_serv
 @pytest.mark.e2e
 def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp_path, start_fleet, start_service):
     """Steer policy holds all three; kill -9; 5 s of outage; a restart on the same journal hands
-    each back to AUTO within 2 s of hearing it, judged on the fleet's own clock and truth."""
+    each back to AUTO, judged on the fleet's own clock and truth: one whose air is clear within 2 s
+    of hearing it, and every one by the restart's own exit (the hand-back waits for clear air, and
+    where the three are at the restart depends on how fast the machine is)."""
     course = write_course(tmp_path / "three.course", 3, 500, seed=5)
     port = free_udp_port()
     state, status = tmp_path / "held.json", tmp_path / "status.json"
@@ -438,18 +440,23 @@ def test_kill_9_mid_intervention_then_restart_hands_every_held_aircraft_back(tmp
     restart.wait_listening()                          # timed from its link opening: its imports are no hand-back
     restarted_at = time.monotonic() - origin
     assert restart.wait(40) == 0, restart.log[-3000:]
+    exited_at = time.monotonic() - origin
     time.sleep(1.5)                                   # the truth samples once a second: one more after the exit
     assert fp.stop() == 0                             # SIGTERM: the fleet writes its truth and exits
     s = restart.summary()
     snaps = json.loads(truth.read_text())["positions"]
+    delays = []
     for k in range(3):
         guided = [p["t"] for p in snaps if p["mode"][k] == "GUIDED" and p["t"] > killed_at]
         back = [p["t"] for p in snaps if p["mode"][k] == "AUTO" and p["t"] > restarted_at]
         assert guided and back, (k, guided, back)
-        # orphaned from the kill until the restart, back in AUTO within 2 s (+1 s of truth sampling)
+        # orphaned from the kill until the restart, then back in AUTO (+1 s of truth sampling)
         print(f"aircraft {k + 1}: orphaned in GUIDED {back[0] - killed_at:.1f} s, back in AUTO "
               f"{back[0] - restarted_at:.1f} s after the restart")
-        assert back[0] - restarted_at <= 3.0, (k, back[0] - restarted_at)
+        assert back[0] <= exited_at + 1.0, (k, back[0], exited_at)
+        delays.append(back[0] - restarted_at)
+    # one whose air is clear goes back at once: within 2 s (+1 s of truth sampling) of the restart
+    assert min(delays) <= 3.0, (delays, restart.log[-2000:])
     assert all(not a["held_at_exit"] for a in s["aircraft"]) and json.loads(state.read_text())["held"] == []
     assert "adopted" in restart.log
     # the tlog of the killed run reads to its last complete frame
