@@ -89,7 +89,7 @@ def _param_args(p: argparse.ArgumentParser) -> None:
                    help="override an APF constant by its paper name, e.g. --param alpha=6 (repeatable)")
 
 
-def _jitter_args(p: argparse.ArgumentParser) -> None:
+def _ensemble_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jitter", type=float, default=None, metavar="SIGMA",
                    help="fly an ensemble instead: --copies perturbed copies of every course, each aircraft's start "
                         "moved by a normal offset of SIGMA metres east and north (seeded: the same copies everywhere); "
@@ -99,6 +99,9 @@ def _jitter_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interventions", action="store_true",
                    help="also count needless interventions: at every take, the pair flown on a minute unaided; "
                         "a take is needless if they would have kept 24 m apart (several times slower)")
+
+
+INTERVENTIONS_HEADER = "interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies"
 
 
 def _jitter(args) -> tuple[float, int, int] | None:
@@ -122,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=int, default=sim.DURATION_S, help="seconds (default 600)")
     s.add_argument("--ghost", action="store_true", help="ignore collisions (the ghost upper bound)")
     s.add_argument("--json", action="store_true", help="one JSON object per line")
-    _jitter_args(s)
+    _ensemble_args(s)
     _param_args(s)
 
     e = sub.add_parser("experiment", help="every course in a folder under every avoidance mode",
@@ -167,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "cross product; one results folder and table per point under --out")
     e.add_argument("--no-plots", action="store_true")
     e.add_argument("--no-progress", action="store_true")
-    _jitter_args(e)
+    _ensemble_args(e)
     _param_args(e)
 
     c = sub.add_parser("course", help="course files", epilog=COURSE_EPILOG,
@@ -232,9 +235,10 @@ def _score_ensemble(args, params, jitter) -> int:
     to = sys.stderr if args.json else sys.stdout          # --json: stdout holds the rows only
     print(f"{len(args.courses)} courses x {k} copies (starts jittered by {sigma:g} m, seed {seed}), {args.avoidance}: "
           "waypoints / conflicts / collisions per cell, mean [least-most] over the copies", file=to)
-    print(ensemble.table(rows), file=to)
-    print("interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies", file=to)
-    print(ensemble.table(rows, ("takes", "needless") if args.interventions else ("takes",)), file=to)
+    scores, took = ensemble.tables(rows, args.interventions)
+    print(scores, file=to)
+    print(INTERVENTIONS_HEADER, file=to)
+    print(took, file=to)
     return 0
 
 
@@ -330,13 +334,12 @@ def cmd_experiment(args) -> int:
             print(experiment.table(rows, with_published=compare))
         else:
             from simlink.experiments import ensemble
-            text = ensemble.table(rows)
+            text, took = ensemble.tables(rows, args.interventions)
             print(f"{len(paths)} courses from {folder} x {jitter[1]} copies (starts jittered by {jitter[0]:g} m, seed "
                   f"{jitter[2]}): waypoints / conflicts / collisions per cell, mean [least-most] over the copies"
                   + (f" ({', '.join(pt)})" if pt else ""))
-            took = ensemble.table(rows, ("takes", "needless") if args.interventions else ("takes",))
             print(text)
-            print("interventions: takes / needless (simlink.world.sim), mean [least-most] over the copies")
+            print(INTERVENTIONS_HEADER)
             print(took)
             out.mkdir(parents=True, exist_ok=True)
             (out / "ensemble.md").write_text(text + "\n\ninterventions: takes / needless\n\n" + took + "\n")

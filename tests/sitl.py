@@ -92,6 +92,22 @@ def missing() -> str | None:
     return None
 
 
+def run_and_report(run, table, as_json: bool) -> int:
+    """A SITL script's ending: exit 2 with the reason when SITL can't run, else ``run(progress)``
+    (progress lines to stderr), its ``table`` printed, and the result as one JSON line last."""
+    import json
+    import sys
+    why = missing()
+    if why:
+        print(f"cannot run: {why}", file=sys.stderr)
+        return 2
+    r = run(lambda s: print(s, file=sys.stderr, flush=True))
+    print(table(r), flush=True)
+    if as_json:
+        print(json.dumps(r, default=str), flush=True)
+    return 0
+
+
 def require() -> None:
     """Skip the calling test with the reason when SITL isn't available."""
     import pytest

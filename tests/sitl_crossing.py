@@ -485,17 +485,9 @@ def main(argv=None) -> int:
         ap.error(f"--layers {a.layers!r}: give altitudes in metres, comma separated, e.g. 100,170")
     if layers and any(not 30 <= x <= 1000 for x in layers):
         ap.error(f"--layers {a.layers!r}: each altitude between 30 and 1000 m above home")
-    why = sitl.missing()
-    if why:
-        print(f"cannot run: {why}", file=sys.stderr)
-        return 2
-    r = run(a.planes, a.cruise if len(a.cruise) > 1 else a.cruise[0], a.seconds, not a.no_service, a.speedup,
-            a.service_arg, a.radius, a.keep,
-            progress=lambda s: print(s, file=sys.stderr, flush=True), layers=layers)
-    print(table(r), flush=True)
-    if a.json:
-        print(json.dumps(r, default=str), flush=True)
-    return 0
+    return sitl.run_and_report(lambda progress: run(a.planes, a.cruise if len(a.cruise) > 1 else a.cruise[0], a.seconds,
+                                                    not a.no_service, a.speedup, a.service_arg, a.radius, a.keep,
+                                                    progress=progress, layers=layers), table, a.json)
 
 
 if __name__ == "__main__":

@@ -573,16 +573,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.planes < 2:
         ap.error("--planes: at least 2")
-    why = sitl.missing()
-    if why:
-        print(f"cannot run: {why}", file=sys.stderr)
-        return 2
-    r = run(a.planes, a.seconds, a.service, a.fence_margin, a.course, a.cruise, a.enable_alt,
-            service_args=a.service_arg, keep=a.keep, progress=lambda s: print(s, file=sys.stderr, flush=True))
-    print(table(r), flush=True)
-    if a.json:
-        print(json.dumps(r, default=str), flush=True)
-    return 0
+    return sitl.run_and_report(lambda progress: run(a.planes, a.seconds, a.service, a.fence_margin, a.course, a.cruise,
+                                                    a.enable_alt, service_args=a.service_arg, keep=a.keep,
+                                                    progress=progress), table, a.json)
 
 
 if __name__ == "__main__":

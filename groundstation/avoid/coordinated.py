@@ -390,29 +390,22 @@ class _Plan:
         self.work += len(todo) * self.m * self.m * n_steps(p) * (3 if self.lost else 1)
         flat = np.zeros(len(qq))
         m, k1 = self.m, self.x.shape[2]
-        # every trajectory a row of an (n * M, K + 1) view: one take per entry's row
-        rows_of = {id(a): a.reshape(-1, k1) for a in ([self.x, self.y] + ([self.lx, self.ly] if self.lost else []))}
+        # every trajectory a row of an (n * M, K + 1) view: one take per entry's row, each taken
+        # once for all three variants
+        xs, ys = self.x.reshape(-1, k1), self.y.reshape(-1, k1)
         for s0 in range(0, len(qq), chunk):
             sl = slice(s0, s0 + chunk)
             ii, jj = i[qq[sl]], j[qq[sl]]
             ra_, rb_ = ii * m + aa[sl], jj * m + bb[sl]
             pad = self.pad[todo[qq[sl]]]
             reach = (self.v[ii] + self.v[jj]) * p.coord_dt
-            got: dict = {}
-
-            def traj(a, rows):
-                key = (id(a), id(rows))
-                if key not in got:               # each trajectory gathered once for all variants
-                    got[key] = rows_of[id(a)].take(rows, axis=0)
-                return got[key]
-
-            def cost(ax, ay, bx, by):
-                return trajectory_cost(traj(ax, ra_), traj(ay, ra_), traj(bx, rb_), traj(by, rb_), pad, reach, p)
-
-            t = cost(self.x, self.y, self.x, self.y)
+            ax, ay, bx, by = xs.take(ra_, axis=0), ys.take(ra_, axis=0), xs.take(rb_, axis=0), ys.take(rb_, axis=0)
+            t = trajectory_cost(ax, ay, bx, by, pad, reach, p)
             if self.lost:
-                t = t + p.coord_w_lost * np.maximum(cost(self.lx, self.ly, self.x, self.y),
-                                                    cost(self.x, self.y, self.lx, self.ly))
+                lxs, lys = self.lx.reshape(-1, k1), self.ly.reshape(-1, k1)
+                lost_a = trajectory_cost(lxs.take(ra_, axis=0), lys.take(ra_, axis=0), bx, by, pad, reach, p)
+                lost_b = trajectory_cost(ax, ay, lxs.take(rb_, axis=0), lys.take(rb_, axis=0), pad, reach, p)
+                t = t + p.coord_w_lost * np.maximum(lost_a, lost_b)
             flat[sl] = t
         tables = np.zeros((len(todo), self.m, self.m))
         tables[qq, aa, bb] = flat

@@ -41,26 +41,26 @@ class Acting:
         the warning ArduPlane does not give (Plane::fence_check looks at the present only)."""
         out: list[Send] = []
         fenced = [k for k, v in enumerate(vehicles) if v is not None and v.envelope is not None and v.envelope.horizontal]
-        if not fenced:
-            return out
-        exit_in = self._predicted_exit(pic, fenced, [vehicles[k].envelope for k in fenced])
-        for k, t_exit in zip(fenced, exit_in):
+        outside = {k: not bool(vehicles[k].envelope.inside(pic.fleet.x[k], pic.fleet.y[k])) for k in fenced}
+        # predicted only for a flight to its mission's waypoint (en route, not held by us), from
+        # inside: in RTL, LOITER or a landing it flies somewhere else
+        ask = [k for k in fenced if not outside[k] and vehicles[k].phase is Phase.EN_ROUTE
+               and not vehicles[k].guided.holding]
+        exit_in = dict(zip(ask, self._predicted_exit(pic, ask, [vehicles[k].envelope for k in ask]))) if ask else {}
+        for k in fenced:
             v = vehicles[k]
-            outside = not bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))
-            if outside and not v.breaching:
+            if outside[k] and not v.breaching:
                 log.warning("%s: outside its fence (phase %s)", v.track.name, v.phase.value)
                 out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} outside its fence",
                                                           mavlink.MAV_SEVERITY_WARNING)))
-            # predicted only for a flight to its mission's waypoint (en route, not held by us):
-            # in RTL, LOITER or a landing it flies somewhere else
-            on_mission = v.phase is Phase.EN_ROUTE and not v.guided.holding
-            predicted = not outside and on_mission and t_exit is not None
+            t_exit = exit_in.get(k)
+            predicted = t_exit is not None
             if predicted and not v.breach_predicted:
                 log.warning("%s: on its own mission, predicted to leave its fence in %.0f s (phase %s)",
                             v.track.name, t_exit, v.phase.value)
                 out.append(Send(FORWARD, None, statustext(f"APF fence: sysid {v.sysid} to leave its fence in "
                                                           f"{t_exit:.0f}s", mavlink.MAV_SEVERITY_WARNING)))
-            v.breaching, v.breach_predicted = outside, predicted
+            v.breaching, v.breach_predicted = outside[k], predicted
         return out
 
     def _predicted_exit(self, pic: Picture, rows: list[int], envelopes: list) -> list[float | None]:

@@ -64,6 +64,11 @@ def spread(values: np.ndarray) -> str:
     return f"{mean} [{float(np.min(values)):.0f}-{float(np.max(values)):.0f}]"
 
 
+def tables(rows, interventions: bool) -> tuple[str, str]:
+    """The ensemble's two tables: its scores, and its takes (and needless takes, when counted)."""
+    return table(rows), table(rows, ("takes", "needless") if interventions else ("takes",))
+
+
 def table(rows, stats=("waypoints", "conflicts", "collisions")) -> str:
     """Per (planes, field) cell and mode: each stat summed over the cell's courses per copy, as
     ``mean [least-most]`` over the copies; the last line is the whole set's. ``rows``: objects

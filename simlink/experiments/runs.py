@@ -118,7 +118,6 @@ class RunLog:
     def _check_manifest(self, config: dict) -> None:
         config = json.loads(json.dumps(config))           # as it reads back: tuples become lists
         # the libraries and CPU (cluster.runtime) are recorded, not compared: another machine
-        # resumes the folder (cluster.identity's SHOULD_MATCH warns where they differ)
         # resumes the folder (cluster.identity's SHOULD_MATCH warns where they differ); each
         # distinct one that wrote runs here is kept
         from simlink.experiments.cluster import runtime

@@ -180,9 +180,9 @@ class Simulation:
         steps = int(round(seconds))
         for k in range(steps):
             fleet = shadow.fleet(all_rows)
-            d = policy.step(fleet, shadow.state, self.p, "none")
+            unaided = policy.step(fleet, shadow.state, self.p, "none")
             shadow.lat, shadow.lon, shadow.heading, dist = airframe.step(shadow.lat, shadow.lon, shadow.heading,
-                                                                         d.bearing, 1.0, self.p, self.geod)
+                                                                         unaided.bearing, 1.0, self.p, self.geod)
             shadow.odometer += dist
             shadow._reach_waypoints(all_rows)
             # the scorer's distance (great circles on this world's sphere): _separation's
