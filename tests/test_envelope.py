@@ -102,11 +102,13 @@ def test_the_plan_keeps_a_steered_target_inside_the_fence():
 
 
 # --- in the core, against the fake ArduPlane's fence ---------------------------------------------
-def fenced_head_on(serve_fence: bool, south_m: float = 20.0):
+def fenced_head_on(serve_fence: bool, south_m: float = 20.0, exclusion: bool = False):
     """The head-on pair of test_station under a polygon inclusion fence whose southern edge is
     ``south_m`` south of their track: the tuned field turns each to its right, aircraft 1 (flying
     east) toward that edge. ``serve_fence`` False: the fakes do not answer the fence download,
-    so the service steers by the APF alone."""
+    so the service steers by the APF alone. ``exclusion``: instead, an exclusion polygon (a
+    no-fly zone inside the field) whose northern edge is ``south_m`` south of the track, 3 km
+    wide and 400 m deep; the missions run clear of it."""
     from simlink.fake.mission_server import Item
     from test_station import LAT0 as LA, LON0 as LO, World, head_on
     from groundstation.shell.service import ServiceConfig
@@ -114,10 +116,15 @@ def fenced_head_on(serve_fence: bool, south_m: float = 20.0):
     s = geo.destination(LA, LO, 180.0, south_m)[0]
     n = geo.destination(LA, LO, 0.0, 2000.0)[0]
     w_, e_ = geo.destination(LA, LO, 270.0, 3000.0)[1], geo.destination(LA, LO, 90.0, 4000.0)[1]
+    kind = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    if exclusion:
+        kind = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+        n, s = s, geo.destination(LA, LO, 180.0, south_m + 400.0)[0]
+        w_, e_ = geo.destination(LA, LO, 270.0, 1000.0)[1], geo.destination(LA, LO, 90.0, 2000.0)[1]
     vertices = [(float(s), float(w_)), (float(s), float(e_)), (float(n), float(e_)), (float(n), float(w_))]
     for ap in (a, b):
-        ap.fence.server.items = [Item(k, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
-                                      param1=4.0, x=int(la * 1e7), y=int(lo * 1e7)) for k, (la, lo) in enumerate(vertices)]
+        ap.fence.server.items = [Item(k, mavlink.MAV_FRAME_GLOBAL, kind, param1=4.0, x=int(la * 1e7), y=int(lo * 1e7))
+                                 for k, (la, lo) in enumerate(vertices)]
         ap.fence.enabled_now = True
         ap.params["FENCE_MARGIN"] = 10.0
         if not serve_fence:
@@ -136,6 +143,21 @@ def test_under_the_service_no_aircraft_leaves_its_fence_where_the_apf_alone_take
     w2, a2, b2, _ = fenced_head_on(serve_fence=False)
     assert w2.vehicle(1).envelope is None
     assert a2.fence.breaches + b2.fence.breaches >= 1          # the field alone took one out: RTL
+
+
+def test_under_the_service_no_aircraft_enters_an_exclusion_zone_where_the_apf_alone_takes_one_in():
+    """A no-fly zone inside the field, 20 m to the right of aircraft 1's track: the tuned field's
+    head-on turn to the right takes it in (the fake breaches it: AC_PolyFence_loader::breached
+    counts being inside an exclusion polygon); under the service's envelope its targets stay
+    out, and the pair still passes apart."""
+    w, a, b, closest = fenced_head_on(serve_fence=True, exclusion=True)
+    env = w.vehicle(1).envelope
+    assert env is not None and len(env.exclusion) == 1 and not env.inclusion
+    assert a.fence.breaches == 0 and b.fence.breaches == 0, (a.fence.breaches, b.fence.breaches)
+    assert w.gs.interventions >= 1 and closest > 24.0, closest
+    w2, a2, b2, _ = fenced_head_on(serve_fence=False, exclusion=True)
+    assert w2.vehicle(1).envelope is None
+    assert a2.fence.breaches >= 1                              # the field alone flew it into the zone
 
 
 def test_no_bearing_whose_flown_turn_leaves_the_fence_and_none_at_all_when_every_turn_does():
