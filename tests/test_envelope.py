@@ -241,3 +241,64 @@ def test_the_snapshot_carries_each_fence_once_for_the_page():
     frame_y0 = w.gs.frame.to_local(np.array([LA]), np.array([LO]))[1][0]
     assert abs(ys[0] - (frame_y0 - 20.0)) < 1.0 and abs(ys[-1] - (frame_y0 + 2000.0)) < 1.0, (ys, frame_y0)
 
+
+
+# --- the envelope in the avoidance: walls in the field, infeasible manoeuvres in coordinated ----
+def test_the_room_to_the_nearest_boundary_and_the_way_back_in():
+    env = Envelope(inclusion=[SQUARE], exclusion=[SQUARE / 10.0], exclusion_circles=[(300.0, 300.0, 40.0)], margin=10.0)
+    room, ux, uy = env.boundary(0.0, -400.0)          # 100 m north of the southern edge
+    assert room == pytest.approx(90.0) and (ux, uy) == pytest.approx((0.0, 1.0))
+    room, ux, uy = env.boundary(0.0, -520.0)          # 20 m outside it: negative, pointing in
+    assert room == pytest.approx(-30.0) and (ux, uy) == pytest.approx((0.0, 1.0))
+    room, ux, uy = env.boundary(-80.0, 0.0)           # 30 m west of the 50 m exclusion square
+    assert room == pytest.approx(20.0) and (ux, uy) == pytest.approx((-1.0, 0.0))
+    room, ux, uy = env.boundary(-40.0, 0.0)           # inside it: out the nearest side
+    assert room == pytest.approx(-20.0) and (ux, uy) == pytest.approx((-1.0, 0.0))
+    room, ux, uy = env.boundary(300.0, 240.0)         # 60 m south of the no-fly circle's centre
+    assert room == pytest.approx(10.0) and (ux, uy) == pytest.approx((0.0, -1.0))
+    assert Envelope().boundary(0.0, 0.0) == (np.inf, 0.0, 0.0)
+
+
+def walled_head_on(with_envelope: bool, gap: float = 80.0, south: float = -30.0):
+    """A at the origin flying east, B ``gap`` m east flying west, and C far west heading
+    south-south-east for the fence's southern edge, ``south`` m (y) from A's track, clear of
+    everyone; FENCE_MARGIN 5 m."""
+    from groundstation.avoid.fleet import Fleet
+    box = np.array([[-3000.0, south], [3000.0, south], [3000.0, 3000.0], [-3000.0, 3000.0]])
+    env = Envelope(inclusion=[box], margin=5.0) if with_envelope else None
+    return Fleet.make(np.array([0.0, gap, -1500.0]), np.array([0.0, 0.0, south + 40.0]), np.array([90.0, 270.0, 150.0]),
+                      np.array([5000.0, -5000.0, -1000.0]), np.array([0.0, 0.0, -2000.0]),
+                      speed=np.full(3, 11.176), envelopes=[env] * 3)
+
+
+def test_a_fence_edge_cancels_the_push_into_it_so_the_pinned_aircraft_stands_on():
+    """Head-on, the tuned field turns each aircraft to its right: A (east-bound) toward the
+    fence edge 25 m of room away. With the wall the push into the edge is cancelled: A holds
+    its course and B, clear of the edge, still gives way. C, whom nothing repels, is not
+    touched by the wall, however close it flies to it."""
+    from groundstation.avoid import policy
+    from groundstation.avoid.params import Params
+    p = Params()
+    free = policy.step(walled_head_on(False), None, p, "tuned")
+    walled = policy.step(walled_head_on(True), None, p, "tuned")
+    assert free.bearing[0] == pytest.approx(112.5) and walled.bearing[0] == pytest.approx(90.0)
+    assert free.bearing[1] == walled.bearing[1] == pytest.approx(292.5)
+    assert not walled.repelled[2] and walled.bearing[2] == free.bearing[2]
+    # beyond wall_reach_s of flight the edge is not felt
+    far = policy.step(walled_head_on(True, south=-80.0), None, p, "tuned")
+    assert far.bearing[0] == pytest.approx(112.5)
+
+
+def test_coordinated_plans_no_manoeuvre_whose_flight_leaves_the_envelope():
+    """The same head-on pair under coordinated: with no envelope its plan sends B south for 5 s,
+    out through the edge; with the envelope every chosen manoeuvre, flown over the horizon,
+    stays inside it (FENCE_MARGIN included)."""
+    from groundstation.avoid import coordinated, policy
+    from groundstation.avoid.params import Params
+    p = Params()
+    fenced = walled_head_on(True)
+    for with_envelope, stays in ((False, False), (True, True)):
+        st = policy.step(walled_head_on(with_envelope), None, p, "coordinated").state()
+        x, y, _, _ = coordinated.rollout(fenced, st.target[:, None], st.hold[:, None], p)
+        inside = [bool(fenced.envelopes[k].inside(x[k], y[k]).all()) for k in range(2)]
+        assert all(inside) is stays, (with_envelope, st.target, st.hold, inside)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from groundstation.avoid.envelope import walls
 from groundstation.avoid.fleet import APFState, Fleet
 from groundstation.avoid.geo import compass, wrap180
 from groundstation.avoid.params import Params
@@ -300,6 +301,24 @@ def tuned_pair_forces(fleet: Fleet, recv, emit, d, priority, d_dest, p: Params):
     return s, force_brg, np.zeros(len(recv), bool)
 
 
+def wall_forces(fleet: Fleet, f_rep: np.ndarray, p: Params) -> np.ndarray:
+    """(n, 2): each steered aircraft's push back from its envelope's nearest boundary (params.py
+    wall_reach_s, wall_gain), a static obstacle's repulsion: it opposes the part of the
+    traffic's push that points into the boundary, growing linearly from nothing at
+    wall_reach_s of flight by wall_gain (2: all of that part is cancelled from half the reach
+    in), never more than all of it: the push slides along the edge, it never turns away.
+    So an aircraft pinned against a fence edge or a no-fly zone stands on and the other of the
+    pair gives way, in any field and at its force scale. It is a part of the traffic's push, so
+    an aircraft nothing repels feels none: a wall alone takes no aircraft off its mission."""
+    room, ux, uy = walls(fleet.envelopes, fleet.x, fleet.y)
+    v = np.full(len(fleet), p.d_onesec) if fleet.speed is None else np.asarray(fleet.speed, float)
+    reach = np.maximum(p.wall_reach_s * v, 1e-6)
+    into = np.maximum(-(f_rep[:, 0] * ux + f_rep[:, 1] * uy), 0.0)
+    feel = fleet.controlled & (room < reach)
+    s = np.where(feel, into * np.clip(p.wall_gain * (reach - room) / reach, 0.0, 1.0), 0.0)
+    return np.column_stack([s * ux, s * uy])
+
+
 def _bearing_of(f, fallback):
     """Compass bearing of (n, 2) forces; the fallback where a force is exactly zero."""
     mag = np.hypot(f[:, 0], f[:, 1])
@@ -361,6 +380,8 @@ def step(fleet: Fleet, state: APFState | None, p: Params, mode: str = "paper") -
     acting = s > 0
     n_emit = np.bincount(recv[acting], minlength=n).astype(np.intp)
     mirrored = np.bincount(recv[mirror], minlength=n).astype(np.intp)
+    if fleet.envelopes is not None:
+        f_rep = f_rep + wall_forces(fleet, f_rep, p)
     if acting.any():
         # the strongest emitter on each receiver, for the operators' log lines
         ra, ea, sa, da = recv[acting], emit[acting], s[acting], d[acting]

@@ -306,6 +306,16 @@ class _Plan:
         u[~f.controlled, 1:] = np.inf
         # keeping last decision's choice when there was none is flying to the waypoint
         u[np.isnan(self.target[:, LAST]), LAST] = np.inf
+        if f.envelopes is not None:
+            # a manoeuvre whose flight over the horizon leaves the aircraft's envelope is
+            # infeasible (ArduPlane flies FENCE_ACTION on the breach: Plane::fence_check); its
+            # own mission (column 0) is its autopilot's, and stays the fallback
+            for k in np.flatnonzero(self.active & f.controlled):
+                env = f.envelopes[k]
+                if env is not None and env.horizontal:
+                    out = ~env.inside(self.x[k], self.y[k]).all(axis=-1)
+                    out[0] = False
+                    u[k, out] = np.inf
         return u
 
     # -- pair tables ----------------------------------------------------------------------

@@ -77,6 +77,40 @@ class Envelope:
             ok &= np.hypot(x - cx, y - cy) >= r + m
         return ok
 
+    def boundary(self, x: float, y: float) -> tuple[float, float, float]:
+        """(room, ux, uy) at one point: how far inside the envelope it is (metres to the nearest
+        boundary less ``margin``; negative outside) and the unit vector from that boundary into
+        the allowed side. (inf, 0, 0) with no horizontal zone."""
+        best = (np.inf, 0.0, 0.0)
+        m = self.margin
+        pt = np.array([[x, y]], float)
+        for polys, keep_inside in ((self.inclusion, True), (self.exclusion, False)):
+            for poly in polys:
+                px, py = poly[:, 0], poly[:, 1]
+                ex, ey = np.roll(px, -1) - px, np.roll(py, -1) - py
+                s = np.clip(((x - px) * ex + (y - py) * ey) / np.maximum(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
+                qx, qy = px + s * ex, py + s * ey
+                k = int(np.argmin(np.hypot(x - qx, y - qy)))
+                vx, vy = x - qx[k], y - qy[k]
+                d = float(np.hypot(vx, vy))
+                inside = bool(_inside_polygon(pt[:, 0], pt[:, 1], poly)[0])
+                # the side the point is on is the allowed one when it is inside an inclusion or
+                # outside an exclusion: from the edge toward the point; else away from it
+                sign = 1.0 if inside == keep_inside else -1.0
+                room = sign * d - m
+                if room < best[0]:
+                    u = (sign * vx / d, sign * vy / d) if d > 1e-9 else (0.0, 0.0)
+                    best = (room, *u)
+        for circles, keep_inside in ((self.inclusion_circles, True), (self.exclusion_circles, False)):
+            for cx, cy, r in circles:
+                vx, vy = x - cx, y - cy
+                d = float(np.hypot(vx, vy))
+                room = (r - d if keep_inside else d - r) - m
+                if room < best[0]:
+                    sign = -1.0 if keep_inside else 1.0          # toward the centre, or away from it
+                    best = (room, sign * vx / d, sign * vy / d) if d > 1e-9 else (room, 0.0, 0.0)
+        return best
+
     def path_inside(self, x0, y0, bearing_deg, dist, steps: int = 8) -> np.ndarray:
         """The straight leg from (x0, y0) on ``bearing_deg`` for ``dist`` m stays inside, sampled
         at ``steps`` points (the target's own included): what a guided target makes it fly."""
@@ -94,6 +128,17 @@ class Envelope:
         if self.alt_min is not None:
             alt = max(alt, self.alt_min + self.margin)
         return alt
+
+
+def walls(envelopes: list | None, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row (n,): its room inside its envelope (``Envelope.boundary``; inf for a row with no
+    horizontal zone) and the unit vector away from its nearest boundary."""
+    n = len(x)
+    room, ux, uy = np.full(n, np.inf), np.zeros(n), np.zeros(n)
+    for k, env in enumerate(envelopes or []):
+        if env is not None and env.horizontal:
+            room[k], ux[k], uy[k] = env.boundary(float(x[k]), float(y[k]))
+    return room, ux, uy
 
 
 def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: float,

@@ -32,13 +32,17 @@ class Fleet:
     # deg/s, the turn each aircraft is in now (live: from its track, predicted with the fix;
     # params.py nav_gain's law starts from it). None: wings level, as in the 1 Hz world
     turn_rate: np.ndarray | None = None
+    # each row's envelope (avoid.envelope.Envelope: its fence in this frame), or None; None for
+    # the whole fleet: no aircraft has one (the 1 Hz world). Objects, not arrays: a fence is a
+    # few polygons, read per fenced row (envelope.walls, coordinated's feasibility)
+    envelopes: list | None = None
 
     def __post_init__(self):
         n = len(self.x)
         for name in ("y", "heading", "wx", "wy", "controlled", "pad"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
-        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate"):
+        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate", "envelopes"):
             if getattr(self, name) is not None and len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
         if self.z is not None:
@@ -54,7 +58,7 @@ class Fleet:
 
     @classmethod
     def make(cls, x, y, heading, wx, wy, controlled=None, pad=None, speed=None, z=None, vz=None,
-             pad_z=None, z_plan=None, turn_rate=None) -> "Fleet":
+             pad_z=None, z_plan=None, turn_rate=None, envelopes=None) -> "Fleet":
         x = np.asarray(x, dtype=float)
         n = len(x)
         return cls(
@@ -71,6 +75,7 @@ class Fleet:
             pad_z=None if pad_z is None else np.asarray(pad_z, dtype=float),
             z_plan=None if z_plan is None else np.asarray(z_plan, dtype=float),
             turn_rate=None if turn_rate is None else np.asarray(turn_rate, dtype=float),
+            envelopes=None if envelopes is None or all(e is None for e in envelopes) else list(envelopes),
         )
 
     def subset(self, rows) -> "Fleet":
@@ -80,6 +85,7 @@ class Fleet:
             self.x[rows], self.y[rows], self.heading[rows], self.wx[rows], self.wy[rows],
             self.controlled[rows], self.pad[rows], pick(self.speed), pick(self.z), pick(self.vz),
             pick(self.pad_z), pick(self.z_plan), pick(self.turn_rate),
+            None if self.envelopes is None else [self.envelopes[k] for k in rows.tolist()],
         )
 
 

@@ -150,6 +150,16 @@ class Params:
     # of fence_predict_dt (ArduPlane's own breach check, Plane::fence_check, looks at now only)
     fence_predict_s: float = 20.0
     fence_predict_dt: float = 2.0
+    # Fence edges and exclusion zones repel as static obstacles do in the APF literature
+    # (Khatib's obstacle potential; apf.wall_forces): an aircraft the traffic is steering feels,
+    # within wall_reach_s of flight of its envelope's nearest boundary, a push against the part
+    # of the traffic's push that points into it: that part times wall_gain x (reach - room) /
+    # reach, at most all of it (2: cancelled from half the reach in; the push then slides along
+    # the edge and the aircraft stands on, while the other of the pair gives way), whatever the
+    # mode's force scale. An aircraft nothing repels feels no wall: its mission is its
+    # autopilot's, and no wall takes it.
+    wall_reach_s: float = 6.0
+    wall_gain: float = 2.0
     # --- the hand-back (not in the paper: it has no AUTO; avoid.plan.plan, coordinated.
     # mission_separation). A held aircraft with nothing acting on it for hold_s goes back to its
     # mission only if that mission, flown from where it is predicted to be, stays this far from
