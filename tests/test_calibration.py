@@ -220,3 +220,74 @@ def test_a_fake_climbing_without_the_tecs_limit_would_not_pass():
     altitude) the fake leaves SITL's altitude by more than the tolerance."""
     times, fake, sitl_alt, *_ = replay_climb("guided_climb_22", {"TECS_CLMB_MAX": 20.0})
     assert np.max(np.abs(fake - sitl_alt)) > ALT_TOLERANCE_M
+
+
+# --- the takeoff: NAV_TAKEOFF from the runway (simlink.fake.takeoff) ------------------------------
+TAKEOFF = "takeoff_22"
+TAKEOFF_WINDOW_S = 20.0
+
+
+def replay_takeoff(fitted: bool = True):
+    """SITL's takeoff_22 replayed: the fake on the runway at SITL's home facing its runway
+    heading, the same mission (home, NAV_TAKEOFF param1 15 deg to 100 m, a waypoint 2.5 km north),
+    AUTO, armed at t = 0 by MAV_CMD_COMPONENT_ARM_DISARM. AIRSPEED_CRUISE is SITL's steady ground
+    speed after the takeoff (t 25-40 s), as the turn replays above take its speed at t = 0.
+    ``fitted`` False: the airframe without its takeoff fit, NAV_TAKEOFF flown as a waypoint.
+    Returns SITL's sample times in [0, TAKEOFF_WINDOW_S], the fake's horizontal and vertical
+    deviation from SITL at each, and the fake's flight events."""
+    from simlink.fake.mission_server import Item
+    rec, side = load(TAKEOFF)
+    home = side["sitl"]["home"]
+    lat0, lon0, runway = float(home["lat"]), float(home["lon"]), float(side["runway_heading_deg"])
+    t = rec["t_s"]
+    cruise = float(np.mean(rec["ground_speed_mps"][(t >= 25.0) & (t <= 40.0)]))
+    north = tuple(float(v) for v in geo.destination(lat0, lon0, 0.0, 2500.0))
+    ap = Autopilot(1, (lat0, lon0, 0.0), [], 0.0, heading=runway, mode=Mode.AUTO, rate_hz=10.0,
+                   airframe="arduplane", preset="sitl", airframe_params={"AIRSPEED_CRUISE": cruise}, armed=False)
+    if not fitted:
+        ap.flight.takeoff = None
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    ap.mission.load([Item.waypoint(0, lat0, lon0, float(home["alt_amsl"]), frame=mavlink.MAV_FRAME_GLOBAL),
+                     Item(1, rel, mavlink.MAV_CMD_NAV_TAKEOFF, param1=15.0, x=int(round(lat0 * 1e7)),
+                          y=int(round(lon0 * 1e7)), z=100.0),
+                     Item.waypoint(2, *north, 100.0)])
+    assert ap.set_mode(Mode.AUTO, 0.0) and ap.current_seq == 1       # (no mission yet: it was in RTL)
+    ap.tick(0.0)
+    ack = ap.handle(gcs(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1,
+                                                             0, 0, 0, 0, 0, 0)), 0.0)
+    assert ap.armed, ack
+    keep = (t >= 0.0) & (t <= TAKEOFF_WINDOW_S)
+    events, fake = [], []
+    for s in t[keep]:
+        events += [(float(s), e) for e in ap.advance(float(s))]
+        fake.append((ap.lat, ap.lon, ap.alt_rel))
+    fake = np.array(fake)
+    horizontal = geo.distance(fake[:, 0], fake[:, 1], rec["lat"][keep], rec["lon"][keep])
+    vertical = np.abs(fake[:, 2] - rec["rel_alt_m"][keep])
+    return t[keep], np.asarray(horizontal), vertical, events
+
+
+def test_the_fake_takes_off_within_15_m_of_sitl():
+    """Ground roll, rotation, climb on the runway heading and the level-off after "Takeoff
+    complete": within 15 m of SITL in 3-D, sample by sample, for its first 20 s; the takeoff
+    completes within a second of SITL's, and the mission goes on to the next item then."""
+    times, horizontal, vertical, events = replay_takeoff()
+    dev = np.hypot(horizontal, vertical)
+    k = int(np.argmax(dev))
+    print(f"takeoff: worst deviation {dev[k]:.1f} m at t = {times[k]:.1f} s (horizontal {horizontal.max():.1f}, "
+          f"vertical {vertical.max():.1f})")
+    assert times[-1] >= TAKEOFF_WINDOW_S - 0.2
+    assert dev[k] <= TOLERANCE_M, f"{dev[k]:.1f} m from SITL at t = {times[k]:.1f} s"
+    _, side = load(TAKEOFF)
+    sitl_done = next(r["t_s"] for r in side["replies"] if "Takeoff complete" in (r.get("text") or ""))
+    done = [t for t, e in events if e.get_type() == "STATUSTEXT" and e.text.startswith("Takeoff complete at ")]
+    assert len(done) == 1 and abs(done[0] - sitl_done) <= 1.0, (done, sitl_done)
+    assert [(t, e.seq) for t, e in events if e.get_type() == "MISSION_ITEM_REACHED"] == [(done[0], 1)]
+    assert (done[0], 2) in [(t, e.seq) for t, e in events if e.get_type() == "MISSION_CURRENT"]
+
+
+def test_a_fake_flying_the_takeoff_item_as_a_waypoint_would_not_pass():
+    """The test can fail: without the takeoff (NAV_TAKEOFF flown as a waypoint at cruise speed
+    from t = 0, as the fake did before) it leaves SITL's track by more than the tolerance."""
+    _, horizontal, vertical, _ = replay_takeoff(fitted=False)
+    assert np.max(np.hypot(horizontal, vertical)) > TOLERANCE_M

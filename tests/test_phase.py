@@ -122,3 +122,52 @@ def test_targets_are_level_at_the_leg_not_at_the_fix():
     z = {round(m.z, 1) for _, m in w.sent_to(1, "MISSION_ITEM_INT")}
     assert z == {100.0}, z
     assert math.isfinite(w.vehicle(1).min_sep)
+
+
+def takeoff_crossing(avoidance="tuned"):
+    """Aircraft 1 takes off from the runway northward (the fake flies ArduPlane's takeoff:
+    simlink.fake.takeoff, calibrated against SITL) and climbs through 100 m about 290 m out;
+    aircraft 2, en route at 100 m, crosses its climb-out 300 m north at the same time. Returns
+    the world, when aircraft 1's takeoff completed, and the closest 3-D approach."""
+    from simlink.fake.autopilot import Autopilot, Mode
+    from simlink.fake.mission_server import Item
+    from test_station import LAT0, LON0
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    north = geo.destination(LAT0, LON0, 0.0, 3000.0)
+    a = Autopilot(1, (LAT0, LON0, 0.0), [], 0.0, heading=0.0, airframe="arduplane", preset="sitl")
+    a.mission.load([Item.waypoint(0, LAT0, LON0, 584.0, frame=mavlink.MAV_FRAME_GLOBAL),
+                    Item(1, rel, TAKEOFF, param1=15.0, x=int(LAT0 * 1e7), y=int(LON0 * 1e7), z=100.0),
+                    Item.waypoint(2, float(north[0]), float(north[1]), 100.0)])
+    assert a.set_mode(Mode.AUTO, 0.0) and a.current_seq == 1
+    crossing = geo.destination(LAT0, LON0, 0.0, 300.0)
+    start = geo.destination(float(crossing[0]), float(crossing[1]), 90.0, 22.0 * 13.5)
+    west = geo.destination(float(crossing[0]), float(crossing[1]), 270.0, 3000.0)
+    b = Autopilot(2, (float(start[0]), float(start[1]), 100.0), [(float(west[0]), float(west[1]), 100.0)], 0.0,
+                  heading=270.0, airframe="arduplane", preset="sitl")
+    w = World([a, b], ServiceConfig(connect=["sim"], download_missions=True, avoidance=avoidance))
+    done, closest = [], []
+
+    def watch(w):
+        if a.current_seq == 2 and not done:
+            done.append(w.now)
+        closest.append(math.hypot(float(geo.distance(a.lat, a.lon, b.lat, b.lon)), a.alt_rel - b.alt_rel))
+    w.run(45.0, each_tick=watch)
+    return w, (done[0] if done else None), min(closest)
+
+
+def test_a_takeoff_run_is_never_commanded_until_it_completes_and_the_crossing_traffic_gives_way():
+    """Until aircraft 1's takeoff completes nothing is sent to it (it is an obstacle with right
+    of way), nothing sent to it afterwards is below its floor, and aircraft 2 is steered clear
+    of it; with no avoidance the two come within the conflict distance."""
+    w, done, closest = takeoff_crossing()
+    assert done is not None and 12.0 < done < 16.0, done             # the takeoff completed, as SITL's does
+    to_a = [(t, m) for t, s, m in w.sent if s == 1 and m.get_type() in ("MISSION_ITEM_INT", "COMMAND_LONG",
+                                                                        "MISSION_SET_CURRENT", "COMMAND_INT")]
+    commands = [(t, m) for t, m in to_a if not (m.get_type() == "COMMAND_LONG" and m.command in (
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE))]
+    assert all(t >= done for t, _ in commands), [(t, m.get_type()) for t, m in commands if t < done]
+    assert all(m.z >= 50.0 for _, m in w.sent_to(1, "MISSION_ITEM_INT"))
+    assert w.sent_to(2, "MISSION_ITEM_INT")                         # the one en route gave way
+    assert closest > 24.0, closest
+    _, _, unaided = takeoff_crossing("none")
+    assert unaided < 24.0, unaided

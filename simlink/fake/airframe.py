@@ -19,6 +19,8 @@ from pyproj import Geod
 from groundstation.avoid import geo
 from groundstation.avoid.params import Params
 
+from simlink.fake.takeoff import ARDUPLANE_SITL_TAKEOFF
+
 
 def turn_toward(heading, commanded, max_turn_deg):
     """New heading: the commanded one if within ``max_turn_deg``, else turned that far toward it."""
@@ -112,10 +114,12 @@ class Easystar:
                 raise KeyError(f"{name}: not a parameter of the easystar airframe ({', '.join(self.params)})")
             self.params[name] = float(value)
         self.turn_rate = 0.0             # deg/s over the last step
+        self.airspeed: float | None = None   # set while a takeoff flies it (simlink.fake.takeoff)
+        self.takeoff = None              # no takeoff model: the 1 Hz world's aircraft start in the air
 
     @property
     def speed(self) -> float:
-        return self.p.d_onesec
+        return self.p.d_onesec if self.airspeed is None else self.airspeed
 
     @property
     def roll_deg(self) -> float:         # coordinated turn at the last step's rate
@@ -158,7 +162,8 @@ class Easystar:
 
     def step(self, lat, lon, heading, nav, dt, geod):
         commanded = self.commanded_heading(lat, lon, heading, nav, geod)
-        lat2, lon2, hdg, dist = step(lat, lon, heading, commanded, dt, self.p, geod)
+        lat2, lon2, hdg, dist = step(lat, lon, heading, commanded, dt, self.p, geod,
+                                     speed=None if self.airspeed is None else self.airspeed)
         new_heading = float(hdg)
         self.turn_rate = float(geo.wrap180(new_heading - heading)) / dt
         return float(lat2), float(lon2), new_heading, float(dist)
@@ -200,6 +205,8 @@ ARDUPLANE_PRESETS = {
                      ALT_SLOPE_MIN=15.0,),
 }
 ARDUPLANE_PARAM_NAMES = tuple(ARDUPLANE_PRESETS["stock"])
+# preset -> its takeoff (fitted to a SITL recording of that preset's aircraft)
+TAKEOFF_FITS = {"sitl": ARDUPLANE_SITL_TAKEOFF}
 
 
 class ArduPlane:
@@ -236,10 +243,14 @@ class ArduPlane:
         self.l1_dist = 0.0               # m (AP_L1_Control::_L1_dist)
         self._last_nu = 0.0              # AP_L1_Control::_last_Nu
         self._hgt = None                 # AP_TECS height demand state (see climb), set at first use
+        self.airspeed: float | None = None   # set while a takeoff flies it (simlink.fake.takeoff)
+        # the takeoff's fit (simlink.fake.takeoff), for the preset it was fitted to; None: the
+        # other presets' NAV_TAKEOFF is flown as a waypoint (not calibrated)
+        self.takeoff = TAKEOFF_FITS.get(preset)
 
     @property
     def speed(self) -> float:
-        return self.params["AIRSPEED_CRUISE"]
+        return self.params["AIRSPEED_CRUISE"] if self.airspeed is None else self.airspeed
 
     @property
     def roll_deg(self) -> float:

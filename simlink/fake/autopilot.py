@@ -145,6 +145,8 @@ class Autopilot(NavigationMixin, StreamsMixin, CommandsMixin, ParametersMixin):
         self._turn_angle_key, self._turn_angle = None, 90.0
         self.guided_alt_rel: float | None = None        # the last GUIDED altitude-only target
         self.vz = 0.0                                   # m/s up over the last sub-step
+        self._takeoff = None                            # simlink.fake.takeoff.TakeoffRun in progress
+        self._takeoff_seq = None                        # the NAV_TAKEOFF item it flies
         self.alt_target = self.alt_rel                  # what the mode asks, m above home
         self._leg_start_alt = self.alt_rel              # prev_WP_loc's altitude
         self._last_setpoint: tuple[float, float, float] | None = None   # (now, lat, lon) for OFFBOARD

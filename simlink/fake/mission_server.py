@@ -273,6 +273,11 @@ class MissionServer:
         if self.on_change is not None:
             self.on_change(self.items)
 
+    def load(self, items: list[Item]) -> None:
+        """These items, renumbered, as a completed upload leaves them (a fleet's or a test's
+        starting mission, without the transfer)."""
+        self._replace(items)
+
     def clear(self, keep: list[Item] | None = None) -> None:
         """Remove every item (ArduPilot keeps home at seq 0: pass it as ``keep``)."""
         self._replace(list(keep or []))

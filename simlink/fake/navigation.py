@@ -1,7 +1,8 @@
 """The fake autopilot's navigation: what each mode flies, the mission's progress, the modes.
 
-AUTO flies a leg to the current waypoint (Plane::set_next_WP), RTL, LOITER and GUIDED a circle
-round their point; the altitude target follows ArduPlane's (Plane::setup_alt_slope,
+AUTO flies a leg to the current waypoint (Plane::set_next_WP), a NAV_TAKEOFF from the ground
+as ArduPlane's takeoff (``simlink.fake.takeoff``), RTL, LOITER and GUIDED a circle round their
+point; the altitude target follows ArduPlane's (Plane::setup_alt_slope,
 Plane::set_target_altitude_proportion); the mission ends in RTL (Plane::exit_mission_callback).
 ``NavigationMixin`` is part of :class:`simlink.fake.autopilot.Autopilot`: it reads and writes
 the autopilot's state; the airframe (``simlink.fake.airframe``) decides how it flies.
@@ -21,6 +22,7 @@ from simlink.fake.fence import ACTION_RTL
 from simlink.fake.mission_server import Item
 
 from simlink.fake.personalities import Mode
+from simlink.fake.takeoff import Stage, TakeoffRun
 
 STEP_MS = 50                       # flight sub-step: 20 Hz, divides every telemetry period used
 OFFBOARD_SETPOINT_TIMEOUT_S = 1.0
@@ -67,13 +69,36 @@ class NavigationMixin:
             self.t_ms += STEP_MS                        # on the ground: the clock runs, nothing moves
             self.turn_rate = 0.0
             return
-        lat, lon, hdg, dist = self.flight.step(self.lat, self.lon, self.heading, self._nav(), dt, self.geod)
-        self.turn_rate = self.flight.turn_rate
-        self.alt_target = self._alt_target()
-        self.alt_rel, self.vz = self.flight.climb(self.alt_rel, self.alt_target, dt)
-        self.lat, self.lon, self.heading = lat, lon, hdg
-        self.odometer += dist
-        self.t_ms += STEP_MS
+        run = self._takeoff_now()
+        if run is not None and run.flying_itself:
+            # Plane::verify_takeoff: the course held, no navigation; the fit's speed and climb
+            v, vz = run.step(dt, self.alt_rel)
+            lat, lon = geo.destination(self.lat, self.lon, self.heading, v * dt, self.geod)
+            self.lat, self.lon = float(lat), float(lon)
+            self.alt_rel, self.vz, self.turn_rate = max(self.alt_rel + vz * dt, 0.0), vz, 0.0
+            self.alt_target = self.alt_rel
+            self.flight.airspeed = v
+            self.odometer += v * dt
+            self.t_ms += STEP_MS
+            if not run.flying_itself:
+                self._takeoff_complete()
+        else:
+            extra_vz = 0.0
+            if run is not None:
+                # settling after the takeoff: the mission flies it at the takeoff's speed, and
+                # the climb it had dies out on top of what its TECS asks
+                self.flight.airspeed, extra_vz = run.step(dt, self.alt_rel)
+                if run.stage is Stage.DONE:
+                    self._takeoff, self.flight.airspeed = None, None
+            lat, lon, hdg, dist = self.flight.step(self.lat, self.lon, self.heading, self._nav(), dt, self.geod)
+            self.turn_rate = self.flight.turn_rate
+            self.alt_target = self._alt_target()
+            self.alt_rel, self.vz = self.flight.climb(self.alt_rel, self.alt_target, dt)
+            self.alt_rel += extra_vz * dt
+            self.vz += extra_vz
+            self.lat, self.lon, self.heading = lat, lon, hdg
+            self.odometer += dist
+            self.t_ms += STEP_MS
         if self.mode == Mode.AUTO and not self.mission_complete:
             self._check_mission()
         if self.fence is not None:
@@ -84,6 +109,50 @@ class NavigationMixin:
         if self.mode == Mode.OFFBOARD:
             self._check_offboard_stream()
         self._check_truth()
+
+    # -- the takeoff (simlink.fake.takeoff) ----------------------------------------------------
+    def _takeoff_item(self):
+        """The current item if it is a NAV_TAKEOFF this aircraft flies as ArduPlane does, else None."""
+        if not (self.personality.takeoff and self.flight.takeoff is not None):
+            return None
+        if self.mode != Mode.AUTO or self.mission_complete:
+            return None
+        item = self._current_item()
+        return item if item is not None and item.command == mavlink.MAV_CMD_NAV_TAKEOFF else None
+
+    def _takeoff_now(self) -> TakeoffRun | None:
+        """The takeoff in progress: begun when a NAV_TAKEOFF is current in AUTO (Plane::do_takeoff;
+        the throttle waits for arming, Plane::auto_takeoff_check), dropped when the mode or the
+        item changes before it completes (another mode flies the aircraft from where it is)."""
+        run = self._takeoff
+        if run is not None and run.flying_itself and (self._takeoff_item() is None
+                                                      or self.current_seq != self._takeoff_seq):
+            self._takeoff = run = None
+            self.flight.airspeed = None
+        if run is None:
+            item = self._takeoff_item()
+            if item is not None:
+                airborne = self.alt_rel >= 1.0
+                run = TakeoffRun(self.flight.takeoff, self._item_alt(item), self.flight.params["AIRSPEED_CRUISE"],
+                                 self.alt_rel, self.flight.speed if airborne else 0.0)
+                self._takeoff, self._takeoff_seq = run, item.seq
+        return run
+
+    def _takeoff_complete(self) -> None:
+        """Plane::verify_takeoff's completion: "Takeoff complete at %.2fm", the item reached
+        (verify_command_callback), and the next leg from here without crosstrack (next_WP_loc =
+        prev_WP_loc = current_loc; auto_state.next_wp_crosstrack = false)."""
+        item = self.mission.items[self._takeoff_seq]
+        self._events.append(_statustext(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {self.alt_rel:.2f}m"))
+        self.stats["waypoints_reached"] += 1
+        self._events.append(mavlink.MAVLink_mission_item_reached_message(item.seq))
+        nxt = self._first_nav(item.seq + 1)
+        if nxt is None:
+            self._mission_end()
+            return
+        self.current_seq = nxt
+        self._start_leg_here()
+        self._events.append(self._mission_current())
 
     def _check_offboard_stream(self) -> None:
         """PX4's offboard-loss failsafe: in OFFBOARD with no setpoint for COM_OF_LOSS_T seconds
@@ -210,6 +279,8 @@ class NavigationMixin:
             if item.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
                 self._enter(Mode.RTL)
                 return
+            if self._takeoff_item() is not None:
+                return                    # the takeoff completes it (_takeoff_complete), not its position
             if not self.flight.reached(self.lat, self.lon, self._leg(item), self.geod):
                 return
             self.stats["waypoints_reached"] += 1

@@ -54,6 +54,10 @@ class Personality:
     param_error_replies: bool = True     # ArduPilot 4.7 answers an unknown name with PARAM_ERROR
     # telemetry sent unasked: msgid -> period in ms (rate_hz overrides GLOBAL_POSITION_INT and ATTITUDE)
     stream_periods_ms: dict = field(default_factory=dict)
+    # NAV_TAKEOFF flown as ArduPlane's do_takeoff / verify_takeoff (simlink.fake.takeoff) when the
+    # airframe has a takeoff fit; False: flown as a waypoint (PX4's fixed-wing takeoff,
+    # FixedwingPositionControl::control_auto_takeoff, is not modelled)
+    takeoff: bool = False
 
     def mode_of(self, custom_mode: int) -> Mode | None:
         for mode, number in self.custom_modes.items():
@@ -111,6 +115,7 @@ ARDUPLANE = Personality(
     stream_periods_ms={_M.MAVLINK_MSG_ID_HEARTBEAT: 1000, _M.MAVLINK_MSG_ID_SYS_STATUS: 1000,
                        _M.MAVLINK_MSG_ID_MISSION_CURRENT: 1000, _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1000,
                        _M.MAVLINK_MSG_ID_ATTITUDE: 1000},
+    takeoff=True,
 )
 # PX4: MANUAL 1, AUTO 4 with sub modes LOITER 3, MISSION 4, RTL 5; OFFBOARD 6 (px4_custom_mode.h).
 PX4 = Personality(

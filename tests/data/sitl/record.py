@@ -15,6 +15,10 @@ forever). For each AIRSPEED_CRUISE in --speeds, from level cruise on a straight 
 - leg_90_<v>:     in AUTO, items 5 and 6 rewritten (MISSION_WRITE_PARTIAL_LIST) to a waypoint v*15 m
                   at 90 deg right of the leg and one 3 km further on, then MISSION_SET_CURRENT 5.
 
+- takeoff_<v> (--takeoff): from the ground, the mission's NAV_TAKEOFF (param1 pitch 15, 100 m
+                  relative) in AUTO, from the arming command on: the ground roll, the rotation
+                  and the climb until "Takeoff complete" and past it (TAKEOFF_S of SITL time);
+
 each recorded for 30 s of SITL time (from 2 s before the command) at 10 Hz: GLOBAL_POSITION_INT
 and ATTITUDE asked at 10 Hz with MAV_CMD_SET_MESSAGE_INTERVAL. Times are the aircraft's
 time_boot_ms (simulated time), so the speedup changes only the wall time. Writes <name>.csv and
@@ -41,6 +45,7 @@ ALT = 100.0
 LEG_M = 2500.0
 RECORD_S = 30.0
 PRE_S = 2.0
+TAKEOFF_S = 40.0
 PARAMS_READ = ["AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX", "ARSPD_USE", "ROLL_LIMIT_DEG",
                "NAVL1_PERIOD", "NAVL1_DAMPING", "NAVL1_XTRACK_I", "WP_LOITER_RAD", "WP_RADIUS",
                "PTCH_LIM_MAX_DEG", "PTCH_LIM_MIN_DEG", "TRIM_THROTTLE", "THR_MAX", "RLL2SRV_TCONST",
@@ -218,7 +223,7 @@ class Recorder:
                 replies_short.append(r)
         self.write(name, msgs, t0, g, crs, tlat, tlon, info, extra, replies_short, talt)
 
-    def write(self, name, msgs, t0, g, crs, tlat, tlon, info, extra, replies, talt=ALT):
+    def write(self, name, msgs, t0, g, crs, tlat, tlon, info, extra, replies, talt=ALT, until=RECORD_S):
         atts = [m for m in msgs if m.get_type() == "ATTITUDE"]
         rows = []
         seen_t = set()
@@ -226,7 +231,7 @@ class Recorder:
             if m.get_type() != "GLOBAL_POSITION_INT" or m.time_boot_ms in seen_t:
                 continue
             t = (m.time_boot_ms - t0) / 1000
-            if t < -PRE_S or t > RECORD_S:
+            if t < -PRE_S or t > until:
                 continue
             seen_t.add(m.time_boot_ms)
             a = min(atts, key=lambda x: abs(x.time_boot_ms - m.time_boot_ms))
@@ -265,6 +270,52 @@ class Recorder:
         print(f"wrote {name}: {len(rows)} rows", flush=True)
 
 
+def record_takeoff(fleet: Sitl, out: Path, version: dict, cruise: float) -> None:
+    """takeoff_<cruise>: armed in AUTO on the runway (facing HOME.heading), its NAV_TAKEOFF flown
+    from the arming command on, GLOBAL_POSITION_INT and ATTITUDE at 10 Hz (asked before arming)."""
+    ac = fleet[0]
+    for name, value in {**sitl.BASE_PARAMS, "AIRSPEED_CRUISE": cruise}.items():
+        ac.param_set(name, value)
+    north = offset(HOME.lat, HOME.lon, 0, LEG_M)
+    ac.upload_mission(sitl.mission_items(HOME, [north], ALT, loop=True))
+    for i in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE):
+        ac.set_message_interval(i, 10)
+    ac.set_mode(AUTO)
+    rec = Recorder(fleet, out, version)
+    ac.log.clear()
+    ac.logging = True
+    fleet.sleep(PRE_S / fleet.speedup + 0.3)
+    g = ac.gpi()
+    t0 = rec.boot_ms_now()
+    ack = ac.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    end_wall = time.monotonic() + (TAKEOFF_S + 5) / fleet.speedup + 10
+    while time.monotonic() < end_wall:
+        ac.pump()
+        gg = ac.gpi()
+        if gg is not None and gg.time_boot_ms >= t0 + TAKEOFF_S * 1000:
+            break
+        time.sleep(0.01)
+    ac.logging = False
+    log = [m for _, m in ac.log]
+    msgs = [m for m in log if m.get_type() in ("GLOBAL_POSITION_INT", "ATTITUDE")]
+    replies, seen = [], set()
+    for m in log:
+        if m.get_type() in ("MISSION_CURRENT", "STATUSTEXT", "COMMAND_ACK"):
+            r = m.to_dict()
+            key = (r["mavpackettype"], r.get("seq"), r.get("text"), r.get("result"))
+            if key not in seen:
+                seen.add(key)
+                # when it came, on the aircraft's clock (the latest 10 Hz message before it)
+                before = [x.time_boot_ms for x in log[:log.index(m)] if hasattr(x, "time_boot_ms")]
+                r["t_s"] = round((before[-1] - t0) / 1000, 2) if before else None
+                replies.append(r)
+    info = {"name": f"takeoff_{cruise:g}", "kind": "takeoff", "airspeed_cruise_set": cruise,
+            "command": "in AUTO on the ground, current item 1 = MAV_CMD_NAV_TAKEOFF (param1 15 deg, 100 m "
+                       "relative, at home), then a waypoint 2.5 km north: MAV_CMD_COMPONENT_ARM_DISARM(1)",
+            "arm_ack": ack.result, "runway_heading_deg": HOME.heading}
+    rec.write(info["name"], msgs, t0, g, HOME.heading, HOME.lat, HOME.lon, info, {}, replies, ALT, until=TAKEOFF_S)
+
+
 def version_of(ac) -> dict:
     ac.last.pop("AUTOPILOT_VERSION", None)
     ac.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -284,7 +335,14 @@ def main(argv=None) -> int:
     ap.add_argument("--speeds", type=float, nargs="+", default=[22.0, 12.0])
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
     ap.add_argument("--only", nargs="*", help="kinds to record: guided_90 guided_180 leg_90 guided_climb")
+    ap.add_argument("--takeoff", action="store_true", help="record only the takeoff, at the first of --speeds")
     a = ap.parse_args(argv)
+    if a.takeoff:
+        with Sitl([HOME], speedup=a.speedup) as fleet:
+            fleet.wait_all(sitl._ekf_ready, 90, "EKF")
+            a.out.mkdir(parents=True, exist_ok=True)
+            record_takeoff(fleet, a.out, version_of(fleet[0]), a.speeds[0])
+        return 0
     kinds = [("guided_90", "guided", 90.0, 0.0), ("guided_180", "guided", 180.0, 0.0), ("leg_90", "leg", 90.0, 0.0),
              ("guided_climb", "guided", 0.0, 50.0)]
     if a.only:
