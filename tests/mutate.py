@@ -27,6 +27,7 @@ import json
 import math
 import os
 import random
+import re
 import shutil
 import signal
 import sqlite3
@@ -42,10 +43,11 @@ COSMIC_RAY = str(Path(sys.executable).parent / "cosmic-ray")     # installed by 
 # module -> (its path under groundstation/, the layer folder it lives in; the unit tests that cover it)
 MODULES = {
     # avoid/: the pure arrays
-    "apf": ("avoid/apf", ["tests/test_apf.py", "tests/test_apf_reference.py", "tests/test_tuned.py"]),
+    "apf": ("avoid/apf", ["tests/test_apf.py", "tests/test_apf_reference.py", "tests/test_tuned.py",
+                          "tests/test_three_d.py", "tests/test_envelope.py"]),
     "predict": ("avoid/predict", ["tests/test_predict.py"]),
     "separation": ("avoid/separation", ["tests/test_separation.py"]),
-    "plan": ("avoid/plan", ["tests/test_plan.py", "tests/test_envelope.py"]),
+    "plan": ("avoid/plan", ["tests/test_plan.py", "tests/test_envelope.py", "tests/test_three_d.py"]),
     "envelope": ("avoid/envelope", ["tests/test_envelope.py"]),
     "alerts": ("avoid/alerts", ["tests/test_alerts.py"]),
     # mav/: the protocol machines
@@ -201,7 +203,7 @@ def run_module(name: str, budget: float, work: Path, env: dict, sample: int | No
         (work / module).write_bytes(pristine)
     dump = subprocess.run([COSMIC_RAY, "dump", str(db)], cwd=work, env=env,
                           capture_output=True, text=True, check=True)
-    killed, survived, incompetent, pending = 0, [], 0, 0
+    killed, survived, equivalent, incompetent, pending = 0, [], [], 0, 0
     for line in dump.stdout.splitlines():
         item, result = json.loads(line)
         if result is None:
@@ -210,14 +212,16 @@ def run_module(name: str, budget: float, work: Path, env: dict, sample: int | No
         outcome = result.get("test_outcome")
         if outcome == "survived":
             m = item["mutations"][0]
-            survived.append({"line": m["start_pos"][0], "operator": m["operator_name"],
-                             "occurrence": m["occurrence"], "diff": result.get("diff") or ""})
+            s = {"line": m["start_pos"][0], "operator": m["operator_name"],
+                 "occurrence": m["occurrence"], "diff": result.get("diff") or ""}
+            (equivalent if in_annotation(s) else survived).append(s)
         elif outcome == "killed":
             killed += 1
         else:
             incompetent += 1
     ran = killed + len(survived)
     return {"module": name, "path": module, "total": total, "killed": killed, "survived": survived,
+            "equivalent": len(equivalent),
             "incompetent": incompetent,
             "pending": pending, "score": (killed / ran) if ran else None, "cut": cut,
             "seconds": round(time.monotonic() - started, 1), "per_test_s": round(base_s, 2)}
@@ -255,6 +259,16 @@ def run_listed(work: Path, env: dict) -> list[dict]:
             f.write_text(text)
         out.append({"what": what, "path": path, "tests": verdicts})
     return out
+
+
+def in_annotation(s: dict) -> bool:
+    """A mutant of the ``|`` in a type annotation (``float | None`` to ``float ^ None``): with
+    ``from __future__ import annotations`` an annotation is never evaluated, so no test can
+    tell; it is equivalent, and counted apart from the survivors."""
+    if not s["operator"].startswith("core/ReplaceBinaryOperator_BitOr_"):
+        return False
+    old = [ln[1:] for ln in s["diff"].splitlines() if ln.startswith("-") and not ln.startswith("---")]
+    return bool(old) and all(re.search(r"(def .*\(|->|^\s*\w+\s*:\s*[\w\[\]., ]+\|)", ln) for ln in old)
 
 
 def changed_lines(diff: str) -> list[str]:
@@ -322,6 +336,7 @@ def main(argv=None) -> int:
         ran = r["killed"] + len(r["survived"])
         sampled = "" if r["total"] is None else f"; {ran} drawn at random of the module's {r['total']}"
         print(f"\n== {r['path']}: score {score_text(r)} ({r['killed']} killed, {len(r['survived'])} survived, "
+              f"{r['equivalent']} equivalent (annotations), "
               f"{r['incompetent']} incompetent; {r['pending']} not run{' - budget reached' if r['cut'] else ''}"
               f"{sampled}; {r['seconds']} s)")
         for s in r["survived"]:

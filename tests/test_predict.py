@@ -112,3 +112,63 @@ def test_rows_with_negative_time_stay_put_beside_rows_that_fly():
     x, y, h = fly([0.0, 5.0], [0.0, 5.0], [0.0, 0.0], [10.0, 10.0], [0.0, 5.0], [1000.0, 1000.0], [1.0, -0.5])
     assert (x[0], y[0]) == pytest.approx((0.0, 10.0), abs=1e-9)
     assert (x[1], y[1], h[1]) == (5.0, 5.0, 0.0)
+
+
+# --- the live airframe's lagged turn (nav_gain, roll_tc): against the ODE integrated finely ------
+# sub-steps of 10 ms: the model's only approximation (the demand held over a sub-step) made small,
+# so that what is compared is the law and its exact solution, not the step size (0.25 s live)
+LIVE = P.replace(nav_gain=0.6, roll_tc=0.5, dtheta_max=25.0, turn_sub_dt=0.01)
+
+
+def ode(x, y, h, rate, want, speed, seconds, p, dt=1e-4):
+    """The law turn_substep solves, integrated by a small explicit step and nothing of the code
+    under test: the rate demanded is nav_gain sin(error) (the error clipped to +-90 deg), capped
+    at dtheta_max, and the rate follows it with the lag roll_tc; the aircraft flies its heading."""
+    for _ in range(int(round(seconds / dt))):
+        e = (want - h + 180.0) % 360.0 - 180.0
+        demand = math.degrees(p.nav_gain) * math.sin(math.radians(max(-90.0, min(90.0, e))))
+        demand = max(-p.dtheta_max, min(p.dtheta_max, demand))
+        rate += (demand - rate) / p.roll_tc * dt
+        h += rate * dt
+        x += speed * dt * math.sin(math.radians(h))
+        y += speed * dt * math.cos(math.radians(h))
+    return x, y, h % 360.0, rate
+
+
+@pytest.mark.parametrize("h0, rate0, want", [(0.0, 0.0, 90.0), (10.0, 15.0, 300.0), (350.0, -5.0, 20.0),
+                                              (180.0, 0.0, 175.0)])
+def test_the_lagged_turn_flies_its_law_as_the_ode_does(h0, rate0, want):
+    """From a heading and a turn already under way, three seconds toward a bearing: the lagged
+    turn (each sub-step the lag's exact solution, flown along its mean heading) lands within
+    5 cm and a tenth of a degree of the ODE's, with the ODE's rate."""
+    got = predict.lagged_turn(np.array([5.0]), np.array([-3.0]), np.array([h0]), np.array([rate0]),
+                              np.array([want]), 22.0, 3.0, LIVE)
+    x, y, h, rate = ode(5.0, -3.0, h0, rate0, want, 22.0, 3.0, LIVE)
+    assert float(got[0][0]) == pytest.approx(x, abs=0.05) and float(got[1][0]) == pytest.approx(y, abs=0.05)
+    assert abs((float(got[2][0]) - h + 180.0) % 360.0 - 180.0) < 0.1
+    assert float(got[3][0]) == pytest.approx(rate, abs=0.1)
+
+
+def test_one_sub_step_is_the_lags_exact_solution():
+    """With the demand held (a heading error far beyond 90 deg: the demand sits at its cap), the
+    rate after ds is D + (r0 - D) exp(-ds / roll_tc), and the heading change its integral,
+    D ds - (D - r0) roll_tc (1 - exp(-ds / roll_tc))."""
+    d_cap = min(math.degrees(LIVE.nav_gain), LIVE.dtheta_max)
+    for r0, ds in ((0.0, 0.25), (10.0, 0.1), (-20.0, 0.5)):
+        dh, rate = predict.turn_substep(170.0, r0, ds, LIVE)
+        k = math.exp(-ds / LIVE.roll_tc)
+        assert rate == pytest.approx(d_cap + (r0 - d_cap) * k, rel=1e-9)
+        assert dh == pytest.approx(d_cap * ds - (d_cap - r0) * LIVE.roll_tc * (1.0 - k), rel=1e-9)
+    # without a lag the rate is the demand at once
+    assert predict.turn_substep(170.0, 5.0, 0.2, LIVE.replace(roll_tc=0.0)) == pytest.approx((0.2 * d_cap, d_cap))
+
+
+def test_toward_goals_live_follows_the_same_law():
+    """toward_goals_turning under the live law: toward a goal far to the east, from north, the
+    ODE flown toward that goal's bearing (it barely changes over 2 s from 5 km) ends in the same
+    place."""
+    got = predict.toward_goals_turning(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.array([22.0]),
+                                       np.array([5000.0]), np.array([0.0]), np.array([2.0]), LIVE)
+    x, y, h, _ = ode(0.0, 0.0, 0.0, 0.0, 90.0, 22.0, 2.0, LIVE)
+    assert float(got[0][0]) == pytest.approx(x, abs=0.3) and float(got[1][0]) == pytest.approx(y, abs=0.3)
+    assert abs(float(got[2][0]) - h) < 0.5

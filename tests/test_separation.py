@@ -130,3 +130,33 @@ def test_exactly_at_a_threshold_is_outside_it(d, conflicts, collisions):
     lat, lon = north_of_start(0.0, 5.0)
     enc = separation.close_pairs(lat, lon, [0.0, 0.0], [0.0, 5.0], P.d_conflict, P.d_collision, ExactGeod(d))
     assert (enc.n_conflicts, enc.n_collisions) == (conflicts, collisions)
+
+
+@pytest.mark.parametrize("dz, conflict3, collision3", [
+    (0.0, True, True), (11.9, True, True), (12.1, True, False), (23.9, True, False), (24.1, False, False),
+    (-11.9, True, True), (-24.1, False, False),
+])
+def test_the_3d_counts_are_within_the_cylinders_half_heights(dz, conflict3, collision3):
+    """Two aircraft 5 m apart horizontally: a conflict and a collision in the flat world; in 3-D
+    only within h_conflict (24 m) and h_collision (12 m) vertically, either way up, strictly."""
+    enc = pairs(0.0, 5.0, alt=np.array([100.0, 100.0 + dz]))
+    assert enc.n_conflicts == 1 and enc.n_collisions == 1
+    assert enc.dz.tolist() == pytest.approx([abs(dz)])
+    assert enc.n_conflicts_3d == int(conflict3) and enc.n_collisions_3d == int(collision3)
+    assert enc.conflict3.tolist() == [conflict3] and enc.collision3.tolist() == [collision3]
+
+
+def test_a_conflict_apart_but_level_is_no_3d_collision_and_without_altitudes_3d_is_2d():
+    """18 m apart at one level: a 3-D conflict, no collision (the horizontal rule still holds);
+    without altitudes the 3-D counts are the flat ones."""
+    enc = pairs(0.0, 18.0, alt=np.array([100.0, 100.0]))
+    assert (enc.n_conflicts_3d, enc.n_collisions_3d) == (1, 0)
+    flat = pairs(0.0, 5.0, 18.0)
+    assert flat.dz is None and (flat.n_conflicts_3d, flat.n_collisions_3d) == (flat.n_conflicts, flat.n_collisions) == (3, 1)
+
+
+def test_alone_there_are_no_pairs_and_no_neighbour():
+    enc = pairs(0.0)
+    assert len(enc.i) == 0 and enc.n_conflicts == 0
+    assert separation.min_separation([0.0], [0.0]).tolist() == [np.inf]
+    assert separation.min_separation([0.0, 3.0], [0.0, 4.0]).tolist() == pytest.approx([5.0, 5.0])

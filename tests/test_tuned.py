@@ -151,3 +151,18 @@ def test_tuned_scores_small_matrix_courses_without_collisions(name):
     # (apf_4_500m_1) and 102 of 103 (apf_8_1000m_1), 99 %; 96 % leaves a margin of about two
     # waypoints over what was measured, where 80 % let a fifth of the fleet's progress go
     assert r.waypoints >= 0.96 * none.waypoints, (r.waypoints, none.waypoints)
+
+
+def test_two_aircraft_equally_near_their_waypoints_are_ordered_by_row_one_halving_the_others_push():
+    """Priority (4.3.4, tuned_priority): a head-on pair, each 30 m from its own waypoint (both
+    within d_priority) at exactly the same distance. The order is strict, ties by row: row 0
+    ranks higher, so it halves what row 1 pushes it by, and row 1 feels row 0's push whole;
+    the mirror-image geometry pushes both alike otherwise (with priority off, equal pushes)."""
+    f = fleet((0.0, 0.0, 90.0, 30.0, 5.0), (60.0, 0.0, 270.0, 30.0, -5.0))
+    d = apf.step(f, None, P, "tuned")
+    push = np.hypot(d.f_rep[:, 0], d.f_rep[:, 1])
+    assert d.priority.all() and push[1] > 0
+    assert push[0] == pytest.approx(0.5 * push[1], rel=1e-9)
+    off = apf.step(f, None, P.replace(tuned_priority=False), "tuned")
+    both = np.hypot(off.f_rep[:, 0], off.f_rep[:, 1])
+    assert both[0] == pytest.approx(both[1], rel=1e-9) == pytest.approx(push[1], rel=1e-9)
