@@ -718,6 +718,42 @@ def test_an_ack_sooner_than_most_of_the_minimum_round_trip_is_the_superseded_one
     assert not b.late and b.cmd.target == T2
 
 
+@pytest.mark.parametrize("rtt_min, early, late", [(1.0, 0.79, 0.81), (0.5, 0.39, 0.41), (2.0, 1.59, 1.61)])
+def test_the_early_ack_bound_is_eight_tenths_of_the_minimum_round_trip(rtt_min, early, late):
+    """The bound scales with the path's minimum round trip (0.8 x rtt_min), whatever it is."""
+    tgt = lambda t: PendingCommand(Kind.TARGET, "t", lambda a: None, target=t)     # noqa: E731
+    c = channel(srtt=rtt_min)
+    c.issue(tgt(T1), 0.0)
+    c.issue(tgt(T2), 0.9)
+    mack = mavlink.MAVLink_mission_ack_message(255, 190, 0, 0)
+    assert c.on_mission_ack(mack, 0.9 + early).late
+    assert not c.on_mission_ack(mack, 0.9 + late).late
+
+
+def test_a_command_out_of_attempts_does_not_hold_back_another_due_for_a_retry():
+    """One poll: the mode command has used its attempts (answered TIMEOUT), the target behind it
+    in the table is due for its retry, and is sent (the timeout ends that command only)."""
+    c = channel(retry=RetryPolicy(base=0.5, cap=4.0, max_attempts=2))
+    c.issue(mode_cmd(), 0.0)
+    c.poll(0.5)                                              # the mode command's second attempt
+    c.issue(PendingCommand(Kind.TARGET, "t", lambda a: mavlink.MAVLink_mission_item_int_message(
+        1, 1, 0, 6, 16, 2, 1, 0, 0, 0, 0, 0, 0, 100.0), target=T1), 0.6)
+    out, answers = c.poll(5.0)
+    assert [a.result for a in answers] == ["TIMEOUT"] and Kind.MODE not in c.pending
+    assert len(out) == 1 and out[0].get_type() == "MISSION_ITEM_INT" and c.pending[Kind.TARGET].attempts == 2
+
+
+@pytest.mark.parametrize("result", [mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_FAILED,
+                                    6, mavlink.MAV_RESULT_COMMAND_LONG_ONLY, mavlink.MAV_RESULT_COMMAND_INT_ONLY])
+def test_a_final_refusal_answers_the_command_only_in_progress_keeps_it_waiting(result):
+    """Every result but IN_PROGRESS is final (command.md), those numbered after it too (6 is
+    MAV_RESULT_CANCELLED in common.xml, which this dialect's table lacks)."""
+    c = channel()
+    c.issue(mode_cmd(), 0.0)
+    a = c.on_command_ack(ack(result), 0.2)
+    assert a is not None and not a.ok and Kind.MODE not in c.pending and c.stats.failed == 1
+
+
 @pytest.mark.parametrize("state", [State.HOLDING, State.SETTING_CURRENT, State.RETURNING])
 def test_letting_go_drops_every_pending_command_and_sends_nothing_more(state):
     """Two services were active at once and this one yields (groundstation.mav.peers): in whatever
