@@ -151,11 +151,13 @@ def test_under_the_service_no_aircraft_enters_an_exclusion_zone_where_the_apf_al
     counts being inside an exclusion polygon); under the service's envelope its targets stay
     out, and the pair still passes apart."""
     w, a, b, closest = fenced_head_on(serve_fence=True, exclusion=True)
+    w2, a2, b2, closest2 = fenced_head_on(serve_fence=False, exclusion=True)
+    print(f"no-fly zone: under the service {a.fence.breaches + b.fence.breaches} entries, closest {closest:.1f} m; "
+          f"APF alone {a2.fence.breaches + b2.fence.breaches} entries, closest {closest2:.1f} m")
     env = w.vehicle(1).envelope
     assert env is not None and len(env.exclusion) == 1 and not env.inclusion
     assert a.fence.breaches == 0 and b.fence.breaches == 0, (a.fence.breaches, b.fence.breaches)
     assert w.gs.interventions >= 1 and closest > 24.0, closest
-    w2, a2, b2, _ = fenced_head_on(serve_fence=False, exclusion=True)
     assert w2.vehicle(1).envelope is None
     assert a2.fence.breaches >= 1                              # the field alone flew it into the zone
 
