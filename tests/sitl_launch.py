@@ -66,12 +66,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))            # tests/, fo
 import sitl                                                          # noqa: E402
 import sitl_crossing as sx                                           # noqa: E402
 from sitl_crossing import Truth, record, score, service_process     # noqa: E402
+from shared_data import AU2011                                       # noqa: E402
 from groundstation.shell import course as course_mod                 # noqa: E402
 from groundstation.shell import decision_log                         # noqa: E402
 from groundstation.shell.processes import last_json                  # noqa: E402
 
 M = sitl.M
-COURSE = Path("/work/shared/courses/au2011/final_16_500m_1.course")
+COURSE = AU2011 / "final_16_500m_1.course"       # ../shared beside the checkout (UAV_SHARED_DIR)
 HOME_ALT = 584.0
 ALT = 100.0
 TAKEOFF_PITCH = 15.0

@@ -156,27 +156,70 @@ def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: fl
 
     ``target_from`` (x, y): where the target is measured from, when not where the flight starts
     (the core places a target from the aircraft's fix, and predicts its flight from where it
-    will be when the command lands)."""
-    offsets = np.concatenate([[0.0], np.repeat(np.arange(step_deg, 180.0 + 1e-9, step_deg), 2)
-                              * np.tile([1.0, -1.0], int(round(180.0 / step_deg)))])
-    bearings = np.mod(bearing + offsets, 360.0)
-    n = len(bearings)
+    will be when the command lands). One row of :func:`inside_bearings`."""
     if flight is None:
+        bearings = _candidates(np.array([float(bearing)]), step_deg)[0]
+        n = len(bearings)
         ok = env.path_inside(np.full(n, x0), np.full(n, y0), bearings, np.full(n, dist))
         k = np.flatnonzero(ok)
         return float(bearings[k[0]]) if len(k) else None
     heading, speed, rate, p = flight
-    speed = max(float(speed), 1.0)
     tx, ty = target_from if target_from is not None else (x0, y0)
-    gx = tx + dist * np.sin(np.radians(bearings))
-    gy = ty + dist * np.cos(np.radians(bearings))
-    x, y = np.full(n, float(x0)), np.full(n, float(y0))
-    h, r = np.full(n, float(heading)), np.full(n, float(rate))
-    steps = max(int(np.ceil(dist / speed)), 1)
-    first_out = np.where(env.inside(gx, gy), steps + 1, 0)     # a target outside is worst
-    for s in range(1, steps + 1):
-        x, y, h, r = toward_goals_turning(x, y, h, r, np.full(n, speed), gx, gy, np.ones(n), p)
-        out = ~env.inside(x, y) & (first_out > s)
+    b = inside_bearings([env], [x0], [y0], [bearing], [dist], [heading], [speed], [rate], p, [tx], [ty], step_deg)[0]
+    return None if np.isnan(b) else float(b)
+
+
+def inside_each(envs: list):
+    """A test of points one per row, each against its own row's envelope (``envs[k]``): a
+    function (x, y) -> bool array. Rows sharing an envelope object are tested in one call."""
+    groups: dict = {}
+    for k, env in enumerate(envs):
+        groups.setdefault(id(env), (env, []))[1].append(k)
+    groups = [(env, np.asarray(rows, dtype=np.intp)) for env, rows in groups.values()]
+
+    def inside(x, y) -> np.ndarray:
+        ok = np.empty(len(envs), bool)
+        for env, rows in groups:
+            ok[rows] = env.inside(x[rows], y[rows])
+        return ok
+    return inside
+
+
+def _candidates(bearing: np.ndarray, step_deg: float) -> np.ndarray:
+    """(n, m): each row's bearing, then step_deg either side of it, then twice that ... to 180."""
+    offsets = np.concatenate([[0.0], np.repeat(np.arange(step_deg, 180.0 + 1e-9, step_deg), 2)
+                              * np.tile([1.0, -1.0], int(round(180.0 / step_deg)))])
+    return np.mod(np.asarray(bearing, float)[:, None] + offsets[None, :], 360.0)
+
+
+def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, tx, ty,
+                    step_deg: float = 15.0) -> np.ndarray:
+    """:func:`inside_bearing` with a flight, for every row at once (each row its own envelope
+    ``envs[k]``, aircraft at (x0, y0) on ``heading`` at ``speed`` turning at ``rate``, its target
+    ``dist`` from (tx, ty) on ``bearing``): every candidate bearing of every row flown in one set
+    of arrays, a second at a time, rows that are there already standing still. Returns (n,)
+    bearings, nan where no flown path stays inside. Row for row the same arithmetic as one row
+    alone: the live decision needs it for every steered aircraft in a fenced field each tick."""
+    n = len(envs)
+    if n == 0:
+        return np.zeros(0)
+    cand = _candidates(np.asarray(bearing, float), step_deg)               # (n, m)
+    m = cand.shape[1]
+    rep = (lambda a: np.repeat(np.asarray(a, float), m))
+    speed = np.maximum(np.asarray(speed, float), 1.0)
+    dist = np.asarray(dist, float)
+    gx = (np.asarray(tx, float)[:, None] + dist[:, None] * np.sin(np.radians(cand))).ravel()
+    gy = (np.asarray(ty, float)[:, None] + dist[:, None] * np.cos(np.radians(cand))).ravel()
+    x, y, h, r, v = rep(x0), rep(y0), rep(heading), rep(rate), np.repeat(speed, m)
+    steps = np.repeat(np.maximum(np.ceil(dist / speed).astype(int), 1), m)
+    inside = inside_each([env for env in envs for _ in range(m)])
+
+    first_out = np.where(inside(gx, gy), steps + 1, 0)        # a target outside is worst
+    for s in range(1, int(steps.max()) + 1):
+        flying = s <= steps
+        x, y, h, r = toward_goals_turning(x, y, h, r, v, gx, gy, flying.astype(float), p)
+        out = ~inside(x, y) & (first_out > s) & flying
         first_out = np.where(out, s, first_out)
-    ok = np.flatnonzero(first_out == steps + 1)
-    return float(bearings[ok[0]]) if len(ok) else None
+    ok = (first_out == steps + 1).reshape(n, m)
+    pick = np.argmax(ok, axis=1)
+    return np.where(ok.any(axis=1), cand[np.arange(n), pick], np.nan)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.avoid import apf, coordinated, geo
-from groundstation.avoid.envelope import inside_bearing
+from groundstation.avoid.envelope import inside_bearings
 from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.params import Params
 
@@ -138,11 +138,11 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
 
     ``envelopes[k]`` (an ``envelope.Envelope``, or None): no target is sent whose flight (the
     aircraft's turn to it, predicted) leaves it; a bearing that would is turned to the nearest
-    one that does not (``inside_bearing``), and the altitude kept within its band. Where no
-    bearing's flight stays inside (the aircraft is outside already, or heading for the edge
-    within its turn), no target is sent: one on its mission is not taken (its autopilot flies
-    it, and its own fence action applies), one held keeps the target it has; the core reports
-    a breach."""
+    one that does not (``envelope.inside_bearings``, every steered aircraft at once), and the
+    altitude kept within its band. Where no bearing's flight stays inside (the aircraft is
+    outside already, or heading for the edge within its turn), no target is sent: one on its
+    mission is not taken (its autopilot flies it, and its own fence action applies), one held
+    keeps the target it has; the core reports a breach."""
     vert = vertical is not None and vertical.resolve in ("vertical", "both")
     repelled = d.repelled
     if vert and vertical.early is not None:
@@ -168,20 +168,26 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
                                                rows=releasing) >= pic.p.handback_d_safe
         steer = steer | (releasing & ~clear)
     actions: list = []
+    # every steered aircraft in a fence: the bearings whose flights stay inside, all at once
+    fenced = np.array([k for k in np.flatnonzero(controlled & steer) if envelopes is not None
+                       and envelopes[k] is not None and envelopes[k].horizontal], dtype=np.intp)
+    inside = {}
+    if len(fenced):
+        f = pic.fleet
+        rate = f.turn_rate[fenced] if f.turn_rate is not None else np.zeros(len(fenced))
+        x0, y0 = (f.x, f.y) if pic.x0 is None else (pic.x0, pic.y0)
+        inside = dict(zip(fenced.tolist(), inside_bearings(
+            [envelopes[k] for k in fenced], f.x[fenced], f.y[fenced], bearing[fenced], dist[fenced], f.heading[fenced],
+            pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced]).tolist()))
     for k in np.flatnonzero(controlled):
         if steer[k]:
             b, a = float(bearing[k]), float(alts[k])
             env = envelopes[k] if envelopes is not None else None
             if env is not None:
                 if env.horizontal:
-                    f = pic.fleet
-                    rate = float(f.turn_rate[k]) if f.turn_rate is not None else 0.0
-                    origin = None if pic.x0 is None else (float(pic.x0[k]), float(pic.y0[k]))
-                    inside = inside_bearing(env, f.x[k], f.y[k], b, dist[k], target_from=origin,
-                                            flight=(float(f.heading[k]), float(pic.speed[k]), rate, pic.p))
-                    if inside is None:
+                    if np.isnan(inside[int(k)]):
                         continue          # no target whose flight stays inside: none is sent
-                    b = inside
+                    b = inside[int(k)]
                 a = env.clamp_alt(a)
             tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], b, dist[k])
             actions.append(Steer(int(k), float(tlat), float(tlon), a))

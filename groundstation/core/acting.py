@@ -14,6 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from groundstation.avoid import geo, policy, predict, separation
+from groundstation.avoid.envelope import inside_each
 from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.plan import Picture, Steer, Vertical, plan
 from groundstation.core import decisions as dec
@@ -73,13 +74,14 @@ class Acting:
         rate = np.zeros(len(r)) if f.turn_rate is None else f.turn_rate[r].astype(float)
         v = np.full(len(r), p.d_onesec) if f.speed is None else f.speed[r].astype(float)
         out: list[float | None] = [None] * len(r)
+        inside = inside_each(envelopes)
         t = 0.0
         while t < p.fence_predict_s - 1e-9:
             dt = min(p.fence_predict_dt, p.fence_predict_s - t)
             x, y, h, rate = predict.toward_goals_turning(x, y, h, rate, v, f.wx[r], f.wy[r], dt, p)
             t += dt
-            for n, env in enumerate(envelopes):
-                if out[n] is None and not bool(env.inside(x[n:n + 1], y[n:n + 1])[0]):
+            for n in np.flatnonzero(~inside(x, y)).tolist():
+                if out[n] is None:
                     out[n] = t
             if all(o is not None for o in out):
                 break
