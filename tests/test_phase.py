@@ -171,3 +171,20 @@ def test_a_takeoff_run_is_never_commanded_until_it_completes_and_the_crossing_tr
     assert closest > 24.0, closest
     _, _, unaided = takeoff_crossing("none")
     assert unaided < 24.0, unaided
+
+
+def test_the_converging_launch_in_the_fake_world_keeps_the_services_promises():
+    """tests/launch_fake.py's launch (sitl_launch's course, homes, missions and fence) with 6
+    aircraft for 60 s under the service: nobody commanded before its takeoff completes, no target
+    below 50 m, no aircraft breaching its fence while the service holds it. (With the phase rule
+    broken, every flying aircraft commanded, the takeoffs are taken and the test fails.)"""
+    import launch_fake
+    from shared_data import au2011_or_skip
+    au2011_or_skip()
+    r = launch_fake.run(planes=6, seconds=60.0)
+    assert r["interventions"] > 0
+    for a in r["aircraft"]:
+        assert a["takeoff_complete_s"] is not None and 12.0 < a["takeoff_complete_s"] < 16.0, a
+        assert a["commands_before_takeoff_complete"] == [], a
+        assert a["lowest_target_alt_m"] is None or a["lowest_target_alt_m"] >= 50.0, a
+        assert "GUIDED" not in a["breached_in"], a
