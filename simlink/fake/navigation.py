@@ -144,13 +144,8 @@ class NavigationMixin:
         prev_WP_loc = current_loc; auto_state.next_wp_crosstrack = false)."""
         item = self.mission.items[self._takeoff_seq]
         self._events.append(_statustext(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {self.alt_rel:.2f}m"))
-        self.stats["waypoints_reached"] += 1
-        self._events.append(mavlink.MAVLink_mission_item_reached_message(item.seq))
-        nxt = self._first_nav(item.seq + 1)
-        if nxt is None:
-            self._mission_end()
+        if self._advance_past(item) is None:
             return
-        self.current_seq = nxt
         self._start_leg_here()
         self._events.append(self._mission_current())
 
@@ -283,13 +278,9 @@ class NavigationMixin:
                 return                    # the takeoff completes it (_takeoff_complete), not its position
             if not self.flight.reached(self.lat, self.lon, self._leg(item), self.geod):
                 return
-            self.stats["waypoints_reached"] += 1
-            self._events.append(mavlink.MAVLink_mission_item_reached_message(item.seq))
-            nxt = self._first_nav(item.seq + 1)
+            nxt = self._advance_past(item)
             if nxt is None:
-                self._mission_end()
                 return
-            self.current_seq = nxt
             # Plane::set_next_WP with next_wp_crosstrack: the reached waypoint becomes prev_WP_loc,
             # unless we are already past the new leg's finish line (then current_loc)
             self._leg_start = (item.lat, item.lon, True)
@@ -300,6 +291,18 @@ class NavigationMixin:
                 self._leg_start = (self.lat, self.lon, True)
                 self._leg_start_alt = self.alt_rel
             self._events.append(self._mission_current())
+
+    def _advance_past(self, item) -> int | None:
+        """``item`` done (Plane::verify_command_callback: MISSION_ITEM_REACHED): the next
+        navigation item made current and returned, or the mission's end (None)."""
+        self.stats["waypoints_reached"] += 1
+        self._events.append(mavlink.MAVLink_mission_item_reached_message(item.seq))
+        nxt = self._first_nav(item.seq + 1)
+        if nxt is None:
+            self._mission_end()
+            return None
+        self.current_seq = nxt
+        return nxt
 
     def _mission_end(self) -> None:
         self.mission_complete = True

@@ -89,6 +89,20 @@ class Recorder:
         age = time.monotonic() - next(t for t, m in reversed(self.ac.log) if m is best)
         return best.time_boot_ms + age * 1000 * self.f.speedup
 
+    def logged_until(self, t0: float, seconds: float) -> list:
+        """Pump until the aircraft's clock passes t0 + ``seconds`` (time_boot_ms, SITL time),
+        then stop logging: every message logged."""
+        ac = self.ac
+        end_wall = time.monotonic() + (seconds + 5) / self.f.speedup + 10
+        while time.monotonic() < end_wall:
+            ac.pump()
+            gg = ac.gpi()
+            if gg is not None and gg.time_boot_ms >= t0 + seconds * 1000:
+                break
+            time.sleep(0.01)
+        ac.logging = False
+        return [m for _, m in ac.log]
+
     def sim_sleep(self, s: float) -> None:
         self.f.sleep(s / self.f.speedup)
 
@@ -203,15 +217,7 @@ class Recorder:
                                "target, item 6 3 km beyond it on the same bearing), then MISSION_SET_CURRENT(5)")
             extra["leg_bearing_deg"] = crs
         # the 30 s of SITL time, from PRE_S before the command
-        end_wall = time.monotonic() + (RECORD_S + 5) / self.f.speedup + 10
-        while time.monotonic() < end_wall:
-            ac.pump()
-            gg = ac.gpi()
-            if gg is not None and gg.time_boot_ms >= t0 + RECORD_S * 1000:
-                break
-            time.sleep(0.01)
-        ac.logging = False
-        log = [m for _, m in ac.log]
+        log = self.logged_until(t0, RECORD_S)
         msgs = [m for m in log if m.get_type() in ("GLOBAL_POSITION_INT", "ATTITUDE")]
         replies = [m.to_dict() for m in log if m.get_type() in ("MISSION_ACK", "MISSION_CURRENT", "STATUSTEXT", "COMMAND_ACK")]
         seen = set()
@@ -288,15 +294,7 @@ def record_takeoff(fleet: Sitl, out: Path, version: dict, cruise: float) -> None
     g = ac.gpi()
     t0 = rec.boot_ms_now()
     ack = ac.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    end_wall = time.monotonic() + (TAKEOFF_S + 5) / fleet.speedup + 10
-    while time.monotonic() < end_wall:
-        ac.pump()
-        gg = ac.gpi()
-        if gg is not None and gg.time_boot_ms >= t0 + TAKEOFF_S * 1000:
-            break
-        time.sleep(0.01)
-    ac.logging = False
-    log = [m for _, m in ac.log]
+    log = rec.logged_until(t0, TAKEOFF_S)
     msgs = [m for m in log if m.get_type() in ("GLOBAL_POSITION_INT", "ATTITUDE")]
     replies, seen = [], set()
     for m in log:
