@@ -304,3 +304,28 @@ def test_coordinated_plans_no_manoeuvre_whose_flight_leaves_the_envelope():
         x, y, _, _ = coordinated.rollout(fenced, st.target[:, None], st.hold[:, None], p)
         inside = [bool(fenced.envelopes[k].inside(x[k], y[k]).all()) for k in range(2)]
         assert all(inside) is stays, (with_envelope, st.target, st.hold, inside)
+
+
+def test_on_the_converging_launch_only_the_aircraft_that_breach_are_warned_and_each_before(caplog):
+    """tests/launch_fake.py's launch, 6 aircraft for 60 s with no avoidance (the service only
+    watches): two aircraft leave the fence on their own (sysid 1 on its takeoff heading, 5 on a
+    turn near the edge). Each is warned before its breach, and no other aircraft is: the
+    prediction ends where an aircraft reaches its waypoint (params.py fence_predict_arrive_s),
+    where its autopilot turns for the next leg; flown on past the waypoint it warned 5 aircraft,
+    16 times."""
+    import logging
+    import launch_fake
+    from shared_data import au2011_or_skip
+    au2011_or_skip()
+    with caplog.at_level(logging.WARNING, logger="groundstation"):
+        r = launch_fake.run(planes=6, seconds=60.0, service=False)
+    warned = {int(m.split(":")[0].split()[1]) for m in (x.getMessage() for x in caplog.records) if "predicted to leave" in m}
+    breached = {a["sysid"] for a in r["aircraft"] if a["fence_breaches"]}
+    assert breached and warned == breached, (warned, breached)
+    first = {}
+    for x in caplog.records:
+        m = x.getMessage()
+        sysid = int(m.split(":")[0].split()[1]) if m.startswith("sysid") else None
+        if sysid is not None and ("predicted to leave" in m or "outside its fence" in m):
+            first.setdefault((sysid, "outside" in m), x.created)
+    assert all(first[(s, False)] <= first[(s, True)] for s in breached), first

@@ -150,6 +150,9 @@ class Params:
     # of fence_predict_dt (ArduPlane's own breach check, Plane::fence_check, looks at now only)
     fence_predict_s: float = 20.0
     fence_predict_dt: float = 2.0
+    # the prediction ends where the aircraft comes within this many seconds of flight of its
+    # waypoint: there its autopilot turns for the next leg (core.acting.Acting._predicted_exit)
+    fence_predict_arrive_s: float = 2.0
     # Fence edges and exclusion zones repel as static obstacles do in the APF literature
     # (Khatib's obstacle potential; apf.wall_forces): an aircraft the traffic is steering feels,
     # within wall_reach_s of flight of its envelope's nearest boundary, a push against the part

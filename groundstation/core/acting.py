@@ -75,15 +75,22 @@ class Acting:
         v = np.full(len(r), p.d_onesec) if f.speed is None else f.speed[r].astype(float)
         out: list[float | None] = [None] * len(r)
         inside = inside_each(envelopes)
+        wx, wy = f.wx[r], f.wy[r]
+        # a row within fence_predict_arrive_s of flight of its waypoint has arrived: its
+        # autopilot turns for the next leg there (ArduPlane within min(WP_RADIUS, its L1
+        # distance), Plane::verify_nav_wp), which this flight to the one waypoint does not know;
+        # flying on past it, or circling it, is no prediction of where the aircraft goes
+        arrived = np.zeros(len(r), bool)
         t = 0.0
         while t < p.fence_predict_s - 1e-9:
             dt = min(p.fence_predict_dt, p.fence_predict_s - t)
-            x, y, h, rate = predict.toward_goals_turning(x, y, h, rate, v, f.wx[r], f.wy[r], dt, p)
+            x, y, h, rate = predict.toward_goals_turning(x, y, h, rate, v, wx, wy, dt, p)
             t += dt
-            for n in np.flatnonzero(~inside(x, y)).tolist():
+            for n in np.flatnonzero(~inside(x, y) & ~arrived).tolist():
                 if out[n] is None:
                     out[n] = t
-            if all(o is not None for o in out):
+            arrived |= np.hypot(x - wx, y - wy) < p.fence_predict_arrive_s * v
+            if all(o is not None or a for o, a in zip(out, arrived)):
                 break
         return out
 
