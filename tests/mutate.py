@@ -136,7 +136,11 @@ def keep_sample(db: Path, name: str, n: int, seed: int) -> int:
     """Cut the session in `db` down to n of its mutants drawn at random; returns how many it had."""
     con = sqlite3.connect(db)
     try:
-        jobs = sorted(r[0] for r in con.execute("SELECT job_id FROM work_items"))
+        # in the mutants' own order (cosmic-ray's job ids are random), so a seed draws the same
+        # mutants of an unchanged module every time
+        jobs = [r[0] for r in con.execute(
+            "SELECT job_id FROM mutation_specs ORDER BY module_path, start_pos_row, start_pos_col, "
+            "operator_name, occurrence")]
         keep = set(random.Random(f"{seed}:{name}").sample(jobs, min(n, len(jobs))))
         drop = [(j,) for j in jobs if j not in keep]
         con.executemany("DELETE FROM mutation_specs WHERE job_id = ?", drop)
