@@ -73,3 +73,35 @@ def test_a_forged_huge_timestamp_does_not_lock_the_real_stream_out():
         rx.parse_buffer(pack_frame(forged, hb()))
     with pytest.raises(mavlink.MAVError):
         rx.parse_buffer(pack_frame(real2, hb()))                    # locked out: why we check ourselves
+
+
+def test_the_new_stream_window_is_a_minute_exactly_and_timestamps_never_go_below_zero():
+    """A new stream whose first timestamp is exactly NEW_STREAM_WINDOW behind now is still fresh
+    (the rule is 'more than a minute ago'), one unit more is not; the timestamp of a time before
+    2015 is 0, not negative."""
+    import struct
+    from groundstation.mav.signing import NEW_STREAM_WINDOW
+    assert NEW_STREAM_WINDOW == 60 * 100_000
+    frame = pack_frame(signed_sender(now=NOW - 60.0), hb())
+    lo, hi = struct.unpack("<IH", frame[-12:-6])
+    ts = lo | (hi << 32)
+    at_edge = EPOCH_2015 + (ts + NEW_STREAM_WINDOW + 0.5) / 100_000      # timestamp_at(now) = ts + window
+    assert timestamp_at(at_edge) == ts + NEW_STREAM_WINDOW
+    assert Verifier(KEY).check(frame, at_edge) is Verdict.GOOD
+    assert Verifier(KEY).check(frame, at_edge + 1e-5) is Verdict.BAD
+    assert timestamp_at(EPOCH_2015 - 10.0) == 0 and timestamp_at(EPOCH_2015) == 0
+
+
+def test_what_is_not_a_signed_v2_frame():
+    """MAVLink 1, an empty frame, a v2 frame without the signed flag (another incompatibility
+    flag set instead), and one with the flag but shorter than a frame: not signed, unsigned, or
+    bad, never good."""
+    v = Verifier(KEY)
+    assert v.check(b"", NOW) is Verdict.NOT_V2 and v.check(b"\xfe" + bytes(20), NOW) is Verdict.NOT_V2
+    frame = pack_frame(signed_sender(), hb())
+    assert frame_is_signed(frame) and not frame_is_signed(frame[:10]) and not frame_is_signed(b"\xfd" + frame[1:2])
+    other_flag = bytearray(frame[:-13])
+    other_flag[2] = 0x02
+    assert not frame_is_signed(bytes(other_flag)) and v.check(bytes(other_flag), NOW) is Verdict.UNSIGNED
+    assert v.check(frame[:24], NOW) is Verdict.BAD
+    assert v.check(frame, NOW) is Verdict.GOOD
