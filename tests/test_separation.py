@@ -133,8 +133,8 @@ def test_exactly_at_a_threshold_is_outside_it(d, conflicts, collisions):
 
 
 @pytest.mark.parametrize("dz, conflict3, collision3", [
-    (0.0, True, True), (11.9, True, True), (12.1, True, False), (23.9, True, False), (24.1, False, False),
-    (-11.9, True, True), (-24.1, False, False),
+    (0.0, True, True), (11.9, True, True), (12.0, True, False), (12.1, True, False), (23.9, True, False),
+    (24.0, False, False), (24.1, False, False), (-11.9, True, True), (-24.1, False, False),
 ])
 def test_the_3d_counts_are_within_the_cylinders_half_heights(dz, conflict3, collision3):
     """Two aircraft 5 m apart horizontally: a conflict and a collision in the flat world; in 3-D
