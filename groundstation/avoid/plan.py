@@ -136,7 +136,7 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     not the APF's. Its ``sense`` is updated in place (the caller keeps it per aircraft).
     Without it, or under horizontal, the target is at ``alt``.
 
-    ``envelopes[k]`` (an ``envelope.Envelope``, or None): no target is sent whose flight (the
+    ``envelopes[k]`` (an ``envelope.Envelope``, or None; by default the picture fleet's): no target is sent whose flight (the
     aircraft's turn to it, predicted) leaves it; a bearing that would is turned to the nearest
     one that does not (``envelope.inside_bearings``, every steered aircraft at once), and the
     altitude kept within its band. Where no bearing's flight stays inside (the aircraft is
@@ -169,6 +169,8 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         steer = steer | (releasing & ~clear)
     actions: list = []
     # every steered aircraft in a fence: the bearings whose flights stay inside, all at once
+    if envelopes is None:
+        envelopes = pic.fleet.envelopes               # the picture's (core.picture): one source
     fenced = np.array([k for k in np.flatnonzero(controlled & steer) if envelopes is not None
                        and envelopes[k] is not None and envelopes[k].horizontal], dtype=np.intp)
     inside = {}

@@ -146,9 +146,8 @@ class Acting:
         policy_now = "intervene" if stopping else cfg.policy
         # stopping, what is held goes back at exit_grace_s anyway: no test of its mission
         check_mission = not stopping and pic.p.handback_horizon > 0
-        envelopes = [v.envelope if v is not None else None for v in vehicles]
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
-                             cfg.lookahead_s, vertical, check_mission=check_mission, envelopes=envelopes)
+                             cfg.lookahead_s, vertical, check_mission=check_mission)
         for k, v in enumerate(vehicles):
             if v is not None:
                 v.last_repelled = float(last[k])

@@ -114,12 +114,11 @@ class Easystar:
                 raise KeyError(f"{name}: not a parameter of the easystar airframe ({', '.join(self.params)})")
             self.params[name] = float(value)
         self.turn_rate = 0.0             # deg/s over the last step
-        self.airspeed: float | None = None   # set while a takeoff flies it (simlink.fake.takeoff)
         self.takeoff = None              # no takeoff model: the 1 Hz world's aircraft start in the air
 
     @property
     def speed(self) -> float:
-        return self.p.d_onesec if self.airspeed is None else self.airspeed
+        return self.p.d_onesec
 
     @property
     def roll_deg(self) -> float:         # coordinated turn at the last step's rate
@@ -162,8 +161,7 @@ class Easystar:
 
     def step(self, lat, lon, heading, nav, dt, geod):
         commanded = self.commanded_heading(lat, lon, heading, nav, geod)
-        lat2, lon2, hdg, dist = step(lat, lon, heading, commanded, dt, self.p, geod,
-                                     speed=None if self.airspeed is None else self.airspeed)
+        lat2, lon2, hdg, dist = step(lat, lon, heading, commanded, dt, self.p, geod)
         new_heading = float(hdg)
         self.turn_rate = float(geo.wrap180(new_heading - heading)) / dt
         return float(lat2), float(lon2), new_heading, float(dist)
