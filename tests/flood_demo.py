@@ -225,7 +225,8 @@ def run_once(course: Path, duration: float, rate: float, garbage: float, workdir
         "collisions": t["collisions"], "conflicts": t["conflicts"], "waypoints": t["waypoints"],
         "service_cpu_pct": round(100.0 * (cpu1 - cpu0) / (cpu_t1 - cpu_t0), 1) if cpu0 is not None and cpu_t1 > cpu_t0 else None,
         "service_cpu_window_s": round(cpu_t1 - cpu_t0, 1),
-        "link": {k: link[k] for k in ("messages", "bad", "dropped", "dropped_bytes", "dropped_sources")},
+        "link": {k: link[k] for k in ("messages", "bad", "datagrams", "dropped", "dropped_bytes", "dropped_sources",
+                                      "kernel_dropped")},
         "missed_ticks": summary["missed_ticks"], "ticks": summary["ticks"],
         "decision_latency_ms_p99": summary["decision_latency_ms_p99"], "interventions": summary["interventions"],
         "workdir": str(workdir),
@@ -253,6 +254,7 @@ def print_table(runs: list[tuple[str, dict]]) -> None:
     row("link messages parsed", lambda r: f"{r['link']['messages']:,}")
     row("link bad (counted)", lambda r: f"{r['link']['bad']:,}")
     row("link datagrams dropped", lambda r: f"{r['link']['dropped']:,}")
+    row("dropped by the kernel", lambda r: "-" if r["link"]["kernel_dropped"] is None else f"{r['link']['kernel_dropped']:,}")
     row("rogue sysid 99 tracked", lambda r: "yes" if r["rogue_tracked"] else "no")
     print()
     print("telemetry the service measured per aircraft (Hz; 4 asked): end of run / min / median over the run "

@@ -93,6 +93,40 @@ def test_sources_beyond_the_cap_are_dropped_and_counted():
     assert len(link.parsers) == 8 and link.dropped == 20 - 7 and link.dropped_bytes == 13 * 100
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_RXQ_OVFL is Linux's")
+def test_what_the_kernel_dropped_before_the_service_read_is_counted():
+    """A receive buffer the reader fell behind drops datagrams in the kernel, from any source:
+    no loss the service caused, and none it could see but for SO_RXQ_OVFL's count. On
+    loopback a send lands in the receiver's buffer at once, so every datagram sent is either
+    read or counted dropped. The count rides on a datagram queued after the drops (the
+    socket's count when it was queued), so one more is sent once the buffer is read empty."""
+    link = UdpInLink(0, "udpin:test", "127.0.0.1", 0)
+    link.open()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert link.kernel_dropped == 0
+        link.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)      # a few datagrams' room
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        sent = 500
+        for k in range(sent):
+            tx.sendto(position(mav, k), ("127.0.0.1", link.bound_port))
+        def read_all():
+            n = link.datagrams
+            while link.read() or link.pending:
+                pass
+            return link.datagrams - n
+        received = read_all()
+        assert 0 < received < sent and link.kernel_dropped == 0      # none queued after a drop yet
+        tx.sendto(position(mav, sent), ("127.0.0.1", link.bound_port))
+        sent += 1
+        received += read_all()
+        assert link.kernel_dropped == sent - received
+        assert link.dropped == 0                       # the service itself dropped none
+    finally:
+        tx.close()
+        link.close()
+
+
 def test_a_tcp_peer_streaming_is_read_a_bounded_amount_per_call():
     """TcpLink.read parses at most READ_BYTES a call; the rest waits in the kernel, none lost."""
     a, b = socket.socketpair()

@@ -16,12 +16,17 @@ from __future__ import annotations
 import errno
 import socket
 import struct
+import sys
 from collections import deque
 from typing import Callable
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+# socket(7)'s SO_RXQ_OVFL (asm-generic/socket.h: 40), which Python's socket module does not name;
+# where the kernel does not know it, setsockopt fails and the count is None
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_OVFL_SPACE = socket.CMSG_SPACE(4)
 
 
 class LinkError(OSError):
@@ -156,6 +161,10 @@ class UdpInLink(Link):
         self.dropped = 0                       # datagrams of a source over its queue, unparsed
         self.dropped_bytes = 0
         self.dropped_from: dict[tuple, int] = {}
+        # datagrams the kernel dropped before the service could read them (the socket's
+        # receive buffer full: the host's CPU fell behind what arrives). Linux only, from
+        # SO_RXQ_OVFL; None where it cannot be counted
+        self.kernel_dropped: int | None = None
 
     def open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -171,6 +180,13 @@ class UdpInLink(Link):
                 raise PortInUse(f"{self.describe()}: UDP port {self.port} is already in use (another groundstation "
                                 f"or GCS listens there): one active service per airspace") from None
             raise LinkError(f"{self.describe()}: cannot listen on {self.host}:{self.port}: {exc.strerror}") from None
+        try:
+            # Linux's SO_RXQ_OVFL (socket(7)): each datagram carries the socket's running count
+            # of the datagrams its full receive buffer dropped. Not in Python's socket module
+            s.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            self.kernel_dropped = 0
+        except OSError:
+            self.kernel_dropped = None
         s.setblocking(False)
         self.sock, self.up, self.error = s, True, None
 
@@ -191,9 +207,15 @@ class UdpInLink(Link):
         parser is a byte stream, so a datagram may be cut anywhere), at most ``PARSE_BYTES``
         a call; what is left waits for the next call (``pending``; the service reads again at
         once while anything is pending)."""
-        for _ in range(self.DRAIN_DATAGRAMS):
+        for i in range(self.DRAIN_DATAGRAMS):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                if i == 0 and self.kernel_dropped is not None:
+                    # the kernel's drop count rides on the first datagram of each call: one
+                    # recvmsg a call, the cheaper recvfrom for the rest
+                    data, anc, _flags, addr = self.sock.recvmsg(65535, _OVFL_SPACE)
+                    self._note_kernel_drops(anc)
+                else:
+                    data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
@@ -232,6 +254,12 @@ class UdpInLink(Link):
                 # the core's GroundStation.source_of), never by whoever last sent in its name
                 out.append((m, addr))
         return out
+
+    def _note_kernel_drops(self, ancillary) -> None:
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(data) >= 4:
+                # a 32-bit counter that wraps (sk_drops); the kernel attaches it only once non-zero
+                self.kernel_dropped = int.from_bytes(data[:4], sys.byteorder)
 
     @property
     def pending(self) -> int:

@@ -421,10 +421,14 @@ class Service:
 
     def _link_status(self, lk: Link) -> dict:
         return {"index": lk.index, "url": lk.url, "up": lk.up, "messages": lk.messages, "bad": lk.bad,
-                "sent": lk.sent, "error": lk.error, "dropped": getattr(lk, "dropped", 0),
+                "sent": lk.sent, "error": lk.error, "datagrams": getattr(lk, "datagrams", None),
+                "dropped": getattr(lk, "dropped", 0),
                 "dropped_bytes": getattr(lk, "dropped_bytes", 0),
                 # how many source addresses those were: a flood is one, an aircraft starved is more
-                "dropped_sources": len(getattr(lk, "dropped_from", {}))}
+                "dropped_sources": len(getattr(lk, "dropped_from", {})),
+                # what the kernel dropped before the service read it (its receive buffer full:
+                # this host's CPU fell behind), no source's fault; None where not counted
+                "kernel_dropped": getattr(lk, "kernel_dropped", None)}
 
     def summary(self, now: float) -> dict:
         core = self.core

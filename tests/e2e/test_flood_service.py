@@ -25,8 +25,14 @@ import flood_demo                                                      # noqa: E
 def test_every_aircraft_keeps_its_telemetry_rate_through_a_50k_frames_per_second_flood(tmp_path):
     course = write_course(tmp_path / "three.course", 3, 500, seed=11)
     r = flood_demo.run_once(course, 12.0, 50_000.0, 0.5, tmp_path / "run", warmup_s=7.0, say=lambda s: None)
+    lk = r["link"]
+    # the share of all datagrams reaching the port that the kernel dropped, its receive buffer
+    # full behind the flood (UdpInLink.kernel_dropped, SO_RXQ_OVFL): indiscriminate, so an
+    # aircraft's datagrams are lost in about that share whatever the service does
+    kernel_share = lk["kernel_dropped"] / (lk["kernel_dropped"] + lk["datagrams"]) if lk["kernel_dropped"] else 0.0
     print(f"\nflood {r['flood_rate_achieved']:,} frames/s achieved ({r['flood']['sent']:,} sent); link dropped "
-          f"{r['link']['dropped']:,}, bad {r['link']['bad']:,}; per aircraft (end Hz, min Hz, worst age s, loss): "
+          f"{lk['dropped']:,}, bad {lk['bad']:,}; kernel dropped {lk['kernel_dropped']} ({kernel_share:.3f}); "
+          f"per aircraft (end Hz, min Hz, worst age s, loss): "
           + ", ".join(f"{a['sysid']}: {a['telemetry_hz_end']}, {a['telemetry_hz_min']}, {a['worst_fix_age_s']}, "
                       f"{a['packet_loss']}" for a in r["aircraft"]))
     assert r["flood_rate_achieved"] > 20_000, "the flood was too thin to show anything"
@@ -38,7 +44,7 @@ def test_every_aircraft_keeps_its_telemetry_rate_through_a_50k_frames_per_second
         assert a["telemetry_hz_min"] is not None and a["telemetry_hz_min"] >= 2.8, a
         assert a["worst_fix_age_s"] < 1.0, a
         # the service's own queues dropped from the flood's one address only (UdpInLink.read);
-        # what else an aircraft lost, the kernel dropped: a socket buffer overflows when a busy
-        # machine's CPU falls behind 50,000 datagrams a second, whoever they come from
-        assert a["packet_loss"] < 0.05, a
-    assert r["link"]["dropped_sources"] <= 1, r["link"]
+        # beyond the kernel's share, an aircraft lost next to nothing
+        assert a["packet_loss"] < kernel_share + 0.05, (a, kernel_share)
+    assert lk["dropped_sources"] <= 1, lk
+    assert lk["kernel_dropped"] is not None or not sys.platform.startswith("linux")
