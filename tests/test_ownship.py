@@ -2,37 +2,19 @@
 aircraft's own ADS-B report, mirrored back 0.3 s late as an ADS-B-in receiver on the link would
 (AP_ADSB forwards what it hears), changes nothing of what the service does."""
 
-import math
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
 from groundstation.shell.service import ServiceConfig
 
+from ownship_measure import icao, mirror_tap
 from test_station import World, head_on
 
-ICAO = {1: 0xA00001, 2: 0xA00002}
+ICAO = {1: icao(1), 2: icao(2)}
 
 
 def mirrored(cfg=None, delay=0.3, seconds=60.0, mirror=True):
     a, b = head_on()
     w = World([a, b], cfg or ServiceConfig(connect=["sim"], download_missions=True))
-    queue = []
-
-    def tap(w, sysid, m):
-        if mirror and m.get_type() == "GLOBAL_POSITION_INT":
-            hdg = math.degrees(math.atan2(m.vy, m.vx)) % 360.0
-            adsb = mavlink.MAVLink_adsb_vehicle_message(
-                ICAO[sysid], m.lat, m.lon, mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC, m.alt, int(hdg * 100),
-                int(math.hypot(m.vx, m.vy)), 0, b"OWN%d" % sysid, mavlink.ADSB_EMITTER_TYPE_LIGHT, 0, 0x1F, 0)
-            # the receiver is aboard: the report comes from the aircraft's own autopilot
-            wire = adsb.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
-            queue.append((w.now + delay, mavlink.MAVLink(None).parse_buffer(wire)[0]))
-        while queue and queue[0][0] <= w.now:
-            _, msg = queue.pop(0)
-            w._to_planes(w.gs.on_message(0, msg, w.now))
-        return False
-
-    w.lose = tap
+    if mirror:
+        w.lose = mirror_tap(delay)
     pairs = []
     w.run(seconds, each_tick=lambda w: pairs.extend(a_.pair for a_ in w.gs.alerting.alerts))
     return w, pairs
@@ -47,6 +29,8 @@ def test_an_aircrafts_own_adsb_report_is_merged_and_changes_nothing():
     assert not own & set(pairs)                     # no alert names an aircraft and its own report
     for s in (1, 2):
         assert abs(w.vehicle(s).guided.interventions - base.vehicle(s).guided.interventions) <= 1
+        sent = w.sent_to(s, "MISSION_ITEM_INT")
+        assert sent and len(sent) == len(base.sent_to(s, "MISSION_ITEM_INT"))
 
 
 def test_named_by_the_operator_it_is_merged_at_once():
@@ -56,11 +40,24 @@ def test_named_by_the_operator_it_is_merged_at_once():
 
 
 def test_not_merged_its_ghost_repels_the_aircraft():
-    """The rule switched off (an agreement it can never hold long enough): the same run's own
-    reports are traffic, and the service steers each aircraft away from its own ghost."""
+    """The rule switched off (no report ever near enough its aircraft to agree): the same run's
+    own reports are traffic, the service steers each aircraft away from its own ghost, and
+    alerts name each aircraft with its own report."""
     base, _ = mirrored(mirror=False)
-    cfg = ServiceConfig(connect=["sim"], download_missions=True, adsb_own_s=1e9)
-    w, _ = mirrored(cfg)
-    assert w.gs.ownship.own(ICAO[1]) is None
+    cfg = ServiceConfig(connect=["sim"], download_missions=True, adsb_own_m=-1.0)
+    w, pairs = mirrored(cfg)
+    assert w.gs.ownship.own(ICAO[1]) is None and not w.gs.ownship.ours(ICAO[1])
     more = sum(len(w.sent_to(s, "MISSION_ITEM_INT")) for s in (1, 2))
-    assert more > sum(len(base.sent_to(s, "MISSION_ITEM_INT")) for s in (1, 2))
+    assert more > 2 * sum(len(base.sent_to(s, "MISSION_ITEM_INT")) for s in (1, 2))
+    assert tuple(sorted((1, ICAO[1]))) in set(pairs)
+
+
+def test_an_agreement_pending_is_not_traffic_either():
+    """Merging waits adsb_own_s of agreement; meanwhile the agreeing report is not avoided
+    (OwnShip.ours): the rule held off for ever changes nothing either."""
+    base, _ = mirrored(mirror=False)
+    w, pairs = mirrored(ServiceConfig(connect=["sim"], download_missions=True, adsb_own_s=1e9))
+    assert w.gs.ownship.own(ICAO[1]) is None and w.gs.ownship.ours(ICAO[1])
+    for s in (1, 2):
+        assert len(w.sent_to(s, "MISSION_ITEM_INT")) == len(base.sent_to(s, "MISSION_ITEM_INT"))
+    assert tuple(sorted((1, ICAO[1]))) not in set(pairs)
