@@ -6,8 +6,9 @@ defaults: the landing aircraft is never commanded, and the others keep clear of 
 The course: tests/sitl_crossing.py's four crossing aircraft (sysids 1 to 4, homes 350 m from a
 common centre at 0, 90, 180 and 270 deg, legs through the centre at 100 m, looped) and a fifth
 (sysid 5), the lander, whose home is 350 m out at 45 deg. Its mission: NAV_TAKEOFF to 100 m,
-a waypoint over its home (A), DO_LAND_START, an approach waypoint over the centre at 100 m,
-NAV_LAND 500 m beyond it at 225 deg. Every aircraft flies the same distance from A to the centre
+DO_LAND_START, a waypoint over its home (A), an approach waypoint over the centre at 100 m,
+NAV_LAND 500 m beyond it at 225 deg: from its takeoff on, it is in its landing sequence, as an
+aircraft joining the circuit to land is. Every aircraft flies the same distance from A to the centre
 at the same speed, so the lander crosses the centre, in its landing sequence and at the others'
 height, as they do.
 
@@ -55,8 +56,9 @@ def course(radius: float = sx.RADIUS, centre=sx.CENTRE, alt: float = sx.ALT):
     a = sitl.offset(*centre, LANDER_BEARING, radius)
     home = sitl.Home(a[0], a[1], 584.0, LANDER_BEARING)
     land = sitl.offset(*centre, (LANDER_BEARING + 180.0) % 360.0, LAND_BEYOND_M)
-    items = sitl.mission_items(home, [a], alt, loop=False)
+    items = sitl.mission_items(home, [], alt, loop=False)
     items.append((len(items), M.MAV_FRAME_MISSION, M.MAV_CMD_DO_LAND_START, 0, 1, 0, 0, 0, 0, 0, 0, 0.0))
+    items.append(sitl.waypoint(len(items), *a, alt))
     items.append(sitl.waypoint(len(items), *centre, alt))
     items.append(sitl.waypoint(len(items), *land, 0.0, M.MAV_CMD_NAV_LAND))
     return homes + [home], missions + [items]

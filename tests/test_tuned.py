@@ -90,6 +90,24 @@ def test_crossing_pair_widens_its_miss():
     assert after > before + 10.0
 
 
+def test_an_aircraft_that_will_not_turn_pushes_twice_as_hard():
+    """The crossing above with B not ours to command (ADS-B traffic, or one landing): A alone
+    must open the miss both would have shared, so B's push on A is tuned_unyielding (2) times
+    what it is when B turns too, along the same line; B is given no turn."""
+    planes = ((0, -40, 0, 0, FAR), (50, 0, 270, -FAR, 0))
+    both = apf.step(fleet(*planes), None, P, "tuned")
+    a = np.array(planes, dtype=float)
+    alone = apf.step(Fleet.make(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], controlled=[True, False]),
+                     None, P, "tuned")
+    assert alone.f_rep[0] == pytest.approx(P.tuned_unyielding * both.f_rep[0])
+    assert P.tuned_unyielding == 2.0
+    assert alone.turn[1] == 0.0
+    # (B's own push on a controlled receiver is unchanged by A's being controlled)
+    flip = apf.step(Fleet.make(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], controlled=[False, True]),
+                    None, P, "tuned")
+    assert flip.f_rep[1] == pytest.approx(P.tuned_unyielding * both.f_rep[1])
+
+
 def test_diverging_pair_feels_nothing():
     # B 30 m behind A, flying the other way: the range opens at 2V; nothing to resolve, even
     # though 30 m is well inside cpa_d_safe (but outside d_failsafe = 27.94 m)

@@ -220,6 +220,8 @@ def tuned_pair_forces(fleet: Fleet, recv, emit, d, priority, d_dest, p: Params):
       a slow overtake).
     * ``tuned_priority``: an aircraft near its waypoint (4.3.4) halves, never ignores, pushes
       from lower-priority ones; the order is strict (ties by row), so it cannot deadlock.
+    * ``tuned_unyielding``: the push from an aircraft we do not command (it will not turn) is
+      multiplied, since the receiver alone must open the miss.
 
     Diverging pairs (range opening) feel nothing outside d_failsafe: there is nothing left to
     resolve. Inside d_failsafe the paper's failsafe force applies regardless.
@@ -260,6 +262,8 @@ def tuned_pair_forces(fleet: Fleet, recv, emit, d, priority, d_dest, p: Params):
         v_close = np.clip(-rv / np.maximum(d, 1e-9), 0.0, None)
         s = s * (0.5 + v_close / (2.0 * p.d_onesec))
     s = np.where(d <= p.d_failsafe, np.maximum(s, p.f_failsafe * 0.5), s)
+    # an emitter that will not turn leaves the receiver the whole miss to open
+    s = np.where(fleet.controlled[emit], s, p.tuned_unyielding * s)
 
     # the side: along the miss vector (reciprocal) or the present range
     if p.tuned_reciprocal:

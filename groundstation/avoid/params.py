@@ -85,6 +85,11 @@ class Params:
     tuned_closing: bool = False       # scale the field by closing speed
     tuned_priority: bool = True       # priority halves lower-priority pushes instead of ignoring
     tuned_loop_straight: bool = True  # loop fix: fly straight instead of a repulsive waypoint
+    # the push from an aircraft that will not manoeuvre (not ours to command: ADS-B traffic, a
+    # lost track, one taking off or landing) is multiplied by this: the reciprocal miss is
+    # shared by two aircraft that both turn, and against one that holds its path the
+    # receiver alone must open all of it (1: as from any other)
+    tuned_unyielding: float = 2.0
 
     # --- the third dimension (issue 19; not in the paper, whose world is flat at 400 ft) ------
     # A pair is a threat only when its vertical separation, predicted over the warning horizon
