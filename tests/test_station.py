@@ -353,6 +353,9 @@ def test_a_stop_mid_encounter_keeps_each_held_aircraft_until_clear_and_takes_not
     # against the old hand-back at once, at the same moment: the first pair collides
     _, at_once, _ = _stopped_mid_encounter(lambda w: w._to_planes(w.gs.release_all(w.now)) or w.gs.stop(w.now))
     assert at_once < 12.0, at_once
+    # and each went back only once its mission too was predicted clear, as it would have running
+    backs = [r for r in w.decisions if r["kind"] == "hand-back" and r["aircraft"] in (1, 2)]
+    assert len(backs) == 2 and all("its mission predicted" in r["detail"] for r in backs), backs
 
 
 def test_targets_lie_lookahead_seconds_of_flight_ahead():

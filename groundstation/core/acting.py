@@ -131,8 +131,9 @@ class Acting:
     def act(self, d, pic: Picture, tracks, vehicles, controlled, now: float, stopping: bool,
             log_events: Callable, started: float | None) -> list[Send]:
         """The decision to commands: the plan's actions, each a guided target or a hand-back.
-        ``stopping``: the service is stopping (nothing new is taken, no mission test on a
-        release); ``log_events(v, now)`` drains a vehicle's machine events after its command."""
+        ``stopping``: the service is stopping (nothing new is taken, and what it holds is
+        released when clear, its mission tested as always); ``log_events(v, now)`` drains a
+        vehicle's machine events after its command."""
         self.started = started
         cfg = self.cfg
         held = np.array([v is not None and v.guided.holding and not v.guided.releasing for v in vehicles], bool)
@@ -144,8 +145,10 @@ class Acting:
         vertical = self.vertical(d, pic, tracks, vehicles, alt)
         # stopping, even the steer policy lets each aircraft go once nothing repels it
         policy_now = "intervene" if stopping else cfg.policy
-        # stopping, what is held goes back at exit_grace_s anyway: no test of its mission
-        check_mission = not stopping and pic.p.handback_horizon > 0
+        # stopping too, an aircraft goes back only once its mission is clear: what is still held
+        # at exit_grace_s goes back then anyway (release_all), but one released into a conflict
+        # its own mission flies it into has nobody left to steer it out
+        check_mission = pic.p.handback_horizon > 0
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
                              cfg.lookahead_s, vertical, check_mission=check_mission)
         for k, v in enumerate(vehicles):
