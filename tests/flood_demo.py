@@ -213,7 +213,8 @@ def run_once(course: Path, duration: float, rate: float, garbage: float, workdir
         aircraft.append({"sysid": a["sysid"], "telemetry_hz_end": a["telemetry_hz"],
                          "telemetry_hz_min": min(s) if s else None,
                          "telemetry_hz_median": round(statistics.median(s), 2) if s else None,
-                         "worst_fix_age_s": worst_age.get(a["sysid"]), "packet_loss": a["packet_loss"],
+                         "worst_fix_age_s": worst_age.get(a["sysid"]), "worst_fix_delay_s": a["worst_fix_delay_s"],
+                         "packet_loss": a["packet_loss"],
                          "commands_sent": a["commands_sent"], "commands_acknowledged": a["commands_acknowledged"]})
     link = summary["links"][0]
     return {

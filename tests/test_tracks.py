@@ -25,6 +25,22 @@ def test_fix_is_dated_by_boot_time_with_a_minimum_filter():
     assert t.clock.local_time(4.0, 104.5) == pytest.approx(4.0 + 100.10 - 0.1)
 
 
+def test_the_worst_delay_counts_a_fix_held_up_on_its_way_not_a_sender_gone_quiet():
+    t = Track(0, 1)
+    for boot in (1.0, 1.25, 1.5):                           # on time: 0.1 s each
+        t.on_global_position_int(gpi(boot), boot + 100.1)
+    assert t.worst_delay == pytest.approx(0.0)
+    t.on_global_position_int(gpi(4.0), 104.1)               # the sender silent 2.5 s: on time again
+    assert t.worst_delay == pytest.approx(0.0)
+    assert t.status(104.1, 5.0)["worst_delay_s"] == 0.0
+    # read 2.25 s after it was sent (a reader stalled): 2.15 s later than the quickest fix, by
+    # which the clock dates them all
+    t.on_global_position_int(gpi(4.25), 106.5)
+    assert t.worst_delay == pytest.approx(2.15)
+    t.on_global_position_int(gpi(4.5), 104.6)               # and on time once more: the worst stays
+    assert t.worst_delay == pytest.approx(2.15)
+
+
 def test_straight_prediction_and_uncertainty_grow_with_age():
     t = Track(0, 1)
     t.on_global_position_int(gpi(1.0), 10.0)

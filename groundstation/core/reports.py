@@ -135,6 +135,7 @@ def aircraft_summary(gs) -> list[dict]:
             "conflicts_seen": v.conflicts,
             "min_separation_m": None if math.isinf(v.min_sep) else round(v.min_sep, 1),
             "packet_loss": round(v.track.loss.fraction, 4),
+            "worst_fix_delay_s": round(v.track.worst_delay, 3),
             "clock_offset_s": None if v.track.clock.offset is None else round(v.track.clock.offset, 4),
             "rtt_s": None if v.rtt.srtt is None else round(v.rtt.srtt, 4),
             "invalid_positions": v.track.invalid, "signed": v.signed,

@@ -129,6 +129,10 @@ class Track:
     loss: SeqLoss = field(default_factory=SeqLoss)
     invalid: int = 0                # impossible positions ignored
     fixes: int = 0
+    # the most a fix was late when read (its receive time less the time it was taken): how long
+    # positions waited on the way and in our own queues. Unlike a fix's age, a sender that falls
+    # silent adds nothing to it
+    worst_delay: float = 0.0
 
     @property
     def key(self) -> tuple[int, int]:
@@ -215,6 +219,7 @@ class Track:
             self.prev = self.fix
         self.fix = fix
         self.fixes += 1
+        self.worst_delay = max(self.worst_delay, fix.rx - fix.t)
 
     # -- state -------------------------------------------------------------------------------
     def age(self, now: float) -> float:
@@ -270,6 +275,7 @@ class Track:
             "alt_rel_m": round(f.alt, 1) if f else None, "vz_mps": round(f.vz, 2) if f else None,
             "heading": round(f.heading, 1) if f else None,
             "age_s": round(self.age(now), 3) if f else None,
+            "worst_delay_s": round(self.worst_delay, 3),
             "lost": self.is_lost(now, lost_timeout) if f else True,
             "custom_mode": self.custom_mode,
             "packet_loss": round(self.loss.fraction, 4), "invalid_positions": self.invalid,

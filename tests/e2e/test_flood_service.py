@@ -32,9 +32,9 @@ def test_every_aircraft_keeps_its_telemetry_rate_through_a_50k_frames_per_second
     kernel_share = lk["kernel_dropped"] / (lk["kernel_dropped"] + lk["datagrams"]) if lk["kernel_dropped"] else 0.0
     print(f"\nflood {r['flood_rate_achieved']:,} frames/s achieved ({r['flood']['sent']:,} sent); link dropped "
           f"{lk['dropped']:,}, bad {lk['bad']:,}; kernel dropped {lk['kernel_dropped']} ({kernel_share:.3f}); "
-          f"per aircraft (end Hz, min Hz, worst age s, loss): "
+          f"per aircraft (end Hz, min Hz, worst age s, worst delay s, loss): "
           + ", ".join(f"{a['sysid']}: {a['telemetry_hz_end']}, {a['telemetry_hz_min']}, {a['worst_fix_age_s']}, "
-                      f"{a['packet_loss']}" for a in r["aircraft"]))
+                      f"{a['worst_fix_delay_s']}, {a['packet_loss']}" for a in r["aircraft"]))
     assert r["flood_rate_achieved"] > 20_000, "the flood was too thin to show anything"
     assert r["rogue_tracked"] and r["link"]["bad"] > 0           # the flood reached the core, and was counted
     assert [a["sysid"] for a in r["aircraft"]] == [1, 2, 3]
@@ -42,7 +42,9 @@ def test_every_aircraft_keeps_its_telemetry_rate_through_a_50k_frames_per_second
         # 4 Hz asked; TelemetryPolicy.accept takes 0.7 of it as granted
         assert a["telemetry_hz_end"] is not None and a["telemetry_hz_end"] >= 3.5, a
         assert a["telemetry_hz_min"] is not None and a["telemetry_hz_min"] >= 2.8, a
-        assert a["worst_fix_age_s"] < 1.0, a
+        # every position read within 1 s of its time (Track.worst_delay): the flood held none
+        # up. (The worst fix age, printed, also counts a sender paused on a busy machine.)
+        assert a["worst_fix_delay_s"] < 1.0, a
         # the service's own queues dropped from the flood's one address only (UdpInLink.read);
         # beyond the kernel's share, an aircraft lost next to nothing
         assert a["packet_loss"] < kernel_share + 0.05, (a, kernel_share)

@@ -154,6 +154,9 @@ def test_live_page_draws_8_aircraft_and_a_head_on_alert_that_escalates_and_clear
     browser.get(url)
     until(lambda: browser.execute_script("return window.gs.drawn") == 8, 20, "8 aircraft drawn")
     assert sorted(browser.execute_script("return window.gs.sysids")) == list(range(1, 9))
+    # each aircraft's label names its phase of flight: the fleet flies its missions, en route
+    until(lambda: (lbs := browser.execute_script("return window.gs.labels")) and len(lbs) == 8
+          and all(lb.endswith(" en-route") for lb in lbs), 20, "every label naming its phase")
 
     # the head-on pair: its alert rises to a warning (or the resolution), then clears, on the page
     key = "-".join(map(str, HEAD_ON))
