@@ -194,7 +194,7 @@ class Recording(Service):
         super().on_message(link, msg, now)
 
 
-@pytest.mark.xdist_group("busy")
+@pytest.mark.alone
 @pytest.mark.parametrize("kind", ["garbage", "frames"])
 def test_flood_on_loopback_does_not_starve_a_well_behaved_aircraft(kind):
     """A flooding process sends datagrams of 1.4 kB (random bytes, or valid frames of sysid 99)

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/, 
 import flood_demo                                                      # noqa: E402
 
 
-@pytest.mark.xdist_group("busy")
+@pytest.mark.alone
 @pytest.mark.e2e
 def test_every_aircraft_keeps_its_telemetry_rate_through_a_50k_frames_per_second_flood(tmp_path):
     course = write_course(tmp_path / "three.course", 3, 500, seed=11)
