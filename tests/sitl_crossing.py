@@ -212,6 +212,18 @@ def realtime_ratio(tr: Truth, t0: float, t1: float) -> float | None:
 
 # ------------------------------------------------------------------------------------ launch
 
+def prepare(ac: sitl.Aircraft, params: dict, mission_current_hz: float = 5.0) -> None:
+    """One aircraft's ground truth on its SERIAL0 connection (GLOBAL_POSITION_INT at TRUTH_HZ,
+    MISSION_CURRENT at ``mission_current_hz``, by SET_MESSAGE_INTERVAL: that port only), then
+    its parameters."""
+    ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, TRUTH_HZ)
+    if ack.result != M.MAV_RESULT_ACCEPTED:
+        raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
+    ac.set_message_interval(M.MAVLINK_MSG_ID_MISSION_CURRENT, mission_current_hz)
+    for name, value in params.items():
+        ac.param_set(name, value)
+
+
 def airborne_together(fleet: sitl.Sitl, missions, alt: float, cruise: float, truths: list[Truth],
                       timeout: float = 240.0, layers=None) -> None:
     """sitl.Sitl.airborne, except that every aircraft is set up and put in AUTO first and all

@@ -107,12 +107,7 @@ def run(seconds: float = 120.0, service: bool = True, service_args=(), keep: boo
         progress(f"[landing] {n} SITL instances {[ac.instance for ac in fleet]}, waiting for EKF")
         fleet.wait_all(sitl._ekf_ready, 120.0, "EKF using GPS")
         for ac, items in zip(fleet, missions):
-            ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, sx.TRUTH_HZ)
-            if ack.result != M.MAV_RESULT_ACCEPTED:
-                raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
-            ac.set_message_interval(M.MAVLINK_MSG_ID_MISSION_CURRENT, 5.0)
-            for name, value in {**fleet.params, "AIRSPEED_CRUISE": CRUISE}.items():
-                ac.param_set(name, value)
+            sx.prepare(ac, {**fleet.params, "AIRSPEED_CRUISE": CRUISE})
             ac.upload_mission(items)
             ac.set_mode(sitl.AUTO)
         for ac in fleet:

@@ -254,12 +254,7 @@ def run(planes: int = 12, seconds: float = 150.0, service: bool = True, margin: 
         progress(f"[launch] {planes} SITL instances {[ac.instance for ac in fleet]}, waiting for EKF")
         fleet.wait_all(sitl._ekf_ready, 120.0, "EKF using GPS")
         for ac, items in zip(fleet, missions):
-            ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, sx.TRUTH_HZ)
-            if ack.result != M.MAV_RESULT_ACCEPTED:
-                raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
-            ac.set_message_interval(M.MAVLINK_MSG_ID_MISSION_CURRENT, 5.0)
-            for name, value in {**fleet.params, "AIRSPEED_CRUISE": cruise, **FENCE_PARAMS}.items():
-                ac.param_set(name, value)
+            sx.prepare(ac, {**fleet.params, "AIRSPEED_CRUISE": cruise, **FENCE_PARAMS})
             ac.upload_mission(items)
             upload_fence(ac, items_f)
             ok = fence_matches(download_fence(ac), items_f)
