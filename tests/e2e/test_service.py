@@ -92,7 +92,7 @@ def final_modes(truth: dict) -> list[str]:
     return truth["positions"][-1]["mode"]
 
 
-@pytest.mark.xdist_group("busy")
+@pytest.mark.alone
 @pytest.mark.e2e
 @pytest.mark.parametrize("personality, form", [("arduplane", None), ("px4", "reposition"), ("px4", "position-target")])
 def test_service_keeps_an_8_aircraft_500m_fleet_apart(tmp_path, gcs, start_fleet, start_service, personality, form):
@@ -320,6 +320,7 @@ def test_a_link_that_dies_is_reported_and_retried_and_the_others_carry_on(tmp_pa
     assert len(udp) == 2 and all(a["seen"] for a in udp)
 
 
+@pytest.mark.alone
 @pytest.mark.e2e
 # ArduPlane 4.7 takes only the altitude of SET_POSITION_TARGET_GLOBAL_INT
 # (GCS_MAVLINK_Plane::handle_set_position_target_global_int): position-target is PX4's, in OFFBOARD.
