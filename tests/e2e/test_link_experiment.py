@@ -19,7 +19,7 @@ from .conftest import REPO
 DEMO = REPO / "missions" / "demo_8_500m.course"
 
 
-@pytest.mark.xdist_group("busy")
+@pytest.mark.alone
 @pytest.mark.parametrize("compensation", [True, False])
 def test_the_service_measures_a_slow_lossy_link_and_sizes_its_copies_from_it(tmp_path, compensation):
     latency_ms, loss = 250, 0.2
