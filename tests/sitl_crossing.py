@@ -212,14 +212,15 @@ def realtime_ratio(tr: Truth, t0: float, t1: float) -> float | None:
 
 # ------------------------------------------------------------------------------------ launch
 
-def prepare(ac: sitl.Aircraft, params: dict, mission_current_hz: float = 5.0) -> None:
+def prepare(ac: sitl.Aircraft, params: dict, mission_current_hz: float | None = 5.0) -> None:
     """One aircraft's ground truth on its SERIAL0 connection (GLOBAL_POSITION_INT at TRUTH_HZ,
-    MISSION_CURRENT at ``mission_current_hz``, by SET_MESSAGE_INTERVAL: that port only), then
-    its parameters."""
+    MISSION_CURRENT at ``mission_current_hz`` unless None, by SET_MESSAGE_INTERVAL: that port
+    only), then its parameters."""
     ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, TRUTH_HZ)
     if ack.result != M.MAV_RESULT_ACCEPTED:
         raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
-    ac.set_message_interval(M.MAVLINK_MSG_ID_MISSION_CURRENT, mission_current_hz)
+    if mission_current_hz is not None:
+        ac.set_message_interval(M.MAVLINK_MSG_ID_MISSION_CURRENT, mission_current_hz)
     for name, value in params.items():
         ac.param_set(name, value)
 
@@ -234,12 +235,7 @@ def airborne_together(fleet: sitl.Sitl, missions, alt: float, cruise: float, tru
     cruises = cruise if isinstance(cruise, (list, tuple)) else [cruise]
     for k, (ac, wps) in enumerate(zip(fleet, missions)):
         # a mixed fleet: aircraft k cruises at cruises[k % len(cruises)]
-        params = {**fleet.params, "AIRSPEED_CRUISE": cruises[k % len(cruises)]}
-        ack = ac.set_message_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, TRUTH_HZ)
-        if ack.result != M.MAV_RESULT_ACCEPTED:
-            raise RuntimeError(f"sysid {ac.sysid}: SET_MESSAGE_INTERVAL refused ({ack.result})")
-        for name, value in params.items():
-            ac.param_set(name, value)
+        prepare(ac, {**fleet.params, "AIRSPEED_CRUISE": cruises[k % len(cruises)]}, mission_current_hz=None)
         items = sitl.mission_items(ac.home, wps, alt, loop=True)
         if layers:
             # take off to the lowest layer, fly the waypoints at its own (the takeoff item is 1)

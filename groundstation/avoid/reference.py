@@ -29,14 +29,14 @@ def _unit(brg: float) -> tuple[float, float]:
     return math.sin(math.radians(brg)), math.cos(math.radians(brg))
 
 
-def tuned_pair(i: int, k: int, x, y, h, v, pad, pri, d_dest, p: Params, ctrl=None) -> tuple[float, float]:
+def tuned_pair(i: int, k: int, x, y, h, v, pad, pri, d_dest, p: Params, ctrl) -> tuple[float, float]:
     """The tuned policy's felt force of emitter k on receiver i: (magnitude, compass bearing).
 
     The rules of ``apf.tuned_pair_forces``, one pair at a time, from their description:
     both aircraft fly straight at their speeds; the pair is a threat when it is closing, its
     closest point of approach (CPA) misses by under ``cpa_d_safe`` (plus k's pad), and the
     warning time (to the loss of separation, or to the CPA) is under ``cpa_horizon``.
-    ``ctrl[k]`` False: k is not ours to command and will not turn (None: every one is).
+    ``ctrl[k]`` False: k is not ours to command and will not turn.
     """
     ex_, ey_ = _unit(h[i])
     kx_, ky_ = _unit(h[k])
@@ -81,7 +81,7 @@ def tuned_pair(i: int, k: int, x, y, h, v, pad, pri, d_dest, p: Params, ctrl=Non
         s *= 0.5 + v_close / (2.0 * p.d_onesec)
     if d <= p.d_failsafe:
         s = max(s, 0.5 * p.f_failsafe)           # the paper's failsafe (halved), closing or not
-    if ctrl is not None and not ctrl[k]:
+    if not ctrl[k]:
         s *= p.tuned_unyielding                  # k will not turn: i must open the whole miss
 
     # which way: along the miss vector (both aircraft widen the same miss), or the range
