@@ -40,6 +40,7 @@ from groundstation.avoid import geo                                  # noqa: E40
 from groundstation.shell.service import ServiceConfig                # noqa: E402
 from simlink.fake.autopilot import Autopilot, Mode                   # noqa: E402
 from simlink.fake.mission_server import Item                         # noqa: E402
+from simlink.world.impair import Impairment                          # noqa: E402
 
 READ_S = 15.0
 CLIMB_S = 20.0
@@ -71,10 +72,11 @@ def is_command(msg) -> bool:
 
 
 def run(planes: int = 12, seconds: float = 150.0, service: bool = True, avoidance: str = "tuned",
-        margin: float = 40.0, course: Path = COURSE) -> dict:
+        margin: float = 40.0, course: Path = COURSE, latency_ms: float = 0.0, late: bool = False) -> dict:
     aps = fleet(planes, margin, course)
     cfg = ServiceConfig(connect=["sim"], download_missions=True, avoidance=avoidance if service else "none")
-    w = World(aps, cfg)
+    w = World(aps, cfg, impairment=Impairment(latency_ms=latency_ms))
+    w.late_every_other = late
     w.run(READ_S)
     for ap in aps:
         ap.armed = True
@@ -137,9 +139,12 @@ def main(argv=None) -> int:
     ap.add_argument("--service", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--avoidance", default="tuned", choices=["none", "paper", "tuned", "coordinated"])
     ap.add_argument("--fence-margin", type=float, default=40.0, metavar="M")
+    ap.add_argument("--latency-ms", type=float, default=0.0, metavar="MS",
+                    help="one-way link delay, each way (default 0: a perfect link)")
+    ap.add_argument("--late", action="store_true", help="every other decision a step (50 ms) late, as a loaded service's")
     ap.add_argument("--json", action="store_true", help="the whole result as JSON")
     a = ap.parse_args(argv)
-    r = run(a.planes, a.seconds, a.service, a.avoidance, a.fence_margin)
+    r = run(a.planes, a.seconds, a.service, a.avoidance, a.fence_margin, latency_ms=a.latency_ms, late=a.late)
     if a.json:
         print(json.dumps(r))
         return 0

@@ -176,6 +176,28 @@ def test_no_bearing_whose_flown_turn_leaves_the_fence_and_none_at_all_when_every
     assert b is not None and b != 60.0 and env.path_inside(340.0, 0.0, b, 360.0)
 
 
+def test_near_the_edge_the_bearing_is_kept_and_its_target_brought_in():
+    """In the 12-aircraft fenced launch (a 580 m box, targets 330 m ahead) the fence check
+    turned more than half of all targets, by 45 deg at the median, away from the field's
+    bearing. Aircraft flying east 250 m from the margin line: a 330 m target on their bearing
+    leaves the fence; with ``dist_min`` the bearing is kept and the target brought in (to no
+    less than dist_min), without it the bearing is turned."""
+    from groundstation.avoid.envelope import inside_bearings
+    from groundstation.avoid.params import PAPER
+    env = Envelope(inclusion=[SQUARE], margin=10.0)        # east edge at x = 500, kept from at 490
+    args = ([env, env], [240.0, 0.0], [0.0, 0.0], [90.0, 90.0], [330.0, 330.0], [90.0, 90.0], [22.0, 22.0],
+            [0.0, 0.0], PAPER, [240.0, 0.0], [0.0, 0.0])
+    turned, full = inside_bearings(*args)
+    assert turned[0] != 90.0 and full[0] == 330.0           # without: turned off the field's bearing
+    kept, short = inside_bearings(*args, dist_min=[180.0, 180.0])
+    assert kept[0] == 90.0 and 180.0 <= short[0] < 250.0      # with: the same bearing, nearer
+    assert kept[1] == 90.0 and short[1] == 330.0              # room for the whole lookahead: unchanged
+    # a target's own clearance beyond the margin: 250 m of room allows no 180 m target kept
+    # 80 m clear, so the bearing is turned again
+    clear, _ = inside_bearings(*args, dist_min=[180.0, 180.0], clearance=80.0)
+    assert clear[0] != 90.0 and clear[1] == 90.0
+
+
 def test_the_target_is_checked_where_it_is_placed_from_the_fix_not_the_prediction():
     """On SITL some targets lay up to 7.6 m outside the fence: the check measured the leg from
     where the aircraft was predicted to be, the target was placed from its fix."""

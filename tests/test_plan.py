@@ -27,3 +27,30 @@ def test_the_hand_back_test_takes_the_others_on_the_bearings_they_are_being_stee
     _, acts = plan(d, pic, np.array([True, True]), np.array([True, True]), np.array([0.0, 0.0]), [1, 1],
                    [100.0, 100.0], now=100.0, policy="intervene", hold_s=3.0, lookahead_s=15.0)
     assert [type(a) for a in acts if a.row == 0] == [Steer]
+
+
+def test_a_held_aircraft_whose_mission_leaves_its_fence_is_not_handed_back():
+    """Two aircraft far apart, nothing repels either: each would be handed back. The one whose
+    mission, flown from here, is predicted to leave its fence (``mission_exits``) is kept and
+    steered; the other goes back."""
+    from groundstation.avoid import apf
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.avoid.params import PAPER
+    from groundstation.avoid.plan import Picture, Release, Steer, plan
+    frame = geo.LocalFrame(LAT0, LON0)
+    v = 11.176
+    f = Fleet.make(np.array([0.0, 5000.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]),
+                   np.array([0.0, 5000.0]), np.array([3000.0, 3000.0]), controlled=np.array([True, True]),
+                   speed=np.array([v, v]))
+    lat, lon = frame.to_geo(f.x, f.y)
+    pic = Picture(f, PAPER.replace(handback_horizon=0.0), np.asarray(lat), np.asarray(lon), np.array([v, v]),
+                  np.array([100.0, 100.0]))
+    d = apf.step(f, None, PAPER, "none")
+
+    def acts(exits):
+        _, out = plan(d, pic, np.array([True, True]), np.array([True, True]), np.array([0.0, 0.0]), [1, 1],
+                      [100.0, 100.0], now=100.0, policy="intervene", hold_s=3.0, lookahead_s=15.0,
+                      check_mission=False, mission_exits=exits)
+        return {a.row: type(a) for a in out}
+    assert acts(None) == {0: Release, 1: Release}
+    assert acts(np.array([True, False])) == {0: Steer, 1: Release}

@@ -14,7 +14,7 @@ not. Pure: numpy arrays in, arrays out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -165,7 +165,7 @@ def inside_bearing(env: Envelope, x0: float, y0: float, bearing: float, dist: fl
         return float(bearings[k[0]]) if len(k) else None
     heading, speed, rate, p = flight
     tx, ty = target_from if target_from is not None else (x0, y0)
-    b = inside_bearings([env], [x0], [y0], [bearing], [dist], [heading], [speed], [rate], p, [tx], [ty], step_deg)[0]
+    b = inside_bearings([env], [x0], [y0], [bearing], [dist], [heading], [speed], [rate], p, [tx], [ty], step_deg)[0][0]
     return None if np.isnan(b) else float(b)
 
 
@@ -193,28 +193,53 @@ def _candidates(bearing: np.ndarray, step_deg: float) -> np.ndarray:
 
 
 def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, tx, ty,
-                    step_deg: float = 15.0) -> np.ndarray:
+                    step_deg: float = 15.0, dist_min=None, lengths: int = 3,
+                    clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`inside_bearing` with a flight, for every row at once (each row its own envelope
     ``envs[k]``, aircraft at (x0, y0) on ``heading`` at ``speed`` turning at ``rate``, its target
     ``dist`` from (tx, ty) on ``bearing``): every candidate bearing of every row flown in one set
-    of arrays, a second at a time, rows that are there already standing still. Returns (n,)
-    bearings, nan where no flown path stays inside. Row for row the same arithmetic as one row
-    alone: the live decision needs it for every steered aircraft in a fenced field each tick."""
+    of arrays, a second at a time, rows that are there already standing still. Row for row the
+    same arithmetic as one row alone: the live decision needs it for every steered aircraft in a
+    fenced field each tick.
+
+    ``clearance`` (a number, or (n,)): m the target itself keeps inside the envelope beyond its margin.
+
+    ``dist_min`` (n,), optional: each bearing is tried at ``lengths`` target distances, from
+    ``dist`` down to ``dist_min``, before the next bearing is: near a fence the field's bearing
+    is kept and its target brought in, where a target a whole ``lookahead_s`` out would leave
+    the envelope. Returns (bearing, distance), each (n,), nan where no flown path stays inside."""
     n = len(envs)
     if n == 0:
-        return np.zeros(0)
-    cand = _candidates(np.asarray(bearing, float), step_deg)               # (n, m)
+        return np.zeros(0), np.zeros(0)
+    brg = _candidates(np.asarray(bearing, float), step_deg)                 # (n, b)
+    dist = np.asarray(dist, float)
+    lo = dist if dist_min is None else np.minimum(np.asarray(dist_min, float), dist)
+    k = 1 if dist_min is None else max(1, int(lengths))
+    frac = np.linspace(0.0, 1.0, k) if k > 1 else np.zeros(1)
+    lens = dist[:, None] - (dist - lo)[:, None] * frac[None, :]              # (n, k): longest first
+    b = brg.shape[1]
+    cand = np.repeat(brg, k, axis=1)                                        # (n, b * k): bearing-major
+    leng = np.tile(lens, (1, b))
     m = cand.shape[1]
     rep = (lambda a: np.repeat(np.asarray(a, float), m))
     speed = np.maximum(np.asarray(speed, float), 1.0)
-    dist = np.asarray(dist, float)
-    gx = (np.asarray(tx, float)[:, None] + dist[:, None] * np.sin(np.radians(cand))).ravel()
-    gy = (np.asarray(ty, float)[:, None] + dist[:, None] * np.cos(np.radians(cand))).ravel()
+    gx = (np.asarray(tx, float)[:, None] + leng * np.sin(np.radians(cand))).ravel()
+    gy = (np.asarray(ty, float)[:, None] + leng * np.cos(np.radians(cand))).ravel()
     x, y, h, r, v = rep(x0), rep(y0), rep(heading), rep(rate), np.repeat(speed, m)
-    steps = np.repeat(np.maximum(np.ceil(dist / speed).astype(int), 1), m)
+    steps = np.maximum(np.ceil(leng.ravel() / v).astype(int), 1)
     inside = inside_each([env for env in envs for _ in range(m)])
+    goal_inside = inside
+    clear = np.broadcast_to(np.asarray(clearance, float), (n,))
+    if (clear > 0).any():
+        # the target itself keeps a clearance from the fence beyond FENCE_MARGIN: a target re-sent
+        # each second on a new bearing, and a late fix, swing the flight wider than one target's
+        # (the flight to it keeps FENCE_MARGIN: an aircraft flying close to the edge can be steered)
+        shrunk: dict = {}
+        for e, c in zip(envs, clear.tolist()):
+            shrunk.setdefault((id(e), c), replace(e, margin=e.margin + max(c, 0.0)))
+        goal_inside = inside_each([shrunk[(id(e), c)] for e, c in zip(envs, clear.tolist()) for _ in range(m)])
 
-    first_out = np.where(inside(gx, gy), steps + 1, 0)        # a target outside is worst
+    first_out = np.where(goal_inside(gx, gy), steps + 1, 0)        # a target outside is worst
     for s in range(1, int(steps.max()) + 1):
         flying = s <= steps
         x, y, h, r = toward_goals_turning(x, y, h, r, v, gx, gy, flying.astype(float), p)
@@ -222,4 +247,6 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
         first_out = np.where(out, s, first_out)
     ok = (first_out == steps + 1).reshape(n, m)
     pick = np.argmax(ok, axis=1)
-    return np.where(ok.any(axis=1), cand[np.arange(n), pick], np.nan)
+    any_ok = ok.any(axis=1)
+    rows = np.arange(n)
+    return (np.where(any_ok, cand[rows, pick], np.nan), np.where(any_ok, leng[rows, pick], np.nan))

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.avoid import apf, coordinated, geo
-from groundstation.avoid.envelope import inside_bearings
+from groundstation.avoid.envelope import inside_bearings, walls
 from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.params import Params
 
@@ -118,7 +118,8 @@ def target_alt(pic: Picture, v: Vertical, sense, lookahead_s: float) -> np.ndarr
 def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_seq, alt,
          now: float, policy: str, hold_s: float, lookahead_s: float,
          vertical: Vertical | None = None, check_mission: bool = True,
-         envelopes: list | None = None) -> tuple[np.ndarray, list]:
+         envelopes: list | None = None, dist_min=None, clearance: float = 0.0,
+         mission_exits=None) -> tuple[np.ndarray, list]:
     """The APF's decision to actions: returns the new last-repelled times and the actions.
 
     A repelled aircraft is steered ``lookahead_s`` of flight ahead on the APF's bearing. The
@@ -142,7 +143,14 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     altitude kept within its band. Where no bearing's flight stays inside (the aircraft is
     outside already, or heading for the edge within its turn), no target is sent: one on its
     mission is not taken (its autopilot flies it, and its own fence action applies), one held
-    keeps the target it has; the core reports a breach."""
+    keeps the target it has; the core reports a breach.
+
+    ``dist_min`` (n,), optional: near a fence a target may be brought in to this distance on the
+    decision's bearing before the bearing is turned (``envelope.inside_bearings``); ``clearance``:
+    m every target keeps from the fence beyond its FENCE_MARGIN (its flight keeps the margin),
+    or less where the aircraft is nearer the edge than that now. ``mission_exits`` (n,
+    bool), optional: rows whose own mission, flown from here, is predicted to leave their
+    envelope; one is not handed back until it is not."""
     vert = vertical is not None and vertical.resolve in ("vertical", "both")
     repelled = d.repelled
     if vert and vertical.early is not None:
@@ -167,6 +175,10 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         clear = coordinated.mission_separation(pic.fleet, bearing, repelled & controlled, pic.p,
                                                rows=releasing) >= pic.p.handback_d_safe
         steer = steer | (releasing & ~clear)
+    if mission_exits is not None:
+        # nor into its fence's edge: handed back there, its autopilot's turn for the next
+        # waypoint swings it out (Plane::fence_check then flies FENCE_ACTION)
+        steer = steer | (releasing & np.asarray(mission_exits, bool))
     actions: list = []
     # every steered aircraft in a fence: the bearings whose flights stay inside, all at once
     if envelopes is None:
@@ -178,20 +190,25 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         f = pic.fleet
         rate = f.turn_rate[fenced] if f.turn_rate is not None else np.zeros(len(fenced))
         x0, y0 = (f.x, f.y) if pic.x0 is None else (pic.x0, pic.y0)
-        inside = dict(zip(fenced.tolist(), inside_bearings(
+        lo = None if dist_min is None else np.asarray(dist_min, float)[fenced]
+        brg, length = inside_bearings(
             [envelopes[k] for k in fenced], f.x[fenced], f.y[fenced], bearing[fenced], dist[fenced], f.heading[fenced],
-            pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced]).tolist()))
+            pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced], dist_min=lo,
+            clearance=np.minimum(clearance, np.maximum(walls([envelopes[k] for k in fenced], x0[fenced], y0[fenced])[0], 0.0)))
+        inside = dict(zip(fenced.tolist(), zip(brg.tolist(), length.tolist())))
     for k in np.flatnonzero(controlled):
         if steer[k]:
             b, a = float(bearing[k]), float(alts[k])
+            step = float(dist[k])
             env = envelopes[k] if envelopes is not None else None
             if env is not None:
                 if env.horizontal:
-                    if np.isnan(inside[int(k)]):
+                    b, reach = inside[int(k)]
+                    if np.isnan(b):
                         continue          # no target whose flight stays inside: none is sent
-                    b = inside[int(k)]
+                    step = reach
                 a = env.clamp_alt(a)
-            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], b, dist[k])
+            tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], b, step)
             actions.append(Steer(int(k), float(tlat), float(tlon), a))
         elif held[k]:
             actions.append(Release(int(k), int(resume_seq[k])))

@@ -94,6 +94,28 @@ class Acting:
                 break
         return out
 
+    def target_min(self, pic: Picture, vehicles) -> np.ndarray:
+        """Per row, the nearest a target may be brought in (near a fence): lookahead_min_radii
+        loiter radii (WP_LOITER_RAD / NAV_LOITER_RAD as read, else the sized turn radius) plus
+        one command interval of flight. A GUIDED point is flown straight at only while the
+        aircraft is outside its loiter circle's capture (AP_L1_Control::update_loiter switches
+        from capture to circling where the two demands cross); nearer, it would circle it."""
+        radius = np.array([v.params.perf.loiter_radius_m if v is not None and v.params.perf.loiter_radius_m
+                           else pic.p.r_turn for v in vehicles], float)
+        speed = np.maximum(np.asarray(pic.speed, float), pic.p.d_onesec)
+        return self.cfg.lookahead_min_radii * np.abs(radius) + speed * self.cfg.command_interval_s
+
+    def mission_exits(self, pic: Picture, vehicles, held) -> np.ndarray:
+        """Per row: held, in a fence, and its mission flown from here predicted to leave it within
+        fence_predict_s (``_predicted_exit``, the breach warning's own prediction)."""
+        out = np.zeros(len(vehicles), bool)
+        rows = [k for k, v in enumerate(vehicles) if held[k] and v is not None and v.envelope is not None
+                and v.envelope.horizontal and bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))]
+        if rows:
+            t = self._predicted_exit(pic, rows, [vehicles[k].envelope for k in rows])
+            out[rows] = [e is not None for e in t]
+        return out
+
     def floor(self, v: Vehicle) -> float:
         """No target below this (m above home): --alt-floor, else the aircraft's own."""
         return self.cfg.alt_floor if self.cfg.alt_floor is not None else v.place.floor(self.cfg.params.alt_safe)
@@ -150,7 +172,9 @@ class Acting:
         # its own mission flies it into has nobody left to steer it out
         check_mission = pic.p.handback_horizon > 0
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
-                             cfg.lookahead_s, vertical, check_mission=check_mission)
+                             cfg.lookahead_s, vertical, check_mission=check_mission,
+                             dist_min=self.target_min(pic, vehicles), clearance=cfg.fence_clearance_m,
+                             mission_exits=self.mission_exits(pic, vehicles, held) if check_mission else None)
         for k, v in enumerate(vehicles):
             if v is not None:
                 v.last_repelled = float(last[k])

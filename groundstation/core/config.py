@@ -37,6 +37,10 @@ class Config:
     compensate: bool = True
     hold_s: float = 3.0             # intervene: stay in GUIDED this long after the last repulsion
     lookahead_s: float = 15.0      # s of flight to the target: far beyond the loiter capture (2 r_turn)
+    # near a fence the target is brought in on its bearing, to no nearer than this many loiter
+    # radii plus a command interval of flight, before its bearing is turned (Acting.target_min)
+    lookahead_min_radii: float = 2.0
+    fence_clearance_m: float = 25.0  # m a guided target keeps from the fence beyond FENCE_MARGIN
     # m/s: a fix this fast newer than a disarmed HEARTBEAT says airborne (Track.flying); below
     # any fixed wing's stall, above a walk or a taxi
     flying_speed: float = 6.0
