@@ -3,6 +3,7 @@ missions and fence, flown by fake ArduPlanes (the ``sitl`` preset, with its take
 against SITL: simlink.fake.takeoff) under the service's core, in simulated time.
 
     python -m tests.launch_fake --planes 12 [--no-service] [--avoidance coordinated] [--json]
+        [--course FILE] [--latency-ms MS]
 
 What SITL takes minutes of real time for runs here in seconds, so an avoidance change can be
 tried on the launch before it is flown on SITL. The fakes fly no wind and the link is perfect
@@ -139,12 +140,13 @@ def main(argv=None) -> int:
     ap.add_argument("--service", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--avoidance", default="tuned", choices=["none", "paper", "tuned", "coordinated"])
     ap.add_argument("--fence-margin", type=float, default=40.0, metavar="M")
+    ap.add_argument("--course", type=Path, default=COURSE, help=f"course file (default {COURSE})")
     ap.add_argument("--latency-ms", type=float, default=0.0, metavar="MS",
                     help="one-way link delay, each way (default 0: a perfect link)")
     ap.add_argument("--late", action="store_true", help="every other decision a step (50 ms) late, as a loaded service's")
     ap.add_argument("--json", action="store_true", help="the whole result as JSON")
     a = ap.parse_args(argv)
-    r = run(a.planes, a.seconds, a.service, a.avoidance, a.fence_margin, latency_ms=a.latency_ms, late=a.late)
+    r = run(a.planes, a.seconds, a.service, a.avoidance, a.fence_margin, a.course, latency_ms=a.latency_ms, late=a.late)
     if a.json:
         print(json.dumps(r))
         return 0
