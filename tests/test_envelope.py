@@ -198,6 +198,26 @@ def test_near_the_edge_the_bearing_is_kept_and_its_target_brought_in():
     assert clear[0] != 90.0 and clear[1] == 90.0
 
 
+def test_where_the_fields_bearing_leaves_the_fence_the_one_being_flown_is_kept():
+    """Near an edge the nearest inside bearing to a field bearing pointing at it lies on either
+    side; asked afresh each decision the choice fell left and then right, and the aircraft flew
+    on straight between the two into the fence. With ``prefer`` (the bearing of the target it
+    is flying) the inside bearing nearest that one is taken; the field's own bearing, where it
+    can be flown, still wins."""
+    from groundstation.avoid.envelope import inside_bearings
+    from groundstation.avoid.params import PAPER
+    env = Envelope(inclusion=[SQUARE], margin=10.0)        # east edge at x = 500, kept from at 490
+    args = ([env], [400.0], [0.0], [90.0], [330.0], [90.0], [22.0], [0.0], PAPER, [400.0], [0.0])
+    free, _ = inside_bearings(*args, dist_min=[180.0])
+    north, _ = inside_bearings(*args, dist_min=[180.0], prefer=[20.0])
+    south, _ = inside_bearings(*args, dist_min=[180.0], prefer=[160.0])
+    assert 90.0 < free[0] < 180.0                          # unasked: the clockwise side first
+    assert 0.0 < north[0] < 90.0 and 90.0 < south[0] < 180.0
+    open_field, _ = inside_bearings([env], [-400.0], [0.0], [90.0], [330.0], [90.0], [22.0], [0.0], PAPER,
+                                    [-400.0], [0.0], dist_min=[180.0], prefer=[20.0])
+    assert open_field[0] == 90.0
+
+
 def test_the_target_is_checked_where_it_is_placed_from_the_fix_not_the_prediction():
     """On SITL some targets lay up to 7.6 m outside the fence: the check measured the leg from
     where the aircraft was predicted to be, the target was placed from its fix."""
@@ -351,3 +371,25 @@ def test_on_the_converging_launch_only_the_aircraft_that_breach_are_warned_and_e
         if sysid is not None and ("predicted to leave" in m or "outside its fence" in m):
             first.setdefault((sysid, "outside" in m), x.created)
     assert all(first[(s, False)] <= first[(s, True)] for s in breached), first
+
+
+def test_on_a_slow_link_the_fence_is_known_before_a_long_mission_has_arrived():
+    """A mission comes an item a round trip: on a 300 ms link (each way) fifty items took half a
+    minute, and the fence, fetched after it, came later still: the fake launch flew its first
+    30 s with no fence known, and targets were placed outside it. The fence now comes first."""
+    from simlink.fake.autopilot import Autopilot
+    from simlink.fake.mission_server import Item
+    from simlink.world.impair import Impairment
+    from test_station import LAT0 as LA, LON0 as LO, World
+    from groundstation.shell.service import ServiceConfig
+    wps = [geo.destination(LA, LO, 90.0, 100.0 * (k + 1)) for k in range(60)]
+    ap = Autopilot(1, (LA, LO, 100.0), [(float(a), float(b), 100.0) for a, b in wps], 0.0, heading=90.0)
+    corners = [geo.destination(LA, LO, brg, 9000.0) for brg in (45.0, 135.0, 225.0, 315.0)]
+    ap.fence.server.items = [Item(k, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                                  param1=4.0, x=int(float(la) * 1e7), y=int(float(lo) * 1e7))
+                             for k, (la, lo) in enumerate(corners)]
+    w = World([ap], ServiceConfig(connect=["sim"], download_missions=True), impairment=Impairment(latency_ms=300.0))
+    w.run(10.0)
+    v = w.vehicle(1)
+    assert v.mission.busy or v.place.items is None or v.place.partial      # the mission still coming
+    assert v.envelope is not None and v.envelope.horizontal                 # the fence already known

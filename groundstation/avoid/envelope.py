@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from groundstation.avoid.geo import wrap180
 from groundstation.avoid.predict import toward_goals_turning
 
 
@@ -194,7 +195,7 @@ def _candidates(bearing: np.ndarray, step_deg: float) -> np.ndarray:
 
 def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, tx, ty,
                     step_deg: float = 15.0, dist_min=None, lengths: int = 3,
-                    clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                    clearance: float = 0.0, prefer=None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`inside_bearing` with a flight, for every row at once (each row its own envelope
     ``envs[k]``, aircraft at (x0, y0) on ``heading`` at ``speed`` turning at ``rate``, its target
     ``dist`` from (tx, ty) on ``bearing``): every candidate bearing of every row flown in one set
@@ -247,6 +248,16 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
         first_out = np.where(out, s, first_out)
     ok = (first_out == steps + 1).reshape(n, m)
     pick = np.argmax(ok, axis=1)
+    if prefer is not None:
+        # where the asked bearing itself cannot be flown at any length, the inside one nearest
+        # the bearing already being flown (``prefer``, its last target's; nan: none): asked
+        # afresh each decision, the nearest to a field bearing pointing at the edge fell on one
+        # side and then the other, and the aircraft, its autopilot slow to roll in, flew on
+        # straight between the two into the fence
+        pref = np.asarray(prefer, float)
+        dev = np.where(ok, np.abs(wrap180(cand - np.where(np.isfinite(pref), pref, 0.0)[:, None])), np.inf)
+        use = np.isfinite(pref) & ~ok[:, :k].any(axis=1)
+        pick = np.where(use, np.argmin(dev, axis=1), pick)
     any_ok = ok.any(axis=1)
     rows = np.arange(n)
     return (np.where(any_ok, cand[rows, pick], np.nan), np.where(any_ok, leng[rows, pick], np.nan))

@@ -119,7 +119,7 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
          now: float, policy: str, hold_s: float, lookahead_s: float,
          vertical: Vertical | None = None, check_mission: bool = True,
          envelopes: list | None = None, dist_min=None, clearance: float = 0.0,
-         mission_exits=None) -> tuple[np.ndarray, list]:
+         mission_exits=None, flying=None) -> tuple[np.ndarray, list]:
     """The APF's decision to actions: returns the new last-repelled times and the actions.
 
     A repelled aircraft is steered ``lookahead_s`` of flight ahead on the APF's bearing. The
@@ -150,7 +150,9 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     m every target keeps from the fence beyond its FENCE_MARGIN (its flight keeps the margin),
     or less where the aircraft is nearer the edge than that now. ``mission_exits`` (n,
     bool), optional: rows whose own mission, flown from here, is predicted to leave their
-    envelope; one is not handed back until it is not."""
+    envelope; one is not handed back until it is not. ``flying`` (n,), optional: the bearing
+    from each fix to the target it was last sent (nan: none); where the fence rules out the
+    decision's own bearing, the inside bearing nearest this one is taken."""
     vert = vertical is not None and vertical.resolve in ("vertical", "both")
     repelled = d.repelled
     if vert and vertical.early is not None:
@@ -194,7 +196,8 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         brg, length = inside_bearings(
             [envelopes[k] for k in fenced], f.x[fenced], f.y[fenced], bearing[fenced], dist[fenced], f.heading[fenced],
             pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced], dist_min=lo,
-            clearance=np.minimum(clearance, np.maximum(walls([envelopes[k] for k in fenced], x0[fenced], y0[fenced])[0], 0.0)))
+            clearance=np.minimum(clearance, np.maximum(walls([envelopes[k] for k in fenced], x0[fenced], y0[fenced])[0], 0.0)),
+            prefer=None if flying is None else np.asarray(flying, float)[fenced])
         inside = dict(zip(fenced.tolist(), zip(brg.tolist(), length.tolist())))
     for k in np.flatnonzero(controlled):
         if steer[k]:

@@ -105,6 +105,15 @@ class Acting:
         speed = np.maximum(np.asarray(pic.speed, float), pic.p.d_onesec)
         return self.cfg.lookahead_min_radii * np.abs(radius) + speed * self.cfg.command_interval_s
 
+    def flying(self, pic: Picture, vehicles, held) -> np.ndarray:
+        """Per row, the bearing from its fix to the target it was last sent, while held (nan: none)."""
+        out = np.full(len(vehicles), np.nan)
+        for k, v in enumerate(vehicles):
+            t = v.guided.want_target if v is not None and held[k] else None
+            if t is not None:
+                out[k] = float(geo.bearing(pic.lat[k], pic.lon[k], t.lat, t.lon))
+        return out
+
     def mission_exits(self, pic: Picture, vehicles, held) -> np.ndarray:
         """Per row: held, in a fence, and its mission flown from here predicted to leave it within
         fence_predict_s (``_predicted_exit``, the breach warning's own prediction)."""
@@ -174,7 +183,8 @@ class Acting:
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
                              cfg.lookahead_s, vertical, check_mission=check_mission,
                              dist_min=self.target_min(pic, vehicles), clearance=cfg.fence_clearance_m,
-                             mission_exits=self.mission_exits(pic, vehicles, held) if check_mission else None)
+                             mission_exits=self.mission_exits(pic, vehicles, held) if check_mission else None,
+                             flying=self.flying(pic, vehicles, held))
         for k, v in enumerate(vehicles):
             if v is not None:
                 v.last_repelled = float(last[k])

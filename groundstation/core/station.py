@@ -325,18 +325,22 @@ class GroundStation:
         out: list[Send] = self.roles.beacon(now)
         for v in self.vehicles.values():
             msgs = []
-            if self.cfg.download_missions and (v.place.items is None or v.place.partial) and v.seen:
+            if self.cfg.download_missions and v.seen and not v.mission.busy and not v.fence_client.busy and (
+                    v.fence_requested_at is None or now - v.fence_requested_at > self.cfg.fence_refresh_s):
+                # the fence first (one transfer at a time): it is a few items, and no target may be
+                # placed without it, while a mission of fifty items takes fifty round trips (on a
+                # 300 ms link, half a minute) and is flown from its first items long before its
+                # last arrives; then again every fence_refresh_s, between mission transfers: a
+                # fence changed by another GCS is announced to nobody else
+                v.fence_requested_at = now
+                msgs += v.fence_client.start_download(now)
+            if self.cfg.download_missions and (v.place.items is None or v.place.partial) and v.seen \
+                    and not v.fence_client.busy:
                 if not v.mission.busy and (v.mission_requested_at is None or now - v.mission_requested_at > 5.0):
                     v.mission_requested_at = now
                     msgs += v.mission.start_download(now)
             if v.mission.busy:
                 msgs += v.mission.poll(now)
-            elif self.cfg.download_missions and v.seen and not v.fence_client.busy and (
-                    v.fence_requested_at is None or now - v.fence_requested_at > self.cfg.fence_refresh_s):
-                # after the mission (one transfer at a time), and again every fence_refresh_s:
-                # a fence changed by another GCS is announced to nobody else
-                v.fence_requested_at = now
-                msgs += v.fence_client.start_download(now)
             if v.fence_client.busy:
                 msgs += v.fence_client.poll(now)
             msgs += v.guided.poll(now)
