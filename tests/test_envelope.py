@@ -393,3 +393,17 @@ def test_on_a_slow_link_the_fence_is_known_before_a_long_mission_has_arrived():
     v = w.vehicle(1)
     assert v.mission.busy or v.place.items is None or v.place.partial      # the mission still coming
     assert v.envelope is not None and v.envelope.horizontal                 # the fence already known
+
+
+def test_the_bearing_being_flown_is_the_one_from_the_fix_to_the_held_aircrafts_target():
+    """What ``inside_bearings`` is asked to keep to (``prefer``): for a held aircraft, the bearing
+    from its fix to the target it was last sent; none for one not held."""
+    from types import SimpleNamespace as NS
+    from groundstation.core.acting import Acting
+    from groundstation.mav.commands import Target
+    from test_station import LAT0 as LA, LON0 as LO
+    tlat, tlon = geo.destination(LA, LO, 30.0, 200.0)
+    v = NS(guided=NS(want_target=Target(float(tlat), float(tlon), 100.0)))
+    pic = NS(lat=np.array([LA, LA]), lon=np.array([LO, LO]))
+    out = Acting.flying(None, pic, [v, v, None], np.array([True, False, False]))
+    assert abs(out[0] - 30.0) < 0.1 and np.isnan(out[1]) and np.isnan(out[2])
