@@ -407,3 +407,40 @@ def test_the_bearing_being_flown_is_the_one_from_the_fix_to_the_held_aircrafts_t
     pic = NS(lat=np.array([LA, LA]), lon=np.array([LO, LO]))
     out = Acting.flying(None, pic, [v, v, None], np.array([True, False, False]))
     assert abs(out[0] - 30.0) < 0.1 and np.isnan(out[1]) and np.isnan(out[2])
+
+
+def test_a_target_is_brought_in_no_nearer_than_two_loiter_radii_and_a_second_of_flight():
+    """``Acting.target_min``: 2 x WP_LOITER_RAD as read (80 m on SITL's plane.parm) plus one
+    command interval at the aircraft's speed: 182 m at 22 m/s; the sized turn radius where the
+    aircraft has not said its loiter radius."""
+    from types import SimpleNamespace as NS
+    from groundstation.avoid.params import PAPER
+    from groundstation.core.acting import Acting
+    from groundstation.core.config import Config
+    acting = Acting(Config(), None, None)
+    said = NS(params=NS(perf=NS(loiter_radius_m=80.0)))
+    silent = NS(params=NS(perf=NS(loiter_radius_m=None)))
+    pic = NS(speed=np.array([22.0, 22.0, 22.0]), p=PAPER)
+    out = acting.target_min(pic, [said, silent, None])
+    assert out[0] == 2 * 80.0 + 22.0
+    assert out[1] == out[2] == 2 * PAPER.r_turn + 22.0
+
+
+def test_only_a_held_aircraft_whose_own_mission_leaves_its_fence_is_flagged():
+    """``Acting.mission_exits``: held, inside its fence, and its flight to its waypoint predicted
+    out of it (the breach warning's own prediction); not one flying along inside, nor one not
+    held, nor one already outside."""
+    from types import SimpleNamespace as NS
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.core.acting import Acting
+    from groundstation.core.config import Config
+    env = Envelope(inclusion=[SQUARE], margin=10.0)        # east edge at x = 500
+    acting = Acting(Config(), None, None)
+    # rows: 0 heads east for a waypoint beyond the edge; 1 heads north inside; 2 as 0 but not
+    # held; 3 already outside
+    f = Fleet.make(np.array([300.0, 0.0, 300.0, 600.0]), np.zeros(4), np.array([90.0, 0.0, 90.0, 90.0]),
+                   np.array([900.0, 0.0, 900.0, 900.0]), np.array([0.0, 400.0, 0.0, 0.0]),
+                   speed=np.full(4, 22.0), turn_rate=np.zeros(4))
+    v = NS(envelope=env)
+    out = acting.mission_exits(NS(fleet=f), [v, v, v, v], np.array([True, True, False, True]))
+    assert out.tolist() == [True, False, False, False]
