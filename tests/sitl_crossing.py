@@ -199,6 +199,10 @@ def score(truths: list[Truth], t0: float, t1: float) -> dict:
         "closest_at_s": round(float(fine[k[0]] - t0), 1),
         "collision_pairs": sorted({(truths[pairs[j][0]].sysid, truths[pairs[j][1]].sysid)
                                    for j in np.nonzero((d < D_COLLISION).any(axis=0))[0]}),
+        # (s from t0, pairs) of each second with a collision: which of them are a launch's
+        # takeoffs (the aircraft's takeoff_complete_s) and which come after
+        "collision_seconds": [[round(float(ticks[r] - t0), 1), int(n)]
+                              for r, n in enumerate(np.count_nonzero(d < D_COLLISION, axis=1)) if n],
     }
 
 

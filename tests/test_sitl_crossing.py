@@ -41,12 +41,13 @@ def test_score_counts_per_second_by_the_original_rules():
     assert s["closest_m"] == pytest.approx(5.0, abs=0.2)
     assert s["closest_at_s"] == pytest.approx(10.0)
     assert s["collision_pairs"] == [(1, 2)]
+    assert s["collision_seconds"] == [[10.0, 1]]
     assert sx.realtime_ratio(a, 0.0, 20.0) == pytest.approx(1.0, abs=0.01)
 
 
 def test_score_far_apart_has_nothing():
     s = sx.score([_truth(1, 0, 0, 0, 20), _truth(2, 100, 0, 0, 20)], 0.0, 20.0)
-    assert s["conflicts"] == 0 and s["collisions"] == 0
+    assert s["conflicts"] == 0 and s["collisions"] == 0 and s["collision_seconds"] == []
     assert s["closest_m"] == pytest.approx(100.0, abs=0.5)
 
 
