@@ -47,7 +47,8 @@ def test_a_held_aircraft_whose_mission_leaves_its_fence_is_not_handed_back():
     def acts(exits):
         _, out = plan(d, pic, np.array([True, True]), np.array([True, True]), np.array([0.0, 0.0]), [1, 1],
                       [100.0, 100.0], now=100.0, policy="intervene", hold_s=3.0, lookahead_s=15.0,
-                      check_mission=False, mission_exits=exits)
+                      check_mission=False,
+                      mission_exits=None if exits is None else (lambda rows: exits))
         return {a.row: type(a) for a in out}
     assert acts(None) == {0: Release, 1: Release}
     assert acts(np.array([True, False])) == {0: Steer, 1: Release}

@@ -216,8 +216,7 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
     dist = np.asarray(dist, float)
     lo = dist if dist_min is None else np.minimum(np.asarray(dist_min, float), dist)
     k = 1 if dist_min is None else max(1, int(lengths))
-    frac = np.linspace(0.0, 1.0, k) if k > 1 else np.zeros(1)
-    lens = dist[:, None] - (dist - lo)[:, None] * frac[None, :]              # (n, k): longest first
+    lens = dist[:, None] - (dist - lo)[:, None] * np.linspace(0.0, 1.0, k)[None, :]   # (n, k): longest first
     b = brg.shape[1]
     cand = np.repeat(brg, k, axis=1)                                        # (n, b * k): bearing-major
     leng = np.tile(lens, (1, b))

@@ -148,11 +148,13 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
     ``dist_min`` (n,), optional: near a fence a target may be brought in to this distance on the
     decision's bearing before the bearing is turned (``envelope.inside_bearings``); ``clearance``:
     m every target keeps from the fence beyond its FENCE_MARGIN (its flight keeps the margin),
-    or less where the aircraft is nearer the edge than that now. ``mission_exits`` (n,
-    bool), optional: rows whose own mission, flown from here, is predicted to leave their
-    envelope; one is not handed back until it is not. ``flying`` (n,), optional: the bearing
-    from each fix to the target it was last sent (nan: none); where the fence rules out the
-    decision's own bearing, the inside bearing nearest this one is taken."""
+    or less where the aircraft is nearer the edge than that now. ``mission_exits``, optional: a
+    function of the rows being released (an (n,) mask) giving which of them have a mission that,
+    flown from here, is predicted to leave their envelope (n, bool); one is not handed back until
+    its mission is not (asked only when some row is released: the prediction is not free).
+    ``flying`` (n,), optional: the bearing from each fix to the target it was last sent (nan:
+    none); where the fence rules out the decision's own bearing, the inside bearing nearest
+    this one is taken."""
     vert = vertical is not None and vertical.resolve in ("vertical", "both")
     repelled = d.repelled
     if vert and vertical.early is not None:
@@ -177,10 +179,10 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         clear = coordinated.mission_separation(pic.fleet, bearing, repelled & controlled, pic.p,
                                                rows=releasing) >= pic.p.handback_d_safe
         steer = steer | (releasing & ~clear)
-    if mission_exits is not None:
+    if mission_exits is not None and releasing.any():
         # nor into its fence's edge: handed back there, its autopilot's turn for the next
         # waypoint swings it out (Plane::fence_check then flies FENCE_ACTION)
-        steer = steer | (releasing & np.asarray(mission_exits, bool))
+        steer = steer | (releasing & np.asarray(mission_exits(releasing), bool))
     actions: list = []
     # every steered aircraft in a fence: the bearings whose flights stay inside, all at once
     if envelopes is None:
@@ -192,11 +194,13 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         f = pic.fleet
         rate = f.turn_rate[fenced] if f.turn_rate is not None else np.zeros(len(fenced))
         x0, y0 = (f.x, f.y) if pic.x0 is None else (pic.x0, pic.y0)
+        envs = [envelopes[k] for k in fenced]
         lo = None if dist_min is None else np.asarray(dist_min, float)[fenced]
+        # the target's clearance, but never more than the room the aircraft has now
+        clear = np.minimum(clearance, np.maximum(walls(envs, x0[fenced], y0[fenced])[0], 0.0)) if clearance > 0 else 0.0
         brg, length = inside_bearings(
-            [envelopes[k] for k in fenced], f.x[fenced], f.y[fenced], bearing[fenced], dist[fenced], f.heading[fenced],
-            pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced], dist_min=lo,
-            clearance=np.minimum(clearance, np.maximum(walls([envelopes[k] for k in fenced], x0[fenced], y0[fenced])[0], 0.0)),
+            envs, f.x[fenced], f.y[fenced], bearing[fenced], dist[fenced], f.heading[fenced],
+            pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced], dist_min=lo, clearance=clear,
             prefer=None if flying is None else np.asarray(flying, float)[fenced])
         inside = dict(zip(fenced.tolist(), zip(brg.tolist(), length.tolist())))
     for k in np.flatnonzero(controlled):
@@ -206,10 +210,9 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
             env = envelopes[k] if envelopes is not None else None
             if env is not None:
                 if env.horizontal:
-                    b, reach = inside[int(k)]
+                    b, step = inside[int(k)]
                     if np.isnan(b):
                         continue          # no target whose flight stays inside: none is sent
-                    step = reach
                 a = env.clamp_alt(a)
             tlat, tlon = geo.destination(pic.lat[k], pic.lon[k], b, step)
             actions.append(Steer(int(k), float(tlat), float(tlon), a))

@@ -114,11 +114,12 @@ class Acting:
                 out[k] = float(geo.bearing(pic.lat[k], pic.lon[k], t.lat, t.lon))
         return out
 
-    def mission_exits(self, pic: Picture, vehicles, held) -> np.ndarray:
-        """Per row: held, in a fence, and its mission flown from here predicted to leave it within
-        fence_predict_s (``_predicted_exit``, the breach warning's own prediction)."""
+    def mission_exits(self, pic: Picture, vehicles, ask) -> np.ndarray:
+        """Per row: asked (``ask``, the rows being handed back), in a fence, and its mission flown
+        from here predicted to leave it within fence_predict_s (``_predicted_exit``, the breach
+        warning's own prediction)."""
         out = np.zeros(len(vehicles), bool)
-        rows = [k for k, v in enumerate(vehicles) if held[k] and v is not None and v.envelope is not None
+        rows = [k for k, v in enumerate(vehicles) if ask[k] and v is not None and v.envelope is not None
                 and v.envelope.horizontal and bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))]
         if rows:
             t = self._predicted_exit(pic, rows, [vehicles[k].envelope for k in rows])
@@ -183,7 +184,7 @@ class Acting:
         last, actions = plan(d, pic, controlled, held, last, resume, alt, now, policy_now, cfg.hold_s,
                              cfg.lookahead_s, vertical, check_mission=check_mission,
                              dist_min=self.target_min(pic, vehicles), clearance=cfg.fence_clearance_m,
-                             mission_exits=self.mission_exits(pic, vehicles, held) if check_mission else None,
+                             mission_exits=(lambda rows: self.mission_exits(pic, vehicles, rows)) if check_mission else None,
                              flying=self.flying(pic, vehicles, held))
         for k, v in enumerate(vehicles):
             if v is not None:
