@@ -291,3 +291,14 @@ def test_a_fake_flying_the_takeoff_item_as_a_waypoint_would_not_pass():
     from t = 0, as the fake did before) it leaves SITL's track by more than the tolerance."""
     _, horizontal, vertical, _ = replay_takeoff(fitted=False)
     assert np.max(np.hypot(horizontal, vertical)) > TOLERANCE_M
+
+
+# -- the service's own turn model (Params.nav_turn_eff over the L1 law) against the same recordings
+@pytest.mark.parametrize("name", ["guided_180_22", "guided_180_12"])
+def test_the_services_turn_model_swings_out_in_a_reversal_as_far_as_sitl(name):
+    # the swing across the original track a reversal needs room for near a fence: the model the
+    # fence check and the coordinated rollouts fly must not promise a tighter turn than SITL
+    # flies (at nav_turn_eff 1 it swung 31 to 35 % short)
+    from turn_model import compare
+    r = compare(name)
+    assert 0.85 * r["swing_sitl_m"] <= r["swing_model_m"] <= 1.15 * r["swing_sitl_m"], r

@@ -373,7 +373,8 @@ def test_sized_gives_the_slowest_aircrafts_turn_law():
     a = Performance(cruise_mps=12.0, bank_limit_deg=45.0, nav_period_s=17.0, nav_damping=0.75, roll_tc_s=0.5)
     b = Performance(cruise_mps=22.0, bank_limit_deg=65.0, nav_period_s=15.0, nav_damping=0.75, roll_tc_s=0.25)
     p = sized(P, [a, b])
-    assert p.nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
+    assert p.nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0 * P.nav_turn_eff)
+    assert sized(P.replace(nav_turn_eff=1.0), [a, b]).nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
     assert p.roll_tc == 0.5
     # the kinematic Easystar reports no guidance period: the 1 Hz world's turn stays
     e = Performance(cruise_mps=11.176, bank_limit_deg=41.0)

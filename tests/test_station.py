@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -166,6 +167,27 @@ def test_an_aircraft_on_the_ground_is_avoided_but_never_commanded():
         or (m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
             and m.command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_DO_REPOSITION)))]
     assert not steering
+
+
+def test_an_aircraft_in_rtl_is_predicted_flying_home_not_on_to_its_mission():
+    """B is sent home (RTL, as a fence breach or a failsafe does): ArduPlane flies it to home
+    and circles there (ModeRTL::_enter -> Plane::do_RTL). The others avoid it where it goes:
+    the picture steers it for its home item (seq 0), not for the mission waypoint it left."""
+    a, b = head_on(gap=1500.0)
+    w = World([a, b])
+    w.run(6.0)
+    b.set_mode(Mode.RTL, w.now)
+    w.run(3.0)
+    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    k = keys.index((0, 2))
+    hx, hy = w.gs.frame.to_local(np.array([b.home[0]]), np.array([b.home[1]]))
+    assert (pic.fleet.wx[k], pic.fleet.wy[k]) == pytest.approx((hx[0], hy[0]), abs=1.0)
+    mx, my = w.gs.frame.to_local(np.array([LAT0]), np.array([LON0]))        # its first waypoint (A's start)
+    assert math.hypot(pic.fleet.wx[k] - mx[0], pic.fleet.wy[k] - my[0]) > 1000.0
+    # and A, on its mission in AUTO, is still predicted flying for its mission's waypoint
+    ka = keys.index((0, 1))
+    ax, ay = w.gs.frame.to_local(np.array([wp(1500.0)[0]]), np.array([wp(1500.0)[1]]))
+    assert (pic.fleet.wx[ka], pic.fleet.wy[ka]) == pytest.approx((ax[0], ay[0]), abs=1.0)
 
 
 def test_an_aircraft_seen_flying_before_its_armed_heartbeat_arrives_is_commanded():

@@ -149,6 +149,7 @@ class Params:
     coord_sweeps: int = 4             # iterated best-response sweeps over a larger cluster
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
     coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
+    coord_terminal_turn: bool = True  # in a fence, a candidate must end where a full turn stays inside (_Plan._turn_circles)
 
     # --- the fence (issue of the envelope; core.acting.Acting.breaches): an aircraft predicted to
     # leave its envelope on its own mission within this many seconds raises an alert, in steps
@@ -195,6 +196,13 @@ class Params:
     # (AP_RollController::_get_rate_out). The picture's prediction and the coordinated mode's
     # candidates fly by that law, its rate capped at dtheta_max (the bank-limited rate).
     nav_gain: float = 0.0             # 1/s: heading rate per unit sine of the heading error (0: at once)
+    # The heading rate an airframe achieves for the bank it flies, as a share of a coordinated
+    # level turn's g tan(bank) / v: performance.sized scales the L1 law's gain by it. SITL's
+    # plane turns at about 0.74 of it (the fake ArduPlane's SIM_TURN_EFF, fitted to
+    # tests/data/sitl: simlink/fake/airframe.py). At 1 the model swung 80 m in a reversal at
+    # 22 m/s where SITL swung 117 m; at 0.74, 107 m (python -m tests.turn_model). A real
+    # airframe may turn better; a lower share predicts the wider swing, the safe side at a fence.
+    nav_turn_eff: float = 0.74
     roll_tc: float = 0.0              # s: the turn rate's first-order lag behind its demand (0: none)
     turn_sub_dt: float = 0.25         # s per integration sub-step of the lagged turn (0.1 closes on the oracle no nearer)
 

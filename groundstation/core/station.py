@@ -380,7 +380,7 @@ class GroundStation:
         if self.frame is None:
             self.frame = geo.LocalFrame.around(np.array([t.fix.lat for t in tracks]),
                                                np.array([t.fix.lon for t in tracks]))
-        waypoints = [v.place.current_waypoint() if v is not None else None for v in vehicles]
+        waypoints = [v.steering_for() if v is not None else None for v in vehicles]
         goals = [known_goal(v, waypoints[k], now) for k, v in enumerate(vehicles)]
         for v in vehicles:
             if v is not None:

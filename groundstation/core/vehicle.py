@@ -177,6 +177,17 @@ class Vehicle:
         home = (m.home.lat, m.home.lon) if m is not None and m.home is not None and m.home.lat is not None else None
         self.envelope = envelope(self.fence_zones, self.fence_params.perf, frame, home)
 
+    def steering_for(self):
+        """(lat, lon) it is flying for, as the prediction takes it: home in a mode that flies
+        home (PhaseModes.returning) when its mission's home item is known, else the mission
+        waypoint it is on. (Its rally points are not read: ArduPlane's RTL takes the nearest of
+        them or home, Plane::calc_best_rally_or_home_location.)"""
+        phases, m = self.profile.phases, self.mission.mission
+        if phases is not None and self.track.custom_mode in phases.returning and m is not None \
+                and m.home is not None and m.home.lat is not None:
+            return (m.home.lat, m.home.lon)
+        return self.place.current_waypoint()
+
     def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:
         """Its phase of flight now, from its mode, its current item and its height. While it is
         held the item it is on is the one the service expects (it flies our target, not them)."""

@@ -193,8 +193,9 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
       makes its L1 controller bank to its limit at once, which is the response wanted.
 
     * ``nav_gain`` and ``roll_tc`` (how the coordinated mode's candidates turn:
-      params.py) are the slowest aircraft's: the least L1 gain (``Performance.nav_gain``) and
-      the longest roll lag, so that no aircraft is planned to turn faster than it can.
+      params.py) are the slowest aircraft's: the least L1 gain (``Performance.nav_gain``),
+      times the share of it an airframe turns at (``nav_turn_eff``), and the longest roll lag,
+      so that no aircraft is planned to turn faster than it can.
 
     Aircraft whose performance is not (yet) known change nothing; nor does a fleet of
     kinematic Easystars (no response time, 22.5 deg/s), so the paper's world is unchanged."""
@@ -204,7 +205,7 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
     lags = [t for t in (f.roll_lag_s for f in perfs) if t is not None]
     changes = {}
     if gains:
-        changes["nav_gain"] = float(min(gains))
+        changes["nav_gain"] = float(min(gains)) * p.nav_turn_eff
         changes["roll_tc"] = float(max(lags))
     if responses:
         changes["cpa_horizon"] = p.cpa_horizon + max(responses)

@@ -38,6 +38,7 @@ class PhaseModes:
     held: tuple[int, ...]          # modes a guided target is flown in (the service's hold modes)
     takeoff: tuple[int, ...] = ()  # modes that are a takeoff of their own
     landing: tuple[int, ...] = ()  # modes that are a landing of their own
+    returning: tuple[int, ...] = ()  # modes that fly home (ArduPlane RTL, PX4 AUTO_RTL): predicted there
 
 
 TAKEOFF_CMDS = (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_VTOL_TAKEOFF)

@@ -92,8 +92,9 @@ ARDUPLANE = AutopilotProfile(
     "ArduPlane", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, auto=10,
     hold={f: 15 for f in CommandForm},
     # ArduPlane/mode.h: AUTO 10, GUIDED 15, TAKEOFF 13; QLAND 20, AUTOLAND 26 (landings of their
-    # own; Plane::avoid_adsb_handle takes no action in QLAND)
-    phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26)),
+    # own; Plane::avoid_adsb_handle takes no action in QLAND); RTL 11 flies home and circles it
+    # (ModeRTL::_enter -> Plane::do_RTL: calc_best_rally_or_home_location)
+    phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26), returning=(11,)),
     fence_params=FENCE_PARAMS,
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
     names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
@@ -119,7 +120,8 @@ PX4 = AutopilotProfile(
     home_at_seq0=False, split_mode_params=True, setpoint_hz=4.0,
     # px4_custom_mode.h: AUTO sub modes TAKEOFF 2, LAND 6, PRECLAND 9; the hold modes as above
     phases=PhaseModes(mission=(PX4_AUTO_MISSION,), held=(PX4_AUTO_LOITER, PX4_OFFBOARD),
-                      takeoff=(px4_mode(4, 2),), landing=(px4_mode(4, 6), px4_mode(4, 9))),
+                      takeoff=(px4_mode(4, 2),), landing=(px4_mode(4, 6), px4_mode(4, 9)),
+                      returning=(PX4_AUTO_RTL,)),
     fence_params=PX4_FENCE_PARAMS,
     # fw_pos_control's FW_AIRSPD_TRIM m/s and FW_R_LIM deg; navigator's NAV_LOITER_RAD m; NPFG_PERIOD s;
     # FW_T_CLMB_MAX, FW_T_SINK_MAX m/s (its TECS)
