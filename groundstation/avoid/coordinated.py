@@ -329,7 +329,7 @@ class _Plan:
         candidate of row k can turn round from its pose at the horizon's end: radius its speed
         over its top turn rate (the L1 law's at 90 deg of error, nav_gain, or the 1 Hz world's
         dtheta_max), the centre a roll-in (roll_tc of flight) ahead of the end."""
-        p, f = self.p, self.fleet
+        p = self.p
         omega = math.radians(p.dtheta_max)
         if p.nav_gain > 0:
             omega = min(omega, p.nav_gain)
