@@ -263,10 +263,17 @@ class _Plan:
         self._env = None
 
     def expand(self, rows: np.ndarray) -> None:
-        """Fly every candidate of ``rows`` (the clusters' members and their neighbours)."""
+        """Fly every candidate of ``rows`` (the clusters' members, and a row pulled into one).
+        A row outside every cluster is never chosen for: it flies its own flight (column 0),
+        and its pairs with the members need only that column of their tables. A table computed
+        while one of its rows flew one column is computed again once that row is expanded."""
         rows = np.unique(rows)
         rows = rows[~self.active[rows]]
         if len(rows):
+            new = np.zeros(len(self.fleet), bool)
+            new[rows] = True
+            for q1 in np.flatnonzero(new[self.i] | new[self.j]).tolist():
+                self.tables.pop(q1, None)
             self._lost_flights()
             p, sub = self.p, self.fleet.subset(rows)
             x, y, h, r = rollout(sub, self.target[rows], self.hold[rows], p)
@@ -397,8 +404,15 @@ class _Plan:
             self.tables[k] = self._zero
         return todo[maybe]
 
+    def _work(self, q: np.ndarray) -> float:
+        """Entries x steps x variants of the tables of pairs q: a row not expanded has one
+        candidate (its own flight)."""
+        ci = np.where(self.active[self.i[q]], self.m, 1)
+        cj = np.where(self.active[self.j[q]], self.m, 1)
+        return float(np.sum(ci * cj)) * n_steps(self.p) * (3 if self.lost else 1)
+
     def table_work(self, q: np.ndarray) -> float:
-        return len(self._missing(q)) * self.m * self.m * n_steps(self.p) * (3 if self.lost else 1)
+        return self._work(self._missing(q))
 
     def _live_rows(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """(len(i), M): candidates of row i that can come within coord_d_safe (plus pads) of
@@ -425,7 +439,7 @@ class _Plan:
         rb = self._live_rows(j, i)
         live = ra[:, :, None] & rb[:, None, :]                 # (Q, M, M)
         qq, aa, bb = np.nonzero(live)
-        self.work += len(todo) * self.m * self.m * n_steps(p) * (3 if self.lost else 1)
+        self.work += self._work(todo)
         flat = np.zeros(len(qq))
         m, k1 = self.m, self.x.shape[2]
         # every trajectory a row of an (n * M, K + 1) view: one take per entry's row, each taken
@@ -566,7 +580,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params, expired: Callable[[], 
     order = sorted(urgency, key=lambda c: urgency[c])
     members_all = np.flatnonzero(cluster >= 0)
     ring = plan.incident(members_all)
-    plan.expand(np.concatenate([members_all, plan.i[ring], plan.j[ring]]))
+    plan.expand(members_all)
     if plan.table_work(ring) <= p.coord_budget:
         plan.ensure_tables(ring)               # every cluster's tables in one pass
     degraded = np.zeros(n, bool)
@@ -593,6 +607,7 @@ def step(fleet: Fleet, state: APFState | None, p: Params, expired: Callable[[], 
             if len(extra) == 0:
                 break
             grown = np.union1d(members, extra)
+            plan.expand(grown)                # (its tables' work counted as it will be)
             if plan.work + plan.table_work(plan.incident(grown)) > p.coord_budget:
                 break
             members = grown
