@@ -445,38 +445,3 @@ def test_only_a_held_aircraft_whose_own_mission_leaves_its_fence_is_flagged():
     out = acting.mission_exits(NS(fleet=f), [v, v, v, v], np.array([True, True, False, True]))
     assert out.tolist() == [True, False, False, False]
 
-
-def test_coordinated_plans_no_manoeuvre_that_ends_with_no_room_to_turn():
-    """A flies north for a fence edge 155 m ahead (160 m, FENCE_MARGIN 5), B comes head-on from
-    the north: a conflict, so A's candidates are weighed. Holding its heading for the 12 s
-    horizon, A ends 21 m short of the margin, inside it all the way, but heading for the edge
-    with no room for a turn either way (its turn circle is 28.5 m round in the 1 Hz world):
-    infeasible. The same held 5 s and then turned for its waypoint, behind it, has the room."""
-    from groundstation.avoid import apf, coordinated
-    from groundstation.avoid.fleet import APFState, Fleet
-    from groundstation.avoid.params import Params
-    box = np.array([[-3000.0, -3000.0], [3000.0, -3000.0], [3000.0, 160.0], [-3000.0, 160.0]])
-    env = Envelope(inclusion=[box], margin=5.0)
-    f = Fleet.make(np.array([0.0, 0.0]), np.array([0.0, 150.0]), np.array([0.0, 180.0]),
-                   np.array([0.0, 0.0]), np.array([-2000.0, -2000.0]), speed=np.full(2, 11.176), envelopes=[env] * 2)
-    hold_on = 3 + Params().coord_offset_n                  # heading + 0, held for the horizon
-    returning = hold_on + 2 * Params().coord_offset_n + 1  # heading + 0, held for coord_t_return
-    unary = {}
-    for terminal in (False, True):
-        p = Params(coord_terminal_turn=terminal)
-        st = APFState.empty(2)
-        plan = coordinated._Plan(f, st, apf.step(f, st, p, "tuned"), p)
-        plan.expand(np.arange(2))
-        x, y = plan.x[0, hold_on], plan.y[0, hold_on]
-        assert env.inside(x, y).all() and y[-1] > 125.0
-        unary[terminal] = plan.unary[0]
-    assert np.isfinite(unary[False][hold_on]) and not np.isfinite(unary[True][hold_on])
-    assert np.isfinite(unary[True][returning])
-    # room to turn one way is room enough: an eastern edge 40 m off leaves the left turn free
-    east = Envelope(inclusion=[np.array([[-3000.0, -3000.0], [40.0, -3000.0], [40.0, 3000.0], [-3000.0, 3000.0]])],
-                    margin=5.0)
-    g = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=f.speed, envelopes=[east] * 2)
-    p = Params()
-    plan = coordinated._Plan(g, APFState.empty(2), apf.step(g, APFState.empty(2), p, "tuned"), p)
-    plan.expand(np.arange(2))
-    assert np.isfinite(plan.unary[0][hold_on])

@@ -317,41 +317,13 @@ class _Plan:
             # a manoeuvre whose flight over the horizon leaves the aircraft's envelope is
             # infeasible (ArduPlane flies FENCE_ACTION on the breach: Plane::fence_check); its
             # own mission (column 0) is its autopilot's, and stays the fallback
-            circle = self._turn_circles() if p.coord_terminal_turn else None
             for k in np.flatnonzero(self.active & f.controlled):
                 env = f.envelopes[k]
                 if env is not None and env.horizontal:
                     out = ~env.inside(self.x[k], self.y[k]).all(axis=-1)
-                    if circle is not None:
-                        # nor one that ends where it cannot turn: the horizon's end heading for
-                        # the edge with no room to turn either way is a breach just after it
-                        cx, cy = circle(k)
-                        out |= ~env.inside(cx, cy).all(axis=-1).any(axis=0)
                     out[0] = False
                     u[k, out] = np.inf
         return u
-
-    def _turn_circles(self):
-        """A function of a row k: the points (2, M, 12) of the two circles (left, right) each
-        candidate of row k can turn round from its pose at the horizon's end: radius its speed
-        over its top turn rate (the L1 law's at 90 deg of error, nav_gain, or the 1 Hz world's
-        dtheta_max), the centre a roll-in (roll_tc of flight) ahead of the end."""
-        p = self.p
-        omega = math.radians(p.dtheta_max)
-        if p.nav_gain > 0:
-            omega = min(omega, p.nav_gain)
-        ang = np.linspace(0.0, 2.0 * np.pi, 12, endpoint=False)
-
-        def circle(k):
-            v = float(self.v[k])
-            r = v / omega
-            ex, ey, rad = self.x[k, :, -1], self.y[k, :, -1], np.radians(self.h[k, :, -1])
-            ax, ay = ex + v * p.roll_tc * np.sin(rad), ey + v * p.roll_tc * np.cos(rad)
-            side = np.array([-1.0, 1.0])[:, None]
-            ox = ax[None, :] + side * r * np.cos(rad)[None, :]       # right of track: +cos, -sin
-            oy = ay[None, :] - side * r * np.sin(rad)[None, :]
-            return (ox[..., None] + r * np.sin(ang), oy[..., None] + r * np.cos(ang))
-        return circle
 
     # -- pair tables ----------------------------------------------------------------------
     def nominal_separation(self) -> np.ndarray:

@@ -149,7 +149,6 @@ class Params:
     coord_sweeps: int = 4             # iterated best-response sweeps over a larger cluster
     coord_budget: float = 3e7         # pair x candidate x candidate x step evaluations per tick; then tuned
     coord_continuous: bool = True     # closest approach between prediction steps too, not only at them
-    coord_terminal_turn: bool = True  # in a fence, a candidate must end where a full turn stays inside (_Plan._turn_circles)
 
     # --- the fence (issue of the envelope; core.acting.Acting.breaches): an aircraft predicted to
     # leave its envelope on its own mission within this many seconds raises an alert, in steps
