@@ -198,6 +198,22 @@ def test_near_the_edge_the_bearing_is_kept_and_its_target_brought_in():
     assert clear[0] != 90.0 and clear[1] == 90.0
 
 
+def test_in_a_fence_no_target_is_sent_so_far_round_that_the_turns_way_is_a_near_thing():
+    """A target nearly behind the aircraft is turned to either way (ArduPlane's L1 takes the
+    shorter, and past 0.9 pi keeps its last turn: AP_L1_Control::_prevent_indecision); the
+    check predicts one. In the middle of the box a reversal fits both ways, yet the bearing sent
+    is one at most fence_ask_max off the heading, which the aircraft turns to the way predicted."""
+    from groundstation.avoid.envelope import inside_bearings
+    from groundstation.avoid.geo import wrap180
+    from groundstation.avoid.params import PAPER
+    env = Envelope(inclusion=[SQUARE], margin=10.0)
+    args = ([env], [0.0], [0.0], [180.0], [330.0], [0.0], [22.0], [0.0])
+    anyway, _ = inside_bearings(*args, PAPER.replace(fence_ask_max=180.0), [0.0], [0.0])
+    assert anyway[0] == 180.0
+    sent, _ = inside_bearings(*args, PAPER, [0.0], [0.0])
+    assert abs(wrap180(sent[0] - 0.0)) <= PAPER.fence_ask_max and sent[0] != 180.0
+
+
 def test_where_the_fields_bearing_leaves_the_fence_the_one_being_flown_is_kept():
     """Near an edge the nearest inside bearing to a field bearing pointing at it lies on either
     side; asked afresh each decision the choice fell left and then right, and the aircraft flew

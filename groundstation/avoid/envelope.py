@@ -208,7 +208,9 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
     ``dist_min`` (n,), optional: each bearing is tried at ``lengths`` target distances, from
     ``dist`` down to ``dist_min``, before the next bearing is: near a fence the field's bearing
     is kept and its target brought in, where a target a whole ``lookahead_s`` out would leave
-    the envelope. Returns (bearing, distance), each (n,), nan where no flown path stays inside."""
+    the envelope. No bearing more than ``p.fence_ask_max`` off the heading is taken (the way
+    the aircraft turns to it is a near thing). Returns (bearing, distance), each (n,), nan where
+    no flown path stays inside."""
     n = len(envs)
     if n == 0:
         return np.zeros(0), np.zeros(0)
@@ -246,6 +248,9 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
         out = ~inside(x, y) & (first_out > s) & flying
         first_out = np.where(out, s, first_out)
     ok = (first_out == steps + 1).reshape(n, m)
+    # nor a target so far round that the way the aircraft turns to it is a near thing (params.py
+    # fence_ask_max): it is flown either way, and only one was predicted
+    ok &= np.abs(wrap180(cand - np.asarray(heading, float)[:, None])) <= p.fence_ask_max
     pick = np.argmax(ok, axis=1)
     if prefer is not None:
         # where the asked bearing itself cannot be flown at any length, the inside one nearest

@@ -158,6 +158,13 @@ class Params:
     # the prediction ends where the aircraft comes within this many seconds of flight of its
     # waypoint: there its autopilot turns for the next leg (core.acting.Acting._predicted_exit)
     fence_predict_arrive_s: float = 2.0
+    # A guided target near a fence lies at most this far off the aircraft's heading. Beyond it the
+    # way the aircraft turns is a near thing: ArduPlane's L1 turns the shorter way to the target
+    # (the sign of Nu, AP_L1_Control::update_loiter), and past 0.9 pi keeps its last turn
+    # (_prevent_indecision), so a target nearly behind it is flown either way; the prediction
+    # took one, and an aircraft 110 m from the edge (fake launch) turned the other into it. 135:
+    # 162 deg less a second of the top turn rate (26 deg/s on SITL), for the heading to move on.
+    fence_ask_max: float = 135.0
     # Fence edges and exclusion zones repel as static obstacles do in the APF literature
     # (Khatib's obstacle potential; apf.wall_forces): an aircraft the traffic is steering feels,
     # within wall_reach_s of flight of its envelope's nearest boundary, a push against the part
