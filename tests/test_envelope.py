@@ -458,6 +458,32 @@ def test_only_a_held_aircraft_whose_own_mission_leaves_its_fence_is_flagged():
                    np.array([900.0, 0.0, 900.0, 900.0]), np.array([0.0, 400.0, 0.0, 0.0]),
                    speed=np.full(4, 22.0), turn_rate=np.zeros(4))
     v = NS(envelope=env)
-    out = acting.mission_exits(NS(fleet=f), [v, v, v, v], np.array([True, True, False, True]))
+    out = acting.mission_exits(NS(fleet=f, p=Config().params), [v, v, v, v], np.array([True, True, False, True]))
     assert out.tolist() == [True, False, False, False]
 
+
+def test_the_fence_exit_prediction_flies_the_turn_onto_the_next_leg():
+    """An aircraft flies north 60 m inside the fence's eastern margin line for its waypoint; the
+    next leg runs back south, so ArduPlane turns right for it at the waypoint, toward the edge
+    (Plane::verify_nav_wp, set_next_WP). On SITL such a turn, in AUTO, took an aircraft out of
+    the fence and into RTL 12 to 20 s after its hand-back. With the next waypoint known the
+    prediction flies that turn at the turn SITL's airframe makes (sized: nav_gain x
+    nav_turn_eff) and sees the exit; stopping at the waypoint, as it did, it saw none."""
+    from types import SimpleNamespace as NS
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.core.acting import Acting
+    from groundstation.core.config import Config
+    env = Envelope(inclusion=[SQUARE], margin=10.0)        # east edge at x = 500, its margin line at 490
+    p = Config().params.replace(nav_gain=4 * np.pi * 0.75 / 15.0 * Config().params.nav_turn_eff, roll_tc=0.25,
+                                dtheta_max=45.0)
+    f = Fleet.make(np.array([430.0]), np.array([-250.0]), np.array([0.0]), np.array([430.0]), np.array([0.0]),
+                   speed=np.full(1, 22.0), turn_rate=np.zeros(1))
+    acting = Acting(Config(), None, None)
+    v = NS(envelope=env)
+    turning = NS(fleet=f, p=p, next_x=np.array([440.0]), next_y=np.array([-400.0]))
+    assert acting.mission_exits(turning, [v], np.array([True])).tolist() == [True]
+    unknown = NS(fleet=f, p=p, next_x=np.array([np.nan]), next_y=np.array([np.nan]))
+    assert acting.mission_exits(unknown, [v], np.array([True])).tolist() == [False]
+    # a next leg turning away from the edge needs no room on that side
+    away = NS(fleet=f, p=p, next_x=np.array([0.0]), next_y=np.array([100.0]))
+    assert acting.mission_exits(away, [v], np.array([True])).tolist() == [False]

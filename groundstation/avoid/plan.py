@@ -33,6 +33,10 @@ class Picture:
     # where the aircraft will be when the commands land); None: the fleet's x/y
     x0: np.ndarray | None = None
     y0: np.ndarray | None = None
+    # the waypoint after each one's present waypoint (local metres; nan: none known): the leg its
+    # autopilot turns onto there, which the fence-exit prediction flies too
+    next_x: np.ndarray | None = None
+    next_y: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -67,30 +67,40 @@ class Acting:
     def _predicted_exit(self, pic: Picture, rows: list[int], envelopes: list) -> list[float | None]:
         """For each of ``rows``, the first second (in steps of fence_predict_dt, up to
         fence_predict_s) at which its flight to its waypoint (predict.toward_goals_turning, every
-        row at once) is outside its envelope; None where it stays in."""
-        p, f = self.cfg.params, pic.fleet
+        row at once, by the decision's sized turn, ``pic.p``) is outside its envelope; None where
+        it stays in. At its waypoint it turns for the one after (``pic.next_x``) and flies on."""
+        p, f = pic.p, pic.fleet
         r = np.asarray(rows, dtype=np.intp)
         x, y, h = f.x[r].astype(float), f.y[r].astype(float), f.heading[r].astype(float)
         rate = np.zeros(len(r)) if f.turn_rate is None else f.turn_rate[r].astype(float)
         v = np.full(len(r), p.d_onesec) if f.speed is None else f.speed[r].astype(float)
         out: list[float | None] = [None] * len(r)
         inside = inside_each(envelopes)
-        wx, wy = f.wx[r], f.wy[r]
+        wx, wy = f.wx[r].astype(float), f.wy[r].astype(float)
+        known = getattr(pic, "next_x", None) is not None
+        nx = pic.next_x[r].astype(float) if known else np.full(len(r), np.nan)
+        ny = pic.next_y[r].astype(float) if known else np.full(len(r), np.nan)
         # a row within fence_predict_arrive_s of flight of its waypoint has arrived: its
-        # autopilot turns for the next leg there (ArduPlane within min(WP_RADIUS, its L1
-        # distance), Plane::verify_nav_wp), which this flight to the one waypoint does not know;
-        # flying on past it, or circling it, is no prediction of where the aircraft goes
-        arrived = np.zeros(len(r), bool)
+        # autopilot turns there for the next leg (ArduPlane within min(WP_RADIUS, its L1
+        # distance), Plane::verify_nav_wp, then set_next_WP), and so does the prediction, its
+        # turn's swing included (at an edge waypoint, the breach); past that second waypoint,
+        # or with none known, flying on or circling is no prediction of where it goes
+        legs = np.zeros(len(r), int)            # waypoints arrived at
         t = 0.0
         while t < p.fence_predict_s - 1e-9:
             dt = min(p.fence_predict_dt, p.fence_predict_s - t)
             x, y, h, rate = predict.toward_goals_turning(x, y, h, rate, v, wx, wy, dt, p)
             t += dt
-            for n in np.flatnonzero(~inside(x, y) & ~arrived).tolist():
+            done = (legs >= 2) | ((legs == 1) & ~np.isfinite(nx))
+            for n in np.flatnonzero(~inside(x, y) & ~done).tolist():
                 if out[n] is None:
                     out[n] = t
-            arrived |= np.hypot(x - wx, y - wy) < p.fence_predict_arrive_s * v
-            if all(o is not None or a for o, a in zip(out, arrived)):
+            at = ~done & (np.hypot(x - wx, y - wy) < p.fence_predict_arrive_s * v)
+            turn = at & (legs == 0) & np.isfinite(nx)
+            wx, wy = np.where(turn, nx, wx), np.where(turn, ny, wy)
+            legs = legs + at
+            done = (legs >= 2) | ((legs == 1) & ~np.isfinite(nx))
+            if all(o is not None or d for o, d in zip(out, done)):
                 break
         return out
 

@@ -16,12 +16,13 @@ from groundstation.mav.tracks import Track
 
 def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame: geo.LocalFrame,
             now: float, p: Params, compensate: bool, avoidance: str, rtt: float, loss: float,
-            plan_alt: list | None = None, envelopes: list | None = None) -> Picture:
+            plan_alt: list | None = None, envelopes: list | None = None, next_waypoints: list | None = None) -> Picture:
     """Tracks to the APF's fleet arrays.
 
     ``waypoints[k]``: (lat, lon) each aircraft steers for, or None; ``goals[k]``: (lat, lon)
     it is known to be flying to (its acknowledged guided target when held, its mission
-    waypoint in AUTO), or None; ``controlled[k]``: may be commanded; ``rtt``, ``loss``: the
+    waypoint in AUTO), or None; ``next_waypoints[k]``: the mission waypoint after
+    ``waypoints[k]``, or None; ``controlled[k]``: may be commanded; ``rtt``, ``loss``: the
     fleet's median round trip and loss; ``plan_alt[k]``: the altitude above home a held
     aircraft returns to on hand-back (its mission item's), None for one on its own mission;
     ``envelopes[k]``: its fence in ``frame`` (avoid.envelope.Envelope) or None, which the
@@ -85,7 +86,8 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
                        z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan,
                        turn_rate=turn_rate, envelopes=envelopes)
-    return Picture(fleet, p, lat, lon, speed, alt, x0, y0)
+    nx, ny = local(frame, next_waypoints or [None] * len(tracks))
+    return Picture(fleet, p, lat, lon, speed, alt, x0, y0, nx, ny)
 
 
 def local(frame: geo.LocalFrame, points: list):

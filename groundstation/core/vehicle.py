@@ -77,6 +77,15 @@ class MissionPlace:
     def current_waypoint(self):
         return self.waypoint(self.expected)
 
+    def next_waypoint(self):
+        """(lat, lon) of the waypoint item after the one it should be on: the leg its autopilot
+        turns onto there (Plane::verify_nav_wp, then set_next_WP); None at the end or unknown."""
+        seqs = [s for s, *_ in self.items or []]
+        if self.expected not in seqs or seqs.index(self.expected) + 1 >= len(seqs):
+            return None
+        _, la, lo, _ = self.items[seqs.index(self.expected) + 1]
+        return la, lo
+
     def current_alt(self) -> float | None:
         """The altitude (above home) of the item it should be on: where the hand-back returns it
         (in AUTO ArduPlane flies to next_WP_loc's altitude, Plane::set_next_WP); None if not known."""
