@@ -487,3 +487,22 @@ def test_the_fence_exit_prediction_flies_the_turn_onto_the_next_leg():
     # a next leg turning away from the edge needs no room on that side
     away = NS(fleet=f, p=p, next_x=np.array([0.0]), next_y=np.array([100.0]))
     assert acting.mission_exits(away, [v], np.array([True])).tolist() == [False]
+
+
+def test_a_held_aircraft_is_handed_back_only_where_its_mission_keeps_a_clearance_from_the_fence():
+    """Its mission flies it straight north 20 m inside the margin line: inside, but not by
+    Config.handback_fence_clearance_m (25 m), so it stays held; with no clearance it would go."""
+    from dataclasses import replace
+    from types import SimpleNamespace as NS
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.core.acting import Acting
+    from groundstation.core.config import Config
+    env = Envelope(inclusion=[SQUARE], margin=10.0)        # the margin line at x = 490
+    f = Fleet.make(np.array([470.0]), np.array([-300.0]), np.array([0.0]), np.array([470.0]), np.array([300.0]),
+                   speed=np.full(1, 22.0), turn_rate=np.zeros(1))
+    pic = NS(fleet=f, p=Config().params)
+    held = Acting(Config(), None, None).mission_exits(pic, [NS(envelope=env)], np.array([True]))
+    let_go = Acting(replace(Config(), handback_fence_clearance_m=0.0), None, None).mission_exits(
+        pic, [NS(envelope=env)], np.array([True]))
+    assert held.tolist() == [True] and let_go.tolist() == [False]
+

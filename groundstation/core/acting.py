@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -126,13 +127,15 @@ class Acting:
 
     def mission_exits(self, pic: Picture, vehicles, ask) -> np.ndarray:
         """Per row: asked (``ask``, the rows being handed back), in a fence, and its mission flown
-        from here predicted to leave it within fence_predict_s (``_predicted_exit``, the breach
-        warning's own prediction)."""
+        from here predicted to leave it, less handback_fence_clearance_m, within fence_predict_s
+        (``_predicted_exit``, the breach warning's own prediction)."""
         out = np.zeros(len(vehicles), bool)
         rows = [k for k, v in enumerate(vehicles) if ask[k] and v is not None and v.envelope is not None
                 and v.envelope.horizontal and bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))]
         if rows:
-            t = self._predicted_exit(pic, rows, [vehicles[k].envelope for k in rows])
+            c = self.cfg.handback_fence_clearance_m
+            envs = [replace(vehicles[k].envelope, margin=vehicles[k].envelope.margin + c) for k in rows]
+            t = self._predicted_exit(pic, rows, envs)
             out[rows] = [e is not None for e in t]
         return out
 

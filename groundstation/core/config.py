@@ -41,6 +41,11 @@ class Config:
     # radii plus a command interval of flight, before its bearing is turned (Acting.target_min)
     lookahead_min_radii: float = 2.0
     fence_clearance_m: float = 25.0  # m a guided target keeps from the fence beyond FENCE_MARGIN
+    # m a held aircraft's mission, flown from here, must keep from the fence beyond FENCE_MARGIN
+    # to be handed back (Acting.mission_exits): the turn model has no roll-rate limit, and on SITL
+    # an aircraft handed back 89 m from an edge, rolling out of a left turn into a right one, flew
+    # a second on before turning and breached 5 s later where the hand-back's prediction had none
+    handback_fence_clearance_m: float = 25.0
     # m/s: a fix this fast newer than a disarmed HEARTBEAT says airborne (Track.flying); below
     # any fixed wing's stall, above a walk or a taxi
     flying_speed: float = 6.0
