@@ -130,9 +130,12 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     lagged = p.nav_gain > 0
     # deg/s: the lagged turn's rate, from the turn each aircraft is in (wings level if not known)
     rate = np.zeros_like(h) if fleet.turn_rate is None else np.repeat(fleet.turn_rate[:, None], m, axis=1).astype(float)
+    circling = None if fleet.loiter is None else (np.isfinite(fleet.loiter) & has[:, 0])[:, None]
     for k in range(k_steps):
         t = k * dt
         want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~reached, p)
+        if circling is not None:
+            want_wp = np.where(circling, loiter_bearing(x, y, wx, wy, fleet.loiter[:, None]), want_wp)
         want = np.where(free | (t >= hold - 1e-9), want_wp, target)
         if pre is not None and t < pre_s - 1e-9:
             # the last command stays in force; nan: none yet, the row flies to its waypoint
@@ -145,8 +148,21 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
             x = x + v * np.sin(rad)
             y = y + v * np.cos(rad)
         reached |= has & (np.hypot(wx - x, wy - y) < p.d_thres)
+        if circling is not None:
+            reached &= ~circling              # a circle's centre is never reached
         out_x[..., k + 1], out_y[..., k + 1], out_h[..., k + 1] = x, y, h
     return out_x, out_y, out_h, reached
+
+
+def loiter_bearing(x, y, cx, cy, radius):
+    """The bearing flown to circle (cx, cy) at |radius| (positive: clockwise), as ArduPlane's
+    L1 loiter does in effect (AP_L1_Control::update_loiter: capture toward the centre from far
+    out, then the circle's tangent): at the centre from twice the radius out or more, along the
+    tangent on the circle, straight out from its centre."""
+    r = np.maximum(np.abs(radius), 1.0)
+    d = np.hypot(cx - x, cy - y)
+    off = 90.0 * (1.0 - np.clip(2.0 * (d - r) / r, -1.0, 1.0))
+    return np.mod(compass(cx - x, cy - y) - np.sign(radius) * off, 360.0)
 
 
 def wanted_to_waypoint(x, y, h, wx, wy, to_wp, p: Params):

@@ -36,13 +36,17 @@ class Fleet:
     # the whole fleet: no aircraft has one (the 1 Hz world). Objects, not arrays: a fence is a
     # few polygons, read per fenced row (envelope.walls, coordinated's feasibility)
     envelopes: list | None = None
+    # m: the radius each aircraft circles its waypoint at (nan: it flies to it), positive
+    # clockwise: an aircraft in RTL circles home (Plane::do_RTL, RTL_RADIUS else WP_LOITER_RAD,
+    # clockwise unless negative). None: none does
+    loiter: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.x)
         for name in ("y", "heading", "wx", "wy", "controlled", "pad"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
-        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate", "envelopes"):
+        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate", "envelopes", "loiter"):
             if getattr(self, name) is not None and len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
         if self.z is not None:
@@ -58,7 +62,7 @@ class Fleet:
 
     @classmethod
     def make(cls, x, y, heading, wx, wy, controlled=None, pad=None, speed=None, z=None, vz=None,
-             pad_z=None, z_plan=None, turn_rate=None, envelopes=None) -> "Fleet":
+             pad_z=None, z_plan=None, turn_rate=None, envelopes=None, loiter=None) -> "Fleet":
         x = np.asarray(x, dtype=float)
         n = len(x)
         return cls(
@@ -76,6 +80,8 @@ class Fleet:
             z_plan=None if z_plan is None else np.asarray(z_plan, dtype=float),
             turn_rate=None if turn_rate is None else np.asarray(turn_rate, dtype=float),
             envelopes=None if envelopes is None or all(e is None for e in envelopes) else list(envelopes),
+            loiter=None if loiter is None or not np.isfinite(np.asarray(loiter, float)).any()
+            else np.asarray(loiter, dtype=float),
         )
 
     def subset(self, rows) -> "Fleet":
@@ -86,6 +92,7 @@ class Fleet:
             self.controlled[rows], self.pad[rows], pick(self.speed), pick(self.z), pick(self.vz),
             pick(self.pad_z), pick(self.z_plan), pick(self.turn_rate),
             None if self.envelopes is None else [self.envelopes[k] for k in rows.tolist()],
+            pick(self.loiter),
         )
 
 
