@@ -503,3 +503,21 @@ def test_mission_separation_takes_a_manoeuvring_aircraft_on_its_commanded_bearin
     assert free[0] >= p.handback_d_safe
     assert turned[0] == pytest.approx(min(free[0], truth[0]), abs=0.3)
     assert turned[0] < p.d_collision < p.handback_d_safe <= free[0]
+
+
+def test_an_aircraft_circling_its_home_is_predicted_round_its_circle():
+    """An aircraft in RTL circles home (Plane::do_RTL: WP_LOITER_RAD, clockwise unless
+    negative). Predicted flying to the point, it was flown through home and straight on, 976 m
+    off after a minute; with its loiter radius it stays near the circle, turning the right way."""
+    from groundstation.avoid.geo import wrap180
+    p = P.replace(nav_gain=0.465, roll_tc=0.25, dtheta_max=45.0, coord_horizon=60.0)
+    for radius, sense in ((80.0, 1.0), (-80.0, -1.0)):
+        f = Fleet.make([300.0], [0.0], [0.0], [0.0], [0.0], controlled=[False], speed=[22.0], turn_rate=[0.0],
+                       loiter=[radius])
+        x, y, h, _ = coordinated.rollout(f, np.full((1, 1), np.nan), np.zeros((1, 1)), p)
+        d = np.hypot(x[0, 0], y[0, 0])[30:]
+        assert 0.9 * 80.0 <= d.min() and d.max() <= 1.5 * 80.0, (d.min(), d.max())
+        assert (sense * wrap180(np.diff(h[0, 0, 30:])) > 0).all()
+    f = Fleet.make([300.0], [0.0], [0.0], [0.0], [0.0], controlled=[False], speed=[22.0], turn_rate=[0.0])
+    x, y, _, _ = coordinated.rollout(f, np.full((1, 1), np.nan), np.zeros((1, 1)), p)
+    assert np.hypot(x[0, 0, -1], y[0, 0, -1]) > 500.0

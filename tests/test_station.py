@@ -184,8 +184,12 @@ def test_an_aircraft_in_rtl_is_predicted_flying_home_not_on_to_its_mission():
     assert (pic.fleet.wx[k], pic.fleet.wy[k]) == pytest.approx((hx[0], hy[0]), abs=1.0)
     mx, my = w.gs.frame.to_local(np.array([LAT0]), np.array([LON0]))        # its first waypoint (A's start)
     assert math.hypot(pic.fleet.wx[k] - mx[0], pic.fleet.wy[k] - my[0]) > 1000.0
+    # round its circle there: its WP_LOITER_RAD as read (Plane::do_RTL)
+    r = w.vehicle(2).params.perf.loiter_radius_m
+    assert r and pic.fleet.loiter is not None and pic.fleet.loiter[k] == pytest.approx(r)
     # and A, on its mission in AUTO, is still predicted flying for its mission's waypoint
     ka = keys.index((0, 1))
+    assert np.isnan(pic.fleet.loiter[ka])
     ax, ay = w.gs.frame.to_local(np.array([wp(1500.0)[0]]), np.array([wp(1500.0)[1]]))
     assert (pic.fleet.wx[ka], pic.fleet.wy[ka]) == pytest.approx((ax[0], ay[0]), abs=1.0)
 

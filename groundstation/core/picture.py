@@ -16,7 +16,8 @@ from groundstation.mav.tracks import Track
 
 def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame: geo.LocalFrame,
             now: float, p: Params, compensate: bool, avoidance: str, rtt: float, loss: float,
-            plan_alt: list | None = None, envelopes: list | None = None, next_waypoints: list | None = None) -> Picture:
+            plan_alt: list | None = None, envelopes: list | None = None, next_waypoints: list | None = None,
+            loiter: list | None = None) -> Picture:
     """Tracks to the APF's fleet arrays.
 
     ``waypoints[k]``: (lat, lon) each aircraft steers for, or None; ``goals[k]``: (lat, lon)
@@ -85,7 +86,8 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     z_plan = np.where(known, plan + np.array([t.fix.alt_amsl for t in tracks], float) - alt, np.nan)
     fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
                        z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan,
-                       turn_rate=turn_rate, envelopes=envelopes)
+                       turn_rate=turn_rate, envelopes=envelopes,
+                       loiter=None if loiter is None else [np.nan if r is None else r for r in loiter])
     nx, ny = local(frame, next_waypoints or [None] * len(tracks))
     return Picture(fleet, p, lat, lon, speed, alt, x0, y0, nx, ny)
 

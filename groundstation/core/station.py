@@ -404,7 +404,8 @@ class GroundStation:
                       cfg.avoidance, float(np.median(rtts)) if rtts else 0.0,
                       float(np.median(losses)) if losses else 0.0, plan_alt,
                       [v.envelope if v is not None else None for v in vehicles],
-                      [v.place.next_waypoint() if v is not None else None for v in vehicles])
+                      [v.place.next_waypoint() if v is not None else None for v in vehicles],
+                      [v.loiter_radius() if v is not None else None for v in vehicles])
         state = APFState.from_rows([self.apf_state.get(t.key) for t in tracks])
         expired = None
         if t0 is not None and self.decision_budget_s is not None:

@@ -197,6 +197,17 @@ class Vehicle:
             return (m.home.lat, m.home.lon)
         return self.place.current_waypoint()
 
+    def loiter_radius(self) -> float | None:
+        """m, positive clockwise: the circle it flies round the point ``steering_for`` gives,
+        in a mode that flies home (ArduPlane's RTL circles home at RTL_RADIUS, else
+        WP_LOITER_RAD, clockwise unless negative: Plane::do_RTL; RTL_RADIUS is not read, so
+        WP_LOITER_RAD); None where it flies to its point, or the radius is not known."""
+        phases, m = self.profile.phases, self.mission.mission
+        if phases is None or self.track.custom_mode not in phases.returning or m is None or m.home is None:
+            return None
+        r = self.params.perf.loiter_radius_m
+        return None if not r else float(r)
+
     def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:
         """Its phase of flight now, from its mode, its current item and its height. While it is
         held the item it is on is the one the service expects (it flies our target, not them)."""
