@@ -38,6 +38,9 @@ def stop(proc, sig=signal.SIGTERM):
 
 
 @pytest.mark.e2e
+# a live service at 4x beside a fleet: beside three other workers on 2 cores it once missed the
+# pair's resolution, so it runs alone
+@pytest.mark.alone
 @pytest.mark.skipif(find_mavproxy() is None, reason="MAVProxy not installed: set MAVPROXY=path/to/mavproxy.py, "
                     "put mavproxy.py on PATH, or install the peers extra")
 def test_mavproxy_logs_our_collision_messages_through_forward(tmp_path):
