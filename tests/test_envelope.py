@@ -458,7 +458,8 @@ def test_only_a_held_aircraft_whose_own_mission_leaves_its_fence_is_flagged():
                    np.array([900.0, 0.0, 900.0, 900.0]), np.array([0.0, 400.0, 0.0, 0.0]),
                    speed=np.full(4, 22.0), turn_rate=np.zeros(4))
     v = NS(envelope=env)
-    out = acting.mission_exits(NS(fleet=f, p=Config().params), [v, v, v, v], np.array([True, True, False, True]))
+    pic = NS(fleet=f, p=Config().params, next_x=None, next_y=None)
+    out = acting.mission_exits(pic, [v, v, v, v], np.array([True, True, False, True]))
     assert out.tolist() == [True, False, False, False]
 
 
@@ -500,7 +501,7 @@ def test_a_held_aircraft_is_handed_back_only_where_its_mission_keeps_a_clearance
     env = Envelope(inclusion=[SQUARE], margin=10.0)        # the margin line at x = 490
     f = Fleet.make(np.array([470.0]), np.array([-300.0]), np.array([0.0]), np.array([470.0]), np.array([300.0]),
                    speed=np.full(1, 22.0), turn_rate=np.zeros(1))
-    pic = NS(fleet=f, p=Config().params)
+    pic = NS(fleet=f, p=Config().params, next_x=None, next_y=None)
     held = Acting(Config(), None, None).mission_exits(pic, [NS(envelope=env)], np.array([True]))
     let_go = Acting(replace(Config(), handback_fence_clearance_m=0.0), None, None).mission_exits(
         pic, [NS(envelope=env)], np.array([True]))

@@ -120,8 +120,11 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     has = (np.isfinite(fleet.wx) & np.isfinite(fleet.wy))[:, None]
     wx = np.where(has, fleet.wx[:, None], 0.0)
     wy = np.where(has, fleet.wy[:, None], 0.0)
+    # a row circling its point (Fleet.loiter) never reaches it
+    circling = np.zeros((n, 1), bool) if fleet.loiter is None else (np.isfinite(fleet.loiter)[:, None] & has)
+    to_reach = has & ~circling
     # only commanded aircraft follow a plan; the others fly their prediction (column 0's rule)
-    reached = has & (np.hypot(wx - x, wy - y) < p.d_thres)
+    reached = to_reach & (np.hypot(wx - x, wy - y) < p.d_thres)
     out_x = np.empty((n, m, k_steps + 1))
     out_y = np.empty_like(out_x)
     out_h = np.empty_like(out_x)
@@ -130,12 +133,12 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     lagged = p.nav_gain > 0
     # deg/s: the lagged turn's rate, from the turn each aircraft is in (wings level if not known)
     rate = np.zeros_like(h) if fleet.turn_rate is None else np.repeat(fleet.turn_rate[:, None], m, axis=1).astype(float)
-    circling = None if fleet.loiter is None else (np.isfinite(fleet.loiter) & has[:, 0])[:, None]
+    radius = None if fleet.loiter is None else fleet.loiter[:, None]
     for k in range(k_steps):
         t = k * dt
         want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~reached, p)
-        if circling is not None:
-            want_wp = np.where(circling, loiter_bearing(x, y, wx, wy, fleet.loiter[:, None]), want_wp)
+        if radius is not None:
+            want_wp = np.where(circling, loiter_bearing(x, y, wx, wy, radius), want_wp)
         want = np.where(free | (t >= hold - 1e-9), want_wp, target)
         if pre is not None and t < pre_s - 1e-9:
             # the last command stays in force; nan: none yet, the row flies to its waypoint
@@ -147,9 +150,7 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
             rad = np.radians(h)
             x = x + v * np.sin(rad)
             y = y + v * np.cos(rad)
-        reached |= has & (np.hypot(wx - x, wy - y) < p.d_thres)
-        if circling is not None:
-            reached &= ~circling              # a circle's centre is never reached
+        reached |= to_reach & (np.hypot(wx - x, wy - y) < p.d_thres)
         out_x[..., k + 1], out_y[..., k + 1], out_h[..., k + 1] = x, y, h
     return out_x, out_y, out_h, reached
 

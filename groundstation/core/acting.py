@@ -78,7 +78,7 @@ class Acting:
         out: list[float | None] = [None] * len(r)
         inside = inside_each(envelopes)
         wx, wy = f.wx[r].astype(float), f.wy[r].astype(float)
-        known = getattr(pic, "next_x", None) is not None
+        known = pic.next_x is not None
         nx = pic.next_x[r].astype(float) if known else np.full(len(r), np.nan)
         ny = pic.next_y[r].astype(float) if known else np.full(len(r), np.nan)
         # a row within fence_predict_arrive_s of flight of its waypoint has arrived: its
@@ -87,12 +87,12 @@ class Acting:
         # turn's swing included (at an edge waypoint, the breach); past that second waypoint,
         # or with none known, flying on or circling is no prediction of where it goes
         legs = np.zeros(len(r), int)            # waypoints arrived at
+        done = np.zeros(len(r), bool)           # past the last leg predicted
         t = 0.0
         while t < p.fence_predict_s - 1e-9:
             dt = min(p.fence_predict_dt, p.fence_predict_s - t)
             x, y, h, rate = predict.toward_goals_turning(x, y, h, rate, v, wx, wy, dt, p)
             t += dt
-            done = (legs >= 2) | ((legs == 1) & ~np.isfinite(nx))
             for n in np.flatnonzero(~inside(x, y) & ~done).tolist():
                 if out[n] is None:
                     out[n] = t

@@ -81,10 +81,8 @@ class MissionPlace:
         """(lat, lon) of the waypoint item after the one it should be on: the leg its autopilot
         turns onto there (Plane::verify_nav_wp, then set_next_WP); None at the end or unknown."""
         seqs = [s for s, *_ in self.items or []]
-        if self.expected not in seqs or seqs.index(self.expected) + 1 >= len(seqs):
-            return None
-        _, la, lo, _ = self.items[seqs.index(self.expected) + 1]
-        return la, lo
+        k = seqs.index(self.expected) + 1 if self.expected in seqs else len(seqs)
+        return tuple(self.items[k][1:3]) if k < len(seqs) else None
 
     def current_alt(self) -> float | None:
         """The altitude (above home) of the item it should be on: where the hand-back returns it
@@ -186,27 +184,29 @@ class Vehicle:
         home = (m.home.lat, m.home.lon) if m is not None and m.home is not None and m.home.lat is not None else None
         self.envelope = envelope(self.fence_zones, self.fence_params.perf, frame, home)
 
-    def steering_for(self):
-        """(lat, lon) it is flying for, as the prediction takes it: home in a mode that flies
-        home (PhaseModes.returning) when its mission's home item is known, else the mission
-        waypoint it is on. (Its rally points are not read: ArduPlane's RTL takes the nearest of
-        them or home, Plane::calc_best_rally_or_home_location.)"""
+    def _home_if_returning(self):
+        """(lat, lon) of its home in a mode that flies home (PhaseModes.returning), when its
+        mission's home item is known; else None."""
         phases, m = self.profile.phases, self.mission.mission
         if phases is not None and self.track.custom_mode in phases.returning and m is not None \
                 and m.home is not None and m.home.lat is not None:
             return (m.home.lat, m.home.lon)
-        return self.place.current_waypoint()
+        return None
+
+    def steering_for(self):
+        """(lat, lon) it is flying for, as the prediction takes it: home in a mode that flies
+        home when its mission's home item is known, else the mission waypoint it is on. (Its
+        rally points are not read: ArduPlane's RTL takes the nearest of them or home,
+        Plane::calc_best_rally_or_home_location.)"""
+        return self._home_if_returning() or self.place.current_waypoint()
 
     def loiter_radius(self) -> float | None:
-        """m, positive clockwise: the circle it flies round the point ``steering_for`` gives,
-        in a mode that flies home (ArduPlane's RTL circles home at RTL_RADIUS, else
-        WP_LOITER_RAD, clockwise unless negative: Plane::do_RTL; RTL_RADIUS is not read, so
-        WP_LOITER_RAD); None where it flies to its point, or the radius is not known."""
-        phases, m = self.profile.phases, self.mission.mission
-        if phases is None or self.track.custom_mode not in phases.returning or m is None or m.home is None:
-            return None
+        """m, positive clockwise: the circle it flies round the home ``steering_for`` gives, in a
+        mode that flies home (ArduPlane's RTL circles home at RTL_RADIUS, else WP_LOITER_RAD,
+        clockwise unless negative: Plane::do_RTL; RTL_RADIUS is not read, so WP_LOITER_RAD);
+        None where it flies to its point, or the radius is not known."""
         r = self.params.perf.loiter_radius_m
-        return None if not r else float(r)
+        return float(r) if r and self._home_if_returning() is not None else None
 
     def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:
         """Its phase of flight now, from its mode, its current item and its height. While it is
