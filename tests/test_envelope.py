@@ -140,8 +140,12 @@ def test_under_the_service_no_aircraft_leaves_its_fence_where_the_apf_alone_take
     assert w.vehicle(1).envelope is not None and w.vehicle(1).envelope.horizontal
     assert a.fence.breaches == 0 and b.fence.breaches == 0, (a.fence.breaches, b.fence.breaches)
     assert w.gs.interventions >= 1 and closest > 24.0, closest
+    # the decision log says where the fence's rules turned a target off the decision's bearing
+    steered = [r for r in w.gs.book.recent if r["kind"] in ("intervention", "target-change")]
+    assert any("sent on" in r["detail"] for r in steered), [r["detail"] for r in steered]
     w2, a2, b2, _ = fenced_head_on(serve_fence=False)
     assert w2.vehicle(1).envelope is None
+    assert not any("sent on" in str(r.get("detail")) for r in w2.gs.book.recent)
     assert a2.fence.breaches + b2.fence.breaches >= 1          # the field alone took one out: RTL
 
 
@@ -212,6 +216,23 @@ def test_in_a_fence_no_target_is_sent_so_far_round_that_the_turns_way_is_a_near_
     assert anyway[0] == 180.0
     sent, _ = inside_bearings(*args, PAPER, [0.0], [0.0])
     assert abs(wrap180(sent[0] - 0.0)) <= PAPER.fence_ask_max and sent[0] != 180.0
+
+
+def test_a_reversal_too_far_round_is_sent_as_a_turn_the_way_it_was_predicted_not_straight_on():
+    """On SITL a held aircraft heading 240 in its fence was asked, five decisions running, for
+    its waypoint behind it (bearing 53: a right turn of 173). Too far round to send, it was
+    given the inside bearing nearest the one it was flying (``prefer``), straight on, and flew
+    into the aircraft the decision had turned it away from. Where the asked bearing's flight
+    stays inside and only the turn is too far round, the bearing sent is on the asked side."""
+    from groundstation.avoid.envelope import inside_bearings
+    from groundstation.avoid.geo import wrap180
+    from groundstation.avoid.params import PAPER
+    env = Envelope(inclusion=[SQUARE], margin=10.0)
+    for asked, heading, side in ((53.0, 240.0, 1.0), (67.0, 240.0, -1.0)):
+        sent, _ = inside_bearings([env], [0.0], [0.0], [asked], [330.0], [heading], [22.0], [0.0], PAPER,
+                                  [0.0], [0.0], dist_min=[180.0], prefer=[heading + 3.0])
+        turn = wrap180(sent[0] - heading)
+        assert 90.0 <= turn * side <= PAPER.fence_ask_max, (asked, sent[0])
 
 
 def test_where_the_fields_bearing_leaves_the_fence_the_one_being_flown_is_kept():

@@ -247,20 +247,30 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
         x, y, h, r = toward_goals_turning(x, y, h, r, v, gx, gy, flying.astype(float), p)
         out = ~inside(x, y) & (first_out > s) & flying
         first_out = np.where(out, s, first_out)
-    ok = (first_out == steps + 1).reshape(n, m)
+    fence_ok = (first_out == steps + 1).reshape(n, m)
     # nor a target so far round that the way the aircraft turns to it is a near thing (params.py
     # fence_ask_max): it is flown either way, and only one was predicted
-    ok &= np.abs(wrap180(cand - np.asarray(heading, float)[:, None])) <= p.fence_ask_max
+    turn = wrap180(cand - np.asarray(heading, float)[:, None])
+    ok = fence_ok & (np.abs(turn) <= p.fence_ask_max)
     pick = np.argmax(ok, axis=1)
+    # the asked bearing's flight stays inside, but it is too far round: the nearest inside one
+    # on the side it turns to, so the turn flown is the one the decision predicted (a reversal
+    # asked a second at a time is flown as a turn at full rate that way, not straight on)
+    far = fence_ok[:, :k].any(axis=1) & ~ok[:, :k].any(axis=1)
+    side = np.where(turn[:, :1] >= 0.0, 1.0, -1.0)
+    dev_asked = np.abs(wrap180(cand - brg[:, :1]))
+    same = np.where(ok & (turn * side >= 0.0), dev_asked, np.inf)
+    on_side = far & np.isfinite(same).any(axis=1)
+    pick = np.where(on_side, np.argmin(same, axis=1), pick)
     if prefer is not None:
-        # where the asked bearing itself cannot be flown at any length, the inside one nearest
-        # the bearing already being flown (``prefer``, its last target's; nan: none): asked
-        # afresh each decision, the nearest to a field bearing pointing at the edge fell on one
-        # side and then the other, and the aircraft, its autopilot slow to roll in, flew on
-        # straight between the two into the fence
+        # where the asked bearing itself cannot be flown at any length (its flight leaves the
+        # fence), the inside one nearest the bearing already being flown (``prefer``, its last
+        # target's; nan: none): asked afresh each decision, the nearest to a field bearing
+        # pointing at the edge fell on one side and then the other, and the aircraft, its
+        # autopilot slow to roll in, flew on straight between the two into the fence
         pref = np.asarray(prefer, float)
         dev = np.where(ok, np.abs(wrap180(cand - np.where(np.isfinite(pref), pref, 0.0)[:, None])), np.inf)
-        use = np.isfinite(pref) & ~ok[:, :k].any(axis=1)
+        use = np.isfinite(pref) & ~fence_ok[:, :k].any(axis=1)
         pick = np.where(use, np.argmin(dev, axis=1), pick)
     any_ok = ok.any(axis=1)
     rows = np.arange(n)

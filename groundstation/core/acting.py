@@ -238,8 +238,9 @@ class Acting:
             msgs += self._announce(v, a.row, d, tracks, target, pic.fleet, now,
                                    vertical.early if vertical is not None else None)
         if v.guided.holding and v.guided.want_target == target and target is wanted and (sent or starting):
+            sent_brg = float(geo.bearing(pic.lat[a.row], pic.lon[a.row], a.lat, a.lon))
             self.book.target(v, a.row, d, tracks, target, pic.fleet, self.alerting.alerts, self.alerting.measures,
-                             now, dec.INTERVENTION if starting else dec.TARGET_CHANGE)
+                             now, dec.INTERVENTION if starting else dec.TARGET_CHANGE, sent_bearing=sent_brg)
         return msgs
 
     def _rate_limited(self, v: Vehicle, target: Target, starting: bool, now: float) -> Target:

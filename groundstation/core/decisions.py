@@ -78,8 +78,12 @@ class DecisionBook:
         self.recent.append(r)
         self.new.append(r)
 
-    def target(self, v, k: int, d, tracks, target, fleet, alerts, measures, now: float, kind: str) -> None:
-        """A target sent to ``v`` (row ``k`` of decision ``d``): who it avoids, and how close."""
+    def target(self, v, k: int, d, tracks, target, fleet, alerts, measures, now: float, kind: str,
+               sent_bearing: float | None = None) -> None:
+        """A target sent to ``v`` (row ``k`` of decision ``d``): who it avoids, and how close.
+        ``sent_bearing``: the bearing from the fix to the target sent; said where it is not the
+        decision's (the fence's rules turned it: avoid.plan.plan)."""
+        turned = sent_bearing is not None and abs(float(geo.wrap180(sent_bearing - d.bearing[k]))) > 1.0
         j = int(d.threat[k])
         me = v.sysid
         intruders = [tracks[j].sysid] if j >= 0 else []
@@ -92,6 +96,7 @@ class DecisionBook:
                     miss_m=None if m is None else round(m.miss_m, 1), t_cpa_s=None if m is None else round(m.t_cpa_s, 1),
                     target={"lat": round(target.lat, 7), "lon": round(target.lon, 7), "alt": round(target.alt, 1)},
                     detail=f"APF bearing {d.bearing[k]:.0f}, turn {d.turn[k]:+.1f}"
+                    + (f", sent on {sent_bearing:.0f} (the fence's rules)" if turned else "")
                     + ("" if j >= 0 else " (steer policy)" if self.cfg.policy == "steer"
                        else f" (no force this tick: held for {self.cfg.hold_s:.0f} s after the last)"))
 
