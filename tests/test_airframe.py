@@ -51,7 +51,8 @@ def test_presets_are_arduplane_defaults_and_sitl_plane_parm():
     assert stock == dict(AIRSPEED_CRUISE=12, ROLL_LIMIT_DEG=45, WP_LOITER_RAD=60, NAVL1_PERIOD=17, NAVL1_DAMPING=0.75,
                          WP_RADIUS=90, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0, SIM_TURN_EFF=1,
                          # AP_TECS.cpp CLMB_MAX 5, SINK_MAX 5, HDEM_TCONST 3, TIME_CONST 5; ALT_SLOPE_MIN 15
-                         TECS_CLMB_MAX=5, TECS_SINK_MAX=5, TECS_HDEM_TCONST=3, TECS_TIME_CONST=5, ALT_SLOPE_MIN=15)
+                         TECS_CLMB_MAX=5, TECS_SINK_MAX=5, TECS_HDEM_TCONST=3, TECS_TIME_CONST=5, ALT_SLOPE_MIN=15,
+                         RTL_RADIUS=0)                  # Parameters.cpp GSCALAR(rtl_radius, "RTL_RADIUS", 0)
     # Tools/autotest/models/plane.parm
     assert sitl == dict(stock, AIRSPEED_CRUISE=22, ROLL_LIMIT_DEG=65, WP_LOITER_RAD=80, NAVL1_PERIOD=15,
                         WP_RADIUS=50, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90,

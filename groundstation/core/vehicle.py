@@ -202,11 +202,15 @@ class Vehicle:
 
     def loiter_radius(self) -> float | None:
         """m, positive clockwise: the circle it flies round the home ``steering_for`` gives, in a
-        mode that flies home (ArduPlane's RTL circles home at RTL_RADIUS, else WP_LOITER_RAD,
-        clockwise unless negative: Plane::do_RTL; RTL_RADIUS is not read, so WP_LOITER_RAD);
-        None where it flies to its point, or the radius is not known."""
-        r = self.params.perf.loiter_radius_m
-        return float(r) if r and self._home_if_returning() is not None else None
+        mode that flies home: ArduPlane's RTL circles home at RTL_RADIUS, counter-clockwise if
+        negative (ModeRTL::update), and where that is 0 or not read at WP_LOITER_RAD, clockwise
+        unless negative (Plane::do_RTL, update_loiter); PX4's Return at NAV_LOITER_RAD. None where
+        it flies to its point, or the radius is not known."""
+        if self._home_if_returning() is None:
+            return None
+        perf = self.params.perf
+        r = perf.rtl_radius_m or perf.loiter_radius_m
+        return float(r) if r else None
 
     def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:
         """Its phase of flight now, from its mode, its current item and its height. While it is

@@ -31,6 +31,7 @@ class Performance:
     cruise_mps: float | None = None        # AIRSPEED_CRUISE / FW_AIRSPD_TRIM
     bank_limit_deg: float | None = None    # ROLL_LIMIT_DEG / FW_R_LIM
     loiter_radius_m: float | None = None   # WP_LOITER_RAD / NAV_LOITER_RAD
+    rtl_radius_m: float | None = None      # RTL_RADIUS (ArduPlane; 0: WP_LOITER_RAD; PX4's Return uses NAV_LOITER_RAD)
     nav_period_s: float | None = None      # NAVL1_PERIOD / NPFG_PERIOD
     nav_damping: float | None = None       # NAVL1_DAMPING / NPFG_DAMPING
     roll_tc_s: float | None = None         # RLL2SRV_TCONST / FW_R_TC

@@ -103,6 +103,8 @@ ARDUPLANE = AutopilotProfile(
     # TECS_CLMB_MAX, TECS_SINK_MAX m/s (the height demand's rate limits)
     performance_params={"AIRSPEED_CRUISE": "cruise_mps", "ROLL_LIMIT_DEG": "bank_limit_deg",
                         "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
+                        # ModeRTL::update: RTL circles home at |RTL_RADIUS| (0: WP_LOITER_RAD)
+                        "RTL_RADIUS": "rtl_radius_m",
                         "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
                         "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps",
                         # AP_ADSB's ADSB_ICAO_ID: its own address, to know its own ADS-B report

@@ -184,7 +184,8 @@ class Easystar:
 # Vertical (issue 19), AP_TECS.cpp's defaults, which plane.parm leaves alone: TECS_CLMB_MAX 5,
 # TECS_SINK_MAX 5 m/s (the height demand's rate limits), TECS_HDEM_TCONST 3 s (its first-order
 # lag), TECS_TIME_CONST 5 s (the energy loop's); ArduPlane/Parameters.cpp ALT_SLOPE_MIN 15 m (a
-# smaller height change is flown at once, a larger one as a slope over the leg).
+# smaller height change is flown at once, a larger one as a slope over the leg); RTL_RADIUS 0
+# (GSCALAR(rtl_radius, "RTL_RADIUS", 0): RTL circles at WP_LOITER_RAD).
 # SIM_TURN_EFF is not ArduPlane's but the simulated airframe's (as SITL's SIM_* are): the turn
 # rate it achieves as a fraction of a coordinated level turn's g tan(roll) / v. 1 is an ideal
 # coordinated airframe; SITL's plane model turns at about 0.74 of it for the roll its ATTITUDE
@@ -193,14 +194,14 @@ class Easystar:
 ARDUPLANE_PRESETS = {
     "stock": dict(AIRSPEED_CRUISE=12.0, ROLL_LIMIT_DEG=45.0, WP_LOITER_RAD=60.0, NAVL1_PERIOD=17.0,
                   NAVL1_DAMPING=0.75, WP_RADIUS=90.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0, SIM_TURN_EFF=1.0,
-                  TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0,),
+                  TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0, RTL_RADIUS=0.0,),
     "sitl": dict(AIRSPEED_CRUISE=22.0, ROLL_LIMIT_DEG=65.0, WP_LOITER_RAD=80.0, NAVL1_PERIOD=15.0,
                  NAVL1_DAMPING=0.75, WP_RADIUS=50.0, RLL2SRV_TCONST=0.25, RLL2SRV_RMAX=90.0, SIM_TURN_EFF=0.74,
-                 TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0,),
+                 TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0, ALT_SLOPE_MIN=15.0, RTL_RADIUS=0.0,),
     "easystar": dict(AIRSPEED_CRUISE=12.0, ROLL_LIMIT_DEG=45.0, WP_LOITER_RAD=28.5, NAVL1_PERIOD=17.0,
                      NAVL1_DAMPING=0.75, WP_RADIUS=12.0, RLL2SRV_TCONST=0.5, RLL2SRV_RMAX=0.0,
                      SIM_TURN_EFF=1.0, TECS_CLMB_MAX=5.0, TECS_SINK_MAX=5.0, TECS_HDEM_TCONST=3.0, TECS_TIME_CONST=5.0,
-                     ALT_SLOPE_MIN=15.0,),
+                     ALT_SLOPE_MIN=15.0, RTL_RADIUS=0.0,),
 }
 ARDUPLANE_PARAM_NAMES = tuple(ARDUPLANE_PRESETS["stock"])
 # preset -> its takeoff (fitted to a SITL recording of that preset's aircraft)

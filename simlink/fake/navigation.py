@@ -363,9 +363,12 @@ class NavigationMixin:
             # location"; LOITER circles where it was entered.
             self.target = here
         elif mode == Mode.RTL:
-            # Plane::do_RTL: home (no rally points), circled at RTL_RADIUS (0: WP_LOITER_RAD), at
-            # RTL_ALTITUDE (default ALT_HOLD_HOME, 100 m above home)
-            self.target = GuidedTarget(self.home[0], self.home[1], alt=100.0)
+            # Plane::do_RTL: home (no rally points), at RTL_ALTITUDE (default ALT_HOLD_HOME, 100 m
+            # above home); ModeRTL::update circles it at |RTL_RADIUS|, counter-clockwise if that is
+            # negative, and where it is 0 at WP_LOITER_RAD (update_loiter(0); do_RTL's direction)
+            rtl = float(self.params.get("RTL_RADIUS", 0.0))
+            self.target = GuidedTarget(self.home[0], self.home[1], alt=100.0,
+                                       radius=abs(rtl) if rtl else None, ccw=(rtl < 0) if rtl else None)
         else:
             self.target = None
         if mode == Mode.OFFBOARD and self._last_setpoint is not None:
