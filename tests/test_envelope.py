@@ -528,3 +528,27 @@ def test_a_held_aircraft_is_handed_back_only_where_its_mission_keeps_a_clearance
         pic, [NS(envelope=env)], np.array([True]))
     assert held.tolist() == [True] and let_go.tolist() == [False]
 
+
+
+def test_a_held_aircraft_is_not_handed_back_while_its_waypoint_lies_nearly_behind_it():
+    """In the middle of its fence, an aircraft heading north whose waypoint lies 160 deg round
+    (a right turn): ArduPlane's L1, handed it, turns the shorter way or, past 0.9 pi, keeps its
+    last turn (AP_L1_Control::_prevent_indecision), so the way it goes is a near thing, and the
+    hand-back's prediction flies one. Over twelve fake launches handing back such aircraft was
+    followed by 8 more fence RTLs from AUTO. It stays held (turned on the side predicted) until
+    its waypoint is within fence_ask_max of its heading."""
+    from types import SimpleNamespace as NS
+    from groundstation.avoid.fleet import Fleet
+    from groundstation.core.acting import Acting
+    from groundstation.core.config import Config
+    env = Envelope(inclusion=[SQUARE], margin=10.0)
+    p = Config().params
+    wx, wy = 300.0 * np.sin(np.radians([160.0, 120.0])), 300.0 * np.cos(np.radians([160.0, 120.0]))
+    f = Fleet.make(np.zeros(2), np.zeros(2), np.zeros(2), wx, wy, speed=np.full(2, 22.0), turn_rate=np.zeros(2))
+    v = NS(envelope=env)
+    out = Acting(Config(), None, None).mission_exits(NS(fleet=f, p=p, next_x=None, next_y=None), [v, v],
+                                                     np.array([True, True]))
+    assert out.tolist() == [True, False]
+    out = Acting(Config(), None, None).mission_exits(NS(fleet=f, p=p.replace(fence_ask_max=180.0), next_x=None,
+                                                        next_y=None), [v, v], np.array([True, True]))
+    assert out.tolist() == [False, False]

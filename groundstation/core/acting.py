@@ -128,10 +128,19 @@ class Acting:
     def mission_exits(self, pic: Picture, vehicles, ask) -> np.ndarray:
         """Per row: asked (``ask``, the rows being handed back), in a fence, and its mission flown
         from here predicted to leave it, less handback_fence_clearance_m, within fence_predict_s
-        (``_predicted_exit``, the breach warning's own prediction)."""
+        (``_predicted_exit``, the breach warning's own prediction), or its waypoint more than
+        fence_ask_max off its heading: handed back then, its autopilot turns to it either way (the
+        L1 takes the shorter turn and past 0.9 pi keeps its last: AP_L1_Control::_prevent_indecision),
+        and the prediction flies one. Held on, it is turned that far round on the side predicted
+        (envelope.inside_bearings), then released."""
         out = np.zeros(len(vehicles), bool)
         rows = [k for k, v in enumerate(vehicles) if ask[k] and v is not None and v.envelope is not None
                 and v.envelope.horizontal and bool(v.envelope.inside(pic.fleet.x[k], pic.fleet.y[k]))]
+        f = pic.fleet
+        behind = [k for k in rows if np.isfinite(f.wx[k]) and np.isfinite(f.wy[k]) and abs(float(geo.wrap180(
+            geo.compass(f.wx[k] - f.x[k], f.wy[k] - f.y[k]) - f.heading[k]))) > pic.p.fence_ask_max]
+        out[behind] = True
+        rows = [k for k in rows if k not in behind]
         if rows:
             c = self.cfg.handback_fence_clearance_m
             envs = [replace(vehicles[k].envelope, margin=vehicles[k].envelope.margin + c) for k in rows]
