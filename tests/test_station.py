@@ -209,6 +209,27 @@ def test_an_aircraft_in_rtl_is_predicted_round_its_rtl_radius_where_one_is_set()
     assert (b.target.radius, b.target.ccw) == (150.0, True)
 
 
+def test_an_aircraft_in_loiter_is_predicted_round_the_circle_it_began_where_it_was():
+    """An operator puts B in LOITER: ArduPlane circles where the mode was entered
+    (ModeLoiter::_enter -> Plane::do_loiter_at_location: current_loc) at WP_LOITER_RAD. The
+    others avoid it there, not on the mission it left; back in AUTO it is on its mission again."""
+    a, b = head_on(gap=1500.0)
+    w = World([a, b])
+    w.run(6.0)
+    b.set_mode(Mode.LOITER, w.now)
+    w.run(3.0)
+    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    k = keys.index((0, 2))
+    cx, cy = w.gs.frame.to_local(np.array([b.target.lat]), np.array([b.target.lon]))   # the fake's centre
+    # its first fix seen in the mode: within a HEARTBEAT period's flight of where it entered it
+    assert math.hypot(pic.fleet.wx[k] - cx[0], pic.fleet.wy[k] - cy[0]) <= 1.2 * b.flight.speed
+    assert pic.fleet.loiter[k] == pytest.approx(w.vehicle(2).params.perf.loiter_radius_m)
+    b.set_mode(Mode.AUTO, w.now)
+    w.run(2.0)
+    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    assert pic.fleet.loiter is None or np.isnan(pic.fleet.loiter[keys.index((0, 2))])
+
+
 def test_an_aircraft_seen_flying_before_its_armed_heartbeat_arrives_is_commanded():
     """B stands disarmed, then launches (armed) with every HEARTBEAT of its from then on lost:
     its fixes at flying speed, newer than the last HEARTBEAT (which said disarmed), make it

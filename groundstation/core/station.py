@@ -177,6 +177,7 @@ class GroundStation:
         if kind == "HEARTBEAT" and own:
             was_armed = v.track.armed
             v.track.on_heartbeat(msg, now)
+            v.on_mode_seen()
             if v.seen and v.track.armed and not was_armed:
                 self._tick_soon = True        # armed: it flies now, decide on it before the next tick
             if not v.seen:

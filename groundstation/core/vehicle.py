@@ -172,6 +172,7 @@ class Vehicle:
         self.sense = 0                # vertical resolution while held: +1 climbs, -1 descends
         self.target_set_at = -math.inf    # its last new target (Config.command_interval_s)
         self.targets_held_back = 0        # new targets not sent for the command interval
+        self._circling_at = None          # (lat, lon) of the circle a loiter mode flies (_circling_centre)
         self.phase = Phase.GROUND         # of flight (groundstation.mav.phase): only EN_ROUTE is commanded
 
     def update_envelope(self, frame) -> None:
@@ -193,23 +194,45 @@ class Vehicle:
             return (m.home.lat, m.home.lon)
         return None
 
+    def on_mode_seen(self) -> None:
+        """After each of its HEARTBEATs: in a mode that circles where it was entered
+        (PhaseModes.circling: ArduPlane's LOITER, whose Plane::do_loiter_at_location takes
+        current_loc), the circle's centre is its fix when the mode is first seen (ArduPlane sends
+        HEARTBEAT at 1 Hz, so up to a second after the change); out of it, none."""
+        phases = self.profile.phases
+        if phases is None or self.track.custom_mode not in phases.circling:
+            self._circling_at = None
+        elif self._circling_at is None and self.track.fix is not None:
+            self._circling_at = (self.track.fix.lat, self.track.fix.lon)
+
+    def _circling_centre(self):
+        """(lat, lon) of the circle it flies in a loiter mode (on_mode_seen), else None."""
+        phases = self.profile.phases
+        if phases is None or self.track.custom_mode not in phases.circling:
+            return None
+        return self._circling_at
+
     def steering_for(self):
         """(lat, lon) it is flying for, as the prediction takes it: home in a mode that flies
-        home when its mission's home item is known, else the mission waypoint it is on. (Its
-        rally points are not read: ArduPlane's RTL takes the nearest of them or home,
-        Plane::calc_best_rally_or_home_location.)"""
-        return self._home_if_returning() or self.place.current_waypoint()
+        home when its mission's home item is known, where it began to circle in a loiter mode,
+        else the mission waypoint it is on. (Its rally points are not read: ArduPlane's RTL takes
+        the nearest of them or home, Plane::calc_best_rally_or_home_location.)"""
+        return self._home_if_returning() or self._circling_centre() or self.place.current_waypoint()
 
     def loiter_radius(self) -> float | None:
-        """m, positive clockwise: the circle it flies round the home ``steering_for`` gives, in a
-        mode that flies home: ArduPlane's RTL circles home at RTL_RADIUS, counter-clockwise if
+        """m, positive clockwise: the circle it flies round the point ``steering_for`` gives, in
+        a mode that circles. ArduPlane's RTL circles home at RTL_RADIUS, counter-clockwise if
         negative (ModeRTL::update), and where that is 0 or not read at WP_LOITER_RAD, clockwise
-        unless negative (Plane::do_RTL, update_loiter); PX4's Return at NAV_LOITER_RAD. None where
-        it flies to its point, or the radius is not known."""
-        if self._home_if_returning() is None:
-            return None
+        unless negative (Plane::do_RTL, update_loiter); its LOITER at WP_LOITER_RAD by the same
+        sign (Plane::do_loiter_at_location, ModeLoiter::update); PX4's Return at NAV_LOITER_RAD.
+        None where it flies to its point, or the radius is not known."""
         perf = self.params.perf
-        r = perf.rtl_radius_m or perf.loiter_radius_m
+        if self._home_if_returning() is not None:
+            r = perf.rtl_radius_m or perf.loiter_radius_m
+        elif self._circling_centre() is not None:
+            r = perf.loiter_radius_m
+        else:
+            return None
         return float(r) if r else None
 
     def update_phase(self, flying_speed: float, floor: float, alt_safe: float) -> Phase:

@@ -39,6 +39,7 @@ class PhaseModes:
     takeoff: tuple[int, ...] = ()  # modes that are a takeoff of their own
     landing: tuple[int, ...] = ()  # modes that are a landing of their own
     returning: tuple[int, ...] = ()  # modes that fly home (ArduPlane RTL, PX4 AUTO_RTL): predicted there
+    circling: tuple[int, ...] = ()   # modes that circle where they were entered (ArduPlane LOITER)
 
 
 TAKEOFF_CMDS = (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_VTOL_TAKEOFF)

@@ -93,8 +93,10 @@ ARDUPLANE = AutopilotProfile(
     hold={f: 15 for f in CommandForm},
     # ArduPlane/mode.h: AUTO 10, GUIDED 15, TAKEOFF 13; QLAND 20, AUTOLAND 26 (landings of their
     # own; Plane::avoid_adsb_handle takes no action in QLAND); RTL 11 flies home and circles it
-    # (ModeRTL::_enter -> Plane::do_RTL: calc_best_rally_or_home_location)
-    phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26), returning=(11,)),
+    # (ModeRTL::_enter -> Plane::do_RTL: calc_best_rally_or_home_location); LOITER 12 circles
+    # where it was entered (ModeLoiter::_enter -> Plane::do_loiter_at_location: current_loc)
+    phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26), returning=(11,),
+                      circling=(12,)),
     fence_params=FENCE_PARAMS,
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
     names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
