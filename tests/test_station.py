@@ -169,16 +169,24 @@ def test_an_aircraft_on_the_ground_is_avoided_but_never_commanded():
     assert not steering
 
 
+def _b_switched_to(mode, **b_params):
+    """The head-on pair 1500 m apart; B, its parameters so set, switched to ``mode`` after 6 s
+    (by a pilot or a failsafe, not by the service), 3 s on: (world, B, the picture, B's row)."""
+    a, b = head_on(gap=1500.0)
+    b.params.update(b_params)
+    w = World([a, b])
+    w.run(6.0)
+    b.set_mode(mode, w.now)
+    w.run(3.0)
+    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    return w, b, pic, keys
+
+
 def test_an_aircraft_in_rtl_is_predicted_flying_home_not_on_to_its_mission():
     """B is sent home (RTL, as a fence breach or a failsafe does): ArduPlane flies it to home
     and circles there (ModeRTL::_enter -> Plane::do_RTL). The others avoid it where it goes:
     the picture steers it for its home item (seq 0), not for the mission waypoint it left."""
-    a, b = head_on(gap=1500.0)
-    w = World([a, b])
-    w.run(6.0)
-    b.set_mode(Mode.RTL, w.now)
-    w.run(3.0)
-    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    w, b, pic, keys = _b_switched_to(Mode.RTL)
     k = keys.index((0, 2))
     hx, hy = w.gs.frame.to_local(np.array([b.home[0]]), np.array([b.home[1]]))
     assert (pic.fleet.wx[k], pic.fleet.wy[k]) == pytest.approx((hx[0], hy[0]), abs=1.0)
@@ -198,13 +206,7 @@ def test_an_aircraft_in_rtl_is_predicted_round_its_rtl_radius_where_one_is_set()
     """ArduPlane's RTL circles home at |RTL_RADIUS|, counter-clockwise where it is negative, and
     only where it is 0 at WP_LOITER_RAD (ModeRTL::update). Read from the aircraft, it is the
     circle the others avoid; the fake flies the same circle."""
-    a, b = head_on(gap=1500.0)
-    b.params["RTL_RADIUS"] = -150.0
-    w = World([a, b])
-    w.run(6.0)
-    b.set_mode(Mode.RTL, w.now)
-    w.run(3.0)
-    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    w, b, pic, keys = _b_switched_to(Mode.RTL, RTL_RADIUS=-150.0)
     assert pic.fleet.loiter[keys.index((0, 2))] == pytest.approx(-150.0)
     assert (b.target.radius, b.target.ccw) == (150.0, True)
 
@@ -213,12 +215,7 @@ def test_an_aircraft_in_loiter_is_predicted_round_the_circle_it_began_where_it_w
     """An operator puts B in LOITER: ArduPlane circles where the mode was entered
     (ModeLoiter::_enter -> Plane::do_loiter_at_location: current_loc) at WP_LOITER_RAD. The
     others avoid it there, not on the mission it left; back in AUTO it is on its mission again."""
-    a, b = head_on(gap=1500.0)
-    w = World([a, b])
-    w.run(6.0)
-    b.set_mode(Mode.LOITER, w.now)
-    w.run(3.0)
-    pic, keys = w.gs.last_picture, [t.key for t in w.gs.last_tracks]
+    w, b, pic, keys = _b_switched_to(Mode.LOITER)
     k = keys.index((0, 2))
     cx, cy = w.gs.frame.to_local(np.array([b.target.lat]), np.array([b.target.lon]))   # the fake's centre
     # its first fix seen in the mode: within a HEARTBEAT period's flight of where it entered it
