@@ -307,16 +307,18 @@ def test_the_service_keeps_four_sized_22_mps_arduplanes_apart_coordinated():
 LIVE = P.replace(nav_gain=4.0 * math.pi * 0.75 / 17.0, roll_tc=0.5, dtheta_max=45.0)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_lagged_rollout_is_the_oracles(seed):
+@pytest.mark.parametrize("seed,roll_rate", [(1, 0.0), (2, 0.0), (3, 0.0), (1, 20.0), (2, 20.0)])
+def test_lagged_rollout_is_the_oracles(seed, roll_rate):
     # the planner's closed-form sub-steps against the oracle's own Euler integration of the
-    # same turn law, every row's closest approach, each aircraft already in a turn
+    # same turn law, every row's closest approach, each aircraft already in a turn; with a bank
+    # rate limit (roll_rate_max) too
+    live = LIVE.replace(roll_rate_max=roll_rate)
     f = random_fleet(10, 350.0, seed)
     rate = np.random.default_rng(seed).uniform(-25.0, 25.0, 10)
     f = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0), turn_rate=rate)
-    d = policy.step(f, None, LIVE, "coordinated")
+    d = policy.step(f, None, live, "coordinated")
     hold = np.where(np.isfinite(d.target), d.hold, 0.0)
-    _, per_row = coordinated.oracle_min_separation(f, d.target, hold, LIVE, substeps=100)
+    _, per_row = coordinated.oracle_min_separation(f, d.target, hold, live, substeps=100)
     fin = np.isfinite(d.min_sep)
     assert fin.any() and (d.cluster >= 0).any()
     # the planner measures between its 1 s points along chords; the oracle along the arcs: each
@@ -324,8 +326,12 @@ def test_lagged_rollout_is_the_oracles(seed):
     w = math.radians(LIVE.dtheta_max)
     sagitta = 12.0 / w * (1.0 - math.cos(w * LIVE.coord_dt / 2.0))
     assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=2.0 * sagitta + 0.3)
+    if roll_rate > 0:
+        # and the bank rate limit is not a rounding either
+        _, free = coordinated.oracle_min_separation(f, d.target, hold, live.replace(roll_rate_max=0.0), substeps=100)
+        assert np.max(np.abs(free[fin] - per_row[fin])) > 2.0 * sagitta + 0.3
     # and the lag is not a rounding: the same plans flown turning at once come out elsewhere
-    _, at_once = coordinated.oracle_min_separation(f, d.target, hold, LIVE.replace(nav_gain=0.0))
+    _, at_once = coordinated.oracle_min_separation(f, d.target, hold, live.replace(nav_gain=0.0))
     assert np.max(np.abs(at_once[fin] - per_row[fin])) > 3.0
 
 
@@ -376,6 +382,11 @@ def test_sized_gives_the_slowest_aircrafts_turn_law():
     assert p.nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0 * P.nav_turn_eff)
     assert sized(P.replace(nav_turn_eff=1.0), [a, b]).nav_gain == pytest.approx(4 * math.pi * 0.75 / 17.0)
     assert p.roll_tc == 0.5
+    # the least bank rate limit (RLL2SRV_RMAX); one of 0 has none, and none known is none
+    a.roll_rate_max_dps, b.roll_rate_max_dps = 0.0, 90.0
+    assert sized(P, [a, b]).roll_rate_max == 90.0
+    b.roll_rate_max_dps = None
+    assert sized(P, [a, b]).roll_rate_max == P.roll_rate_max == 0.0
     # the kinematic Easystar reports no guidance period: the 1 Hz world's turn stays
     e = Performance(cruise_mps=11.176, bank_limit_deg=41.0)
     assert sized(P, [e]).nav_gain == 0.0

@@ -172,3 +172,27 @@ def test_toward_goals_live_follows_the_same_law():
     x, y, h, _ = ode(0.0, 0.0, 0.0, 0.0, 90.0, 22.0, 2.0, LIVE)
     assert float(got[0][0]) == pytest.approx(x, abs=0.3) and float(got[1][0]) == pytest.approx(y, abs=0.3)
     assert abs(float(got[2][0]) - h) < 0.5
+
+
+def test_a_bank_reversal_takes_the_time_the_bank_rate_limit_gives():
+    """ArduPlane's roll controller limits the bank's own rate (RLL2SRV_RMAX, 90 deg/s on SITL's
+    plane.parm: AP_RollController::_get_rate_out). An aircraft turning left at its cap, told to
+    turn hard right, rolls from the bank its rate needs to the opposite one no faster than that:
+    the time its turn rate takes from -cap to +0.95 cap is the bank's swing over the limit, taken
+    here from the bank angle (atan(omega v / (eff g))) and not from the code's own formula. With
+    no limit the lag alone reverses it more than twice as fast."""
+    p = LIVE.replace(nav_gain=2.0, roll_tc=0.05, dtheta_max=30.0, roll_rate_max=90.0)
+    v, g = 22.0, predict.GRAVITY * p.nav_turn_eff
+
+    def bank(rate):
+        return math.degrees(math.atan(math.radians(rate) * v / g))
+
+    def reversal_s(q, ds=0.001):
+        rate, t = -q.dtheta_max, 0.0
+        while rate < 0.95 * q.dtheta_max:
+            _, rate = predict.turn_substep(90.0, rate, ds, q, v)
+            t += ds
+        return t
+    want = (bank(0.95 * p.dtheta_max) - bank(-p.dtheta_max)) / p.roll_rate_max
+    assert reversal_s(p) == pytest.approx(want, rel=0.05)
+    assert reversal_s(p.replace(roll_rate_max=0.0)) < 0.5 * want

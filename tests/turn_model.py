@@ -28,6 +28,9 @@ from groundstation.avoid.predict import toward_goals_turning         # noqa: E40
 from groundstation.mav.performance import Performance, sized         # noqa: E402
 
 NAMES = ("guided_90_22", "guided_180_22", "guided_90_12", "guided_180_12")
+# the recordings' sidecars do not read RLL2SRV_RMAX back; SITL's Tools/autotest/models/plane.parm
+# sets it to 90 deg/s (the bank's rate limit, AP_RollController::_get_rate_out)
+PLANE_PARM_RLL2SRV_RMAX = 90.0
 
 
 def compare(name: str, gain_scale: float = 1.0) -> dict:
@@ -39,7 +42,8 @@ def compare(name: str, gain_scale: float = 1.0) -> dict:
         return float(read[n]["value"]) if read.get(n) else None
     perf = Performance(cruise_mps=speed0, bank_limit_deg=value("ROLL_LIMIT_DEG"),
                        loiter_radius_m=value("WP_LOITER_RAD"), nav_period_s=value("NAVL1_PERIOD"),
-                       nav_damping=value("NAVL1_DAMPING"), roll_tc_s=value("RLL2SRV_TCONST"))
+                       nav_damping=value("NAVL1_DAMPING"), roll_tc_s=value("RLL2SRV_TCONST"),
+                       roll_rate_max_dps=value("RLL2SRV_RMAX") or PLANE_PARM_RLL2SRV_RMAX)
     p = sized(PAPER, [perf])
     p = p.replace(nav_gain=p.nav_gain * gain_scale)
     frame = geo.LocalFrame(lat0, lon0)

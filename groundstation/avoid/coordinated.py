@@ -808,14 +808,19 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
                 if lagged:
                     # the live turn's law by Euler's rule in small steps: the rate demanded is
                     # gain * sin(error) (error within +-90 deg), capped at dtheta_max; the rate
-                    # follows it at 1 / roll_tc (at once when 0)
+                    # follows it at 1 / roll_tc (at once when 0), no faster than roll_rate_max allows
                     err = max(-90.0, min(90.0, wrap(wants[k] - new_hdg[k])))
                     demand = math.degrees(p.nav_gain * math.sin(math.radians(err)))
                     demand = max(-p.dtheta_max, min(p.dtheta_max, demand))
-                    if p.roll_tc > 0:
-                        rates[k] += (demand - rates[k]) * min(1.0, ds / p.roll_tc)
-                    else:
-                        rates[k] = demand
+                    change = (demand - rates[k]) * min(1.0, ds / p.roll_tc) if p.roll_tc > 0 else demand - rates[k]
+                    if p.roll_rate_max > 0:
+                        # no faster than the bank's own rate limit lets the turn rate change
+                        g = predict.GRAVITY * p.nav_turn_eff
+                        v = max(speed[k], 1.0)
+                        tb = math.radians(rates[k]) * v / g
+                        lim = g / v * (1.0 + tb * tb) * p.roll_rate_max * ds
+                        change = max(-lim, min(lim, change))
+                    rates[k] += change
                     new_hdg[k] = (new_hdg[k] + rates[k] * ds) % 360.0
                     r = math.radians(new_hdg[k])
                     x, y = x + speed[k] * ds * math.sin(r), y + speed[k] * ds * math.cos(r)

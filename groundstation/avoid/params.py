@@ -210,6 +210,10 @@ class Params:
     # airframe may turn better; a lower share predicts the wider swing, the safe side at a fence.
     nav_turn_eff: float = 0.74
     roll_tc: float = 0.0              # s: the turn rate's first-order lag behind its demand (0: none)
+    # deg/s: the bank's own rate limit (ArduPlane's RLL2SRV_RMAX, AP_RollController::_get_rate_out;
+    # 0: none), through which the turn rate changes no faster (predict.rate_change_limit);
+    # set by performance.sized. SITL's plane.parm has 90.
+    roll_rate_max: float = 0.0
     turn_sub_dt: float = 0.25         # s per integration sub-step of the lagged turn (0.1 closes on the oracle no nearer)
 
     # --- latency compensation in the live service (not in the paper) -----------------------

@@ -35,6 +35,7 @@ class Performance:
     nav_period_s: float | None = None      # NAVL1_PERIOD / NPFG_PERIOD
     nav_damping: float | None = None       # NAVL1_DAMPING / NPFG_DAMPING
     roll_tc_s: float | None = None         # RLL2SRV_TCONST / FW_R_TC
+    roll_rate_max_dps: float | None = None  # RLL2SRV_RMAX (ArduPlane; 0: no limit)
     climb_mps: float | None = None         # TECS_CLMB_MAX / FW_T_CLMB_MAX
     sink_mps: float | None = None          # TECS_SINK_MAX / FW_T_SINK_MAX
     adsb_icao_id: float | None = None      # ADSB_ICAO_ID (ArduPilot): its own ADS-B address
@@ -193,10 +194,11 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
       most ``turn_cap_dps``: a target turned further than the aircraft can turn in a second
       makes its L1 controller bank to its limit at once, which is the response wanted.
 
-    * ``nav_gain`` and ``roll_tc`` (how the coordinated mode's candidates turn:
-      params.py) are the slowest aircraft's: the least L1 gain (``Performance.nav_gain``),
-      times the share of it an airframe turns at (``nav_turn_eff``), and the longest roll lag,
-      so that no aircraft is planned to turn faster than it can.
+    * ``nav_gain``, ``roll_tc`` and ``roll_rate_max`` (how the predictions and the coordinated
+      mode's candidates turn: params.py) are the slowest aircraft's: the least L1 gain
+      (``Performance.nav_gain``), times the share of it an airframe turns at (``nav_turn_eff``),
+      the longest roll lag, and the least bank rate limit (RLL2SRV_RMAX; one of 0 has none), so
+      that no aircraft is planned to turn faster than it can.
 
     Aircraft whose performance is not (yet) known change nothing; nor does a fleet of
     kinematic Easystars (no response time, 22.5 deg/s), so the paper's world is unchanged."""
@@ -204,10 +206,13 @@ def sized(p, perfs: list[Performance], turn_cap_dps: float = 45.0):
     turns = [t for t in (f.turn_rate_dps for f in perfs) if t is not None]
     gains = [g for g in (f.nav_gain for f in perfs) if g is not None]
     lags = [t for t in (f.roll_lag_s for f in perfs) if t is not None]
+    roll_rates = [r for r in (f.roll_rate_max_dps for f in perfs if f.nav_gain is not None) if r and r > 0]
     changes = {}
     if gains:
         changes["nav_gain"] = float(min(gains)) * p.nav_turn_eff
         changes["roll_tc"] = float(max(lags))
+        if roll_rates:
+            changes["roll_rate_max"] = float(min(roll_rates))
     if responses:
         changes["cpa_horizon"] = p.cpa_horizon + max(responses)
     if turns:

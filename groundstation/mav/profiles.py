@@ -108,6 +108,7 @@ ARDUPLANE = AutopilotProfile(
                         # ModeRTL::update: RTL circles home at |RTL_RADIUS| (0: WP_LOITER_RAD)
                         "RTL_RADIUS": "rtl_radius_m",
                         "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
+                        "RLL2SRV_RMAX": "roll_rate_max_dps",
                         "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps",
                         # AP_ADSB's ADSB_ICAO_ID: its own address, to know its own ADS-B report
                         "ADSB_ICAO_ID": "adsb_icao_id"})
