@@ -603,8 +603,8 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     assert pb.perf.cruise_mps == 12.0 and pb.perf.nav_period_s == 17.0
     # the Easystar has no guidance period, roll lag, climb limits or RTL radius to report (it flies level):
     # PARAM_ERROR, given up at once
-    assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_RMAX", "RLL2SRV_TCONST", "RTL_RADIUS", "TECS_CLMB_MAX",
-                                 "TECS_SINK_MAX"]
+    assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_RMAX", "RLL2SRV_TCONST", "RTL_RADIUS",
+                                  "TECS_CLMB_MAX", "TECS_SINK_MAX"]
     assert pc.perf.response_s is None
     assert pc.perf.observed_mps == pytest.approx(11.176, abs=0.05)
     assert pc.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)        # its bank limit says so back
