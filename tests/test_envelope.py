@@ -552,3 +552,30 @@ def test_a_held_aircraft_is_not_handed_back_while_its_waypoint_lies_nearly_behin
     out = Acting(Config(), None, None).mission_exits(NS(fleet=f, p=p.replace(fence_ask_max=180.0), next_x=None,
                                                         next_y=None), [v, v], np.array([True, True]))
     assert out.tolist() == [False, False]
+
+
+def test_a_manoeuvre_grazing_the_fence_is_not_planned():
+    """On SITL, at the take, an aircraft 102 m inside its fence's west edge (beyond FENCE_MARGIN
+    2 m), heading 265 at its climb-out speed of 29 m/s and turning right at 19 deg/s, was planned
+    a left turn to 175 held 5 s: predicted to keep 4.3 m from the edge, it went 3 m out. Every
+    candidate's flight now keeps fence_flight_clearance (15 m) beyond the margin, or half the room
+    the aircraft has now if less; with none, that candidate is feasible and the planner took it."""
+    from groundstation.avoid import coordinated, policy
+    from groundstation.avoid.fleet import APFState, Fleet
+    from groundstation.avoid.params import PAPER
+    env = Envelope(inclusion=[SQUARE], margin=2.0)             # west edge at x = -500
+    x0 = -500.0 + 2.0 + 102.0
+    wx, wy = x0 + 300.0 * np.sin(np.radians(48.0)), 300.0 * np.cos(np.radians(48.0))
+    f = Fleet.make(np.array([x0, 400.0]), np.array([0.0, 400.0]), np.array([265.0, 0.0]), np.array([wx, 400.0]),
+                   np.array([wy, 800.0]), speed=np.array([29.1, 22.0]), turn_rate=np.array([18.9, 0.0]),
+                   envelopes=[env, env])
+    p = PAPER.replace(nav_gain=4 * np.pi * 0.75 / 15.0 * PAPER.nav_turn_eff, roll_tc=0.25, dtheta_max=45.0,
+                      roll_rate_max=90.0)
+
+    def feasible(q):
+        plan = coordinated._Plan(f, APFState.empty(2), policy.step(f, None, q, "tuned"), q)
+        plan.expand(np.array([0]))
+        col = int(np.flatnonzero((np.abs(plan.target[0] - 175.0) < 1e-6) & (plan.hold[0] == q.coord_t_return))[0])
+        return bool(np.isfinite(plan.unary[0, col]))
+    assert not feasible(p)
+    assert feasible(p.replace(fence_flight_clearance=0.0))

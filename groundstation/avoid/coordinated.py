@@ -49,7 +49,7 @@ one file so that a change to one is read beside the other.
 from __future__ import annotations
 
 import math
-
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -337,6 +337,10 @@ class _Plan:
             for k in np.flatnonzero(self.active & f.controlled):
                 env = f.envelopes[k]
                 if env is not None and env.horizontal:
+                    # and keeps fence_flight_clearance beyond the margin (half the room it has now at most)
+                    c = min(p.fence_flight_clearance, 0.5 * max(env.boundary(float(f.x[k]), float(f.y[k]))[0], 0.0))
+                    if c > 0:
+                        env = replace(env, margin=env.margin + c)
                     out = ~env.inside(self.x[k], self.y[k]).all(axis=-1)
                     out[0] = False
                     u[k, out] = np.inf
