@@ -195,7 +195,7 @@ def _candidates(bearing: np.ndarray, step_deg: float) -> np.ndarray:
 
 def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, tx, ty,
                     step_deg: float = 15.0, dist_min=None, lengths: int = 3,
-                    clearance: float = 0.0, prefer=None, flight_clearance=0.0) -> tuple[np.ndarray, np.ndarray]:
+                    clearance: float = 0.0, prefer=None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`inside_bearing` with a flight, for every row at once (each row its own envelope
     ``envs[k]``, aircraft at (x0, y0) on ``heading`` at ``speed`` turning at ``rate``, its target
     ``dist`` from (tx, ty) on ``bearing``): every candidate bearing of every row flown in one set
@@ -203,8 +203,7 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
     same arithmetic as one row alone: the live decision needs it for every steered aircraft in a
     fenced field each tick.
 
-    ``clearance`` (a number, or (n,)): m the target itself keeps inside the envelope beyond its margin;
-    ``flight_clearance`` (likewise): m the flight to it keeps beyond the margin.
+    ``clearance`` (a number, or (n,)): m the target itself keeps inside the envelope beyond its margin.
 
     ``dist_min`` (n,), optional: each bearing is tried at ``lengths`` target distances, from
     ``dist`` down to ``dist_min``, before the next bearing is: near a fence the field's bearing
@@ -230,14 +229,7 @@ def inside_bearings(envs: list, x0, y0, bearing, dist, heading, speed, rate, p, 
     gy = (np.asarray(ty, float)[:, None] + leng * np.cos(np.radians(cand))).ravel()
     x, y, h, r, v = rep(x0), rep(y0), rep(heading), rep(rate), np.repeat(speed, m)
     steps = np.maximum(np.ceil(leng.ravel() / v).astype(int), 1)
-    fclear = np.broadcast_to(np.asarray(flight_clearance, float), (n,))
-    if (fclear > 0).any():
-        wide: dict = {}
-        for e, c in zip(envs, fclear.tolist()):
-            wide.setdefault((id(e), c), replace(e, margin=e.margin + max(c, 0.0)))
-        inside = inside_each([wide[(id(e), c)] for e, c in zip(envs, fclear.tolist()) for _ in range(m)])
-    else:
-        inside = inside_each([env for env in envs for _ in range(m)])
+    inside = inside_each([env for env in envs for _ in range(m)])
     goal_inside = inside
     clear = np.broadcast_to(np.asarray(clearance, float), (n,))
     if (clear > 0).any():

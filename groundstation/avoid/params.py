@@ -165,12 +165,14 @@ class Params:
     # took one, and an aircraft 110 m from the edge (fake launch) turned the other into it. 135:
     # 162 deg less a second of the top turn rate (26 deg/s on SITL), for the heading to move on.
     fence_ask_max: float = 135.0
-    # m beyond FENCE_MARGIN a predicted flight must keep from the fence to be planned or sent
-    # (coordinated's candidates, envelope.inside_bearings), or half the room the aircraft has now
-    # if less (one flying along the edge may still come a little nearer it to avoid traffic):
-    # the turn model's error against ArduPlane's flight. On SITL a candidate predicted to
-    # keep 4.3 m from the edge at 29 m/s (an aircraft at its climb-out speed) took its aircraft
-    # 3 m out.
+    # m beyond FENCE_MARGIN a coordinated candidate's predicted flight must keep from the fence
+    # to be planned, or half the room the aircraft has now if less (one flying along the edge may
+    # still come a little nearer it to avoid traffic): the turn model's error against
+    # ArduPlane's flight. On SITL a candidate predicted to keep 4.3 m from the edge at 29 m/s (an
+    # aircraft at its climb-out speed) took its aircraft 3 m out. The target check every mode
+    # sends by (envelope.inside_bearings) keeps FENCE_MARGIN alone: with the clearance there too,
+    # tuned's collisions 5 s or more after the fence enable rose from 57 to 81 over twelve fake
+    # launches, its bearings near an edge refused more often.
     fence_flight_clearance: float = 15.0
     # Fence edges and exclusion zones repel as static obstacles do in the APF literature
     # (Khatib's obstacle potential; apf.wall_forces): an aircraft the traffic is steering feels,

@@ -202,12 +202,10 @@ def plan(d: apf.Decision, pic: Picture, controlled, held, last_repelled, resume_
         lo = None if dist_min is None else np.asarray(dist_min, float)[fenced]
         # the target's clearance, but never more than the room the aircraft has now
         clear = np.minimum(clearance, np.maximum(walls(envs, x0[fenced], y0[fenced])[0], 0.0)) if clearance > 0 else 0.0
-        # and the flight's (params.py fence_flight_clearance), from where it is predicted to be
-        fclear = np.minimum(pic.p.fence_flight_clearance, 0.5 * np.maximum(walls(envs, f.x[fenced], f.y[fenced])[0], 0.0))
         brg, length = inside_bearings(
             envs, f.x[fenced], f.y[fenced], bearing[fenced], dist[fenced], f.heading[fenced],
             pic.speed[fenced], rate, pic.p, x0[fenced], y0[fenced], dist_min=lo, clearance=clear,
-            prefer=None if flying is None else np.asarray(flying, float)[fenced], flight_clearance=fclear)
+            prefer=None if flying is None else np.asarray(flying, float)[fenced])
         inside = dict(zip(fenced.tolist(), zip(brg.tolist(), length.tolist())))
     for k in np.flatnonzero(controlled):
         if steer[k]:
