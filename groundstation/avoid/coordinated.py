@@ -819,10 +819,7 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
                     change = (demand - rates[k]) * min(1.0, ds / p.roll_tc) if p.roll_tc > 0 else demand - rates[k]
                     if p.roll_rate_max > 0:
                         # no faster than the bank's own rate limit lets the turn rate change
-                        g = predict.GRAVITY * p.nav_turn_eff
-                        v = max(speed[k], 1.0)
-                        tb = math.radians(rates[k]) * v / g
-                        lim = g / v * (1.0 + tb * tb) * p.roll_rate_max * ds
+                        lim = float(predict.rate_change_limit(rates[k], speed[k], p)) * ds
                         change = max(-lim, min(lim, change))
                     rates[k] += change
                     new_hdg[k] = (new_hdg[k] + rates[k] * ds) % 360.0

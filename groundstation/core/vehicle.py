@@ -206,10 +206,8 @@ class Vehicle:
             self._circling_at = (self.track.fix.lat, self.track.fix.lon)
 
     def _circling_centre(self):
-        """(lat, lon) of the circle it flies in a loiter mode (on_mode_seen), else None."""
-        phases = self.profile.phases
-        if phases is None or self.track.custom_mode not in phases.circling:
-            return None
+        """(lat, lon) of the circle it flies in a loiter mode, else None (on_mode_seen keeps it:
+        it follows every HEARTBEAT, the one source of the mode)."""
         return self._circling_at
 
     def steering_for(self):

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from groundstation.avoid.predict import GRAVITY
 from groundstation.mav.mission import addressed_to
 from groundstation.mav.rtt import RttEstimator
 
-GRAVITY = 9.80665
 
 
 @dataclass
