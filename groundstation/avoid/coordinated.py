@@ -224,15 +224,20 @@ def trajectory_cost(ax, ay, bx, by, pad, reach, p: Params) -> np.ndarray:
     # taken are the same to the last bit
     sq = rx * rx + ry * ry
     bound = (thr + reach[:, None] / 2.0) * (1.0 + 1e-9)
-    ee, kk = np.nonzero(np.minimum(sq[:, :-1], sq[:, 1:]) < bound * bound)
+    k1 = rx.shape[1]
+    # the steps that pass, as flat indices: into the (E, K) steps and into the (E, K + 1) points
+    fs = np.flatnonzero(np.minimum(sq[:, :-1], sq[:, 1:]) < bound * bound)
+    ee = fs // (k1 - 1)
+    f0 = fs + ee
+    rxf, ryf = rx.ravel(), ry.ravel()
+    r0x, r0y, r1x, r1y = rxf.take(f0), ryf.take(f0), rxf.take(f0 + 1), ryf.take(f0 + 1)
     if len(ee):
-        lo = np.minimum(np.hypot(rx[ee, kk], ry[ee, kk]), np.hypot(rx[ee, kk + 1], ry[ee, kk + 1])) - reach[ee] / 2.0
+        lo = np.minimum(np.hypot(r0x, r0y), np.hypot(r1x, r1y)) - reach[ee] / 2.0
         keep = lo < thr[ee, 0]
-        ee, kk = ee[keep], kk[keep]
+        ee, r0x, r0y, r1x, r1y = ee[keep], r0x[keep], r0y[keep], r1x[keep], r1y[keep]
     if len(ee) == 0:
         return np.zeros(e)
-    r0x, r0y = rx[ee, kk], ry[ee, kk]
-    drx, dry = rx[ee, kk + 1] - r0x, ry[ee, kk + 1] - r0y
+    drx, dry = r1x - r0x, r1y - r0y
     den = drx * drx + dry * dry
     sf = np.clip(-(r0x * drx + r0y * dry) / np.where(den > 1e-12, den, 1.0), 0.0, 1.0)
     dmin = np.hypot(r0x + sf * drx, r0y + sf * dry)
@@ -276,6 +281,7 @@ class _Plan:
         self.work = 0.0
         self.v = np.full(n, p.d_onesec) if fleet.speed is None else np.asarray(fleet.speed, float)
         self.tables: dict[int, np.ndarray] = {}
+        self.have = np.zeros(len(self.i), bool)       # pairs whose table is in self.tables
         self._zero = np.zeros((self.m, self.m))
         self._env = None
 
@@ -289,8 +295,10 @@ class _Plan:
         if len(rows):
             new = np.zeros(len(self.fleet), bool)
             new[rows] = True
-            for q1 in np.flatnonzero(new[self.i] | new[self.j]).tolist():
-                self.tables.pop(q1, None)
+            stale = np.flatnonzero(self.have & (new[self.i] | new[self.j]))
+            for q1 in stale.tolist():
+                del self.tables[q1]
+            self.have[stale] = False
             self._lost_flights()
             p, sub = self.p, self.fleet.subset(rows)
             x, y, h, r = rollout(sub, self.target[rows], self.hold[rows], p)
@@ -300,9 +308,15 @@ class _Plan:
                                        pre_s=p.coord_t_lost)
                 self.lx[rows], self.ly[rows] = lx, ly
             self.active[rows] = True
-        self.unary = self._unary(self.state, self.reached)
-        self.unary[~self.active, 1:] = np.inf
-        self._env = None
+        # a row's costs and envelope are its own: only the rows just expanded change
+        if self.unary is None:
+            self.unary = self._unary(np.arange(len(self.fleet)))
+            self.unary[~self.active, 1:] = np.inf
+        elif len(rows):
+            self.unary[rows] = self._unary(rows)
+        if self._env is not None and len(rows):
+            cx, cy, r = self._env
+            cx[rows], cy[rows], r[rows] = self._row_envelopes(rows)
 
     def _lost_flights(self) -> None:
         """Every row's own flight (column 0) if this decision's command is lost, copied to every
@@ -312,29 +326,34 @@ class _Plan:
                                    pre_s=self.p.coord_t_lost)
             self.lx, self.ly = np.repeat(lx, self.m, axis=1), np.repeat(ly, self.m, axis=1)
 
-    def _unary(self, state: APFState, reached) -> np.ndarray:
-        p, f = self.p, self.fleet
-        has = np.isfinite(f.wx) & np.isfinite(f.wy)
-        end_x, end_y = self.x[..., -1], self.y[..., -1]
-        d_end = np.where(reached, 0.0, np.hypot(np.where(has, f.wx, 0.0)[:, None] - end_x,
-                                                 np.where(has, f.wy, 0.0)[:, None] - end_y))
-        v = p.d_onesec if f.speed is None else np.asarray(f.speed, float)
+    def _unary(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), M): each row's own cost of each candidate, its mission progress and its
+        stability; inf where infeasible. A row's costs are its own alone."""
+        p, f, state = self.p, self.fleet, self.state
+        wx, wy, x0, y0, hd = f.wx[rows], f.wy[rows], f.x[rows], f.y[rows], f.heading[rows]
+        target = self.target[rows]
+        has = np.isfinite(wx) & np.isfinite(wy)
+        end_x, end_y = self.x[rows, :, -1], self.y[rows, :, -1]
+        d_end = np.where(self.reached[rows], 0.0, np.hypot(np.where(has, wx, 0.0)[:, None] - end_x,
+                                                           np.where(has, wy, 0.0)[:, None] - end_y))
+        v = p.d_onesec if f.speed is None else np.asarray(f.speed, float)[rows]
         # (an aircraft standing still, on the ground, has no flight to make progress along)
-        flight = np.maximum(np.broadcast_to(v * p.coord_horizon, (len(f),)), 1e-6)[:, None]
+        flight = np.maximum(np.broadcast_to(v * p.coord_horizon, (len(rows),)), 1e-6)[:, None]
         progress = np.where(has[:, None], (d_end - d_end[:, :1]) / flight, 0.0)
-        attr = np.where(has, compass(np.where(has, f.wx, 0.0) - f.x, np.where(has, f.wy, 0.0) - f.y), f.heading)
-        ref = np.where(np.isfinite(state.target), state.target, attr)
-        brg = np.where(np.isnan(self.target), attr[:, None], self.target)
+        attr = np.where(has, compass(np.where(has, wx, 0.0) - x0, np.where(has, wy, 0.0) - y0), hd)
+        ref = np.where(np.isfinite(state.target[rows]), state.target[rows], attr)
+        brg = np.where(np.isnan(target), attr[:, None], target)
         stab = np.abs(wrap180(brg - ref[:, None])) / 180.0
         u = p.coord_w_progress * progress + p.coord_w_stability * stab
-        u[~f.controlled, 1:] = np.inf
+        u[~f.controlled[rows], 1:] = np.inf
         # keeping last decision's choice when there was none is flying to the waypoint
-        u[np.isnan(self.target[:, LAST]), LAST] = np.inf
+        u[np.isnan(target[:, LAST]), LAST] = np.inf
         if f.envelopes is not None:
             # a manoeuvre whose flight over the horizon leaves the aircraft's envelope is
             # infeasible (ArduPlane flies FENCE_ACTION on the breach: Plane::fence_check); its
             # own mission (column 0) is its autopilot's, and stays the fallback
-            for k in np.flatnonzero(self.active & f.controlled):
+            for r in np.flatnonzero(self.active[rows] & f.controlled[rows]):
+                k = int(rows[r])
                 env = f.envelopes[k]
                 if env is not None and env.horizontal:
                     # and keeps fence_flight_clearance beyond the margin (half the room it has now at most)
@@ -343,7 +362,7 @@ class _Plan:
                         env = replace(env, margin=env.margin + c)
                     out = ~env.inside(self.x[k], self.y[k]).all(axis=-1)
                     out[0] = False
-                    u[k, out] = np.inf
+                    u[r, out] = np.inf
         return u
 
     # -- pair tables ----------------------------------------------------------------------
@@ -358,21 +377,24 @@ class _Plan:
         expanded flies its one prediction: its circle is that point (lost variant aside)."""
         self._lost_flights()
         rows = np.flatnonzero(self.active)
-        xs = [self.x] + ([self.lx] if self.lost else [])
-        ys = [self.y] + ([self.ly] if self.lost else [])
         cx, cy = self.x[:, 0].copy(), self.y[:, 0].copy()
         r = np.zeros_like(cx)
         if self.lost:
             r = np.hypot(self.lx[:, 0] - cx, self.ly[:, 0] - cy)
         if len(rows):
-            ax = np.concatenate([a[rows] for a in xs], axis=1)
-            ay = np.concatenate([a[rows] for a in ys], axis=1)
-            ok = np.concatenate([np.isfinite(self.unary[rows])] * len(xs), axis=1)[..., None]
-            ex = (np.where(ok, ax, -np.inf).max(axis=1) + np.where(ok, ax, np.inf).min(axis=1)) / 2.0
-            ey = (np.where(ok, ay, -np.inf).max(axis=1) + np.where(ok, ay, np.inf).min(axis=1)) / 2.0
-            cx[rows], cy[rows] = ex, ey
-            r[rows] = np.where(ok, np.hypot(ax - ex[:, None], ay - ey[:, None]), 0.0).max(axis=1)
+            cx[rows], cy[rows], r[rows] = self._row_envelopes(rows)
         return cx, cy, r
+
+    def _row_envelopes(self, rows: np.ndarray):
+        """``_envelopes`` of expanded ``rows``: over their feasible candidates."""
+        xs = [self.x] + ([self.lx] if self.lost else [])
+        ys = [self.y] + ([self.ly] if self.lost else [])
+        ax = np.concatenate([a[rows] for a in xs], axis=1)
+        ay = np.concatenate([a[rows] for a in ys], axis=1)
+        ok = np.concatenate([np.isfinite(self.unary[rows])] * len(xs), axis=1)[..., None]
+        ex = (np.where(ok, ax, -np.inf).max(axis=1) + np.where(ok, ax, np.inf).min(axis=1)) / 2.0
+        ey = (np.where(ok, ay, -np.inf).max(axis=1) + np.where(ok, ay, np.inf).min(axis=1)) / 2.0
+        return ex, ey, np.where(ok, np.hypot(ax - ex[:, None], ay - ey[:, None]), 0.0).max(axis=1)
 
     def could_conflict(self, q: np.ndarray) -> np.ndarray:
         """False where no candidate of either aircraft of pair q can come within coord_d_safe
@@ -389,12 +411,13 @@ class _Plan:
         return ~(bound >= self.p.coord_d_safe + self.pad[q])        # nan: compute it
 
     def _missing(self, q: np.ndarray) -> np.ndarray:
-        todo = np.array([k for k in q.tolist() if k not in self.tables], dtype=np.intp)
+        todo = q[~self.have[q]]
         if len(todo) == 0:
             return todo
         maybe = self.could_conflict(todo)
         for k in todo[~maybe].tolist():
             self.tables[k] = self._zero
+        self.have[todo[~maybe]] = True
         return todo[maybe]
 
     def _work(self, q: np.ndarray) -> float:
@@ -414,9 +437,15 @@ class _Plan:
         thr = self.p.coord_d_safe + self.fleet.pad[i] + self.fleet.pad[j]
         rj = np.maximum(r[j, :-1], r[j, 1:])[:, None, :]
         near = np.zeros((len(i), self.m), bool)
-        for tx, ty in ([(self.x, self.y)] + ([(self.lx, self.ly)] if self.lost else [])):
-            d = step_separation(tx[i], ty[i], cx[j][:, None, :], cy[j][:, None, :], True)
-            near |= ~(np.min(d - rj, axis=-1) >= thr[:, None])
+        # a row not expanded has one feasible candidate, its own flight (column 0): only it is flown
+        full = self.active[i]
+        for cols, sel in ((slice(None), full), (slice(0, 1), ~full)):
+            if not sel.any():
+                continue
+            ii, jj = i[sel], j[sel]
+            for tx, ty in ([(self.x, self.y)] + ([(self.lx, self.ly)] if self.lost else [])):
+                d = step_separation(tx[ii, cols], ty[ii, cols], cx[jj][:, None, :], cy[jj][:, None, :], True)
+                near[sel, cols] |= ~(np.min(d - rj[sel], axis=-1) >= thr[sel][:, None])
         return near & np.isfinite(self.unary[i])
 
     def ensure_tables(self, q: np.ndarray, chunk: int = 20000) -> None:
@@ -456,6 +485,7 @@ class _Plan:
         tables[qq, aa, bb] = flat
         for k, q1 in enumerate(todo.tolist()):
             self.tables[q1] = tables[k]
+        self.have[todo] = True
 
     # -- one cluster ----------------------------------------------------------------------
     def incident(self, members: np.ndarray) -> np.ndarray:
