@@ -596,7 +596,7 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     assert pa.perf.read == {"AIRSPEED_CRUISE": 22.0, "ROLL_LIMIT_DEG": 65.0, "WP_LOITER_RAD": 80.0,
                             "NAVL1_PERIOD": 15.0, "NAVL1_DAMPING": 0.75, "RLL2SRV_TCONST": 0.25,
                             "TECS_CLMB_MAX": 5.0, "TECS_SINK_MAX": 5.0, "ADSB_ICAO_ID": 0.0, "RTL_RADIUS": 0.0,
-                            "RLL2SRV_RMAX": 90.0}
+                            "RLL2SRV_RMAX": 90.0, "WP_RADIUS": 50.0}
     assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD", "NPFG_DAMPING", "FW_R_TC",
                                  "FW_T_CLMB_MAX", "FW_T_SINK_MAX"}
     assert pa.perf.climb_limit == 5.0 and pb.perf.sink_limit == 5.0
@@ -604,8 +604,15 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     # the Easystar has no guidance period, roll lag, climb limits or RTL radius to report (it flies level):
     # PARAM_ERROR, given up at once
     assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_RMAX", "RLL2SRV_TCONST", "RTL_RADIUS",
-                                  "TECS_CLMB_MAX", "TECS_SINK_MAX"]
+                                  "TECS_CLMB_MAX", "TECS_SINK_MAX", "WP_RADIUS"]
     assert pc.perf.response_s is None
+    # a held aircraft's waypoints are passed by its autopilot's rule: ArduPlane's turn distance and
+    # finish line where it reports WP_RADIUS and an L1 period; the Easystar, and PX4 (not
+    # modelled), within d_thres alone
+    accept, finish = w.vehicle(1).waypoint_reach(12.0)
+    assert finish and accept(90.0) == pytest.approx(50.0)
+    assert w.vehicle(2).waypoint_reach(12.0) == (12.0, False)
+    assert w.vehicle(3).waypoint_reach(12.0) == (12.0, False)
     assert pc.perf.observed_mps == pytest.approx(11.176, abs=0.05)
     assert pc.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)        # its bank limit says so back
     assert pa.perf.response_s == pytest.approx(0.75 * 15.0 / math.pi + 0.25)

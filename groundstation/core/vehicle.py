@@ -25,6 +25,19 @@ from groundstation.mav.tracks import ClockOffset, Track
 log = logging.getLogger("groundstation")
 
 
+def past_finish_line(start, end, here) -> bool:
+    """Location::past_interval_finish_line: ``here`` (lat, lon) is past the line through ``end``
+    square to the leg from ``start`` (Location::line_path_proportion >= 1; a leg under a metre
+    long counts as passed)."""
+    leg = float(geo.distance(start[0], start[1], end[0], end[1]))
+    if leg < 0.0316:                            # line_path_proportion: dsq < 0.001 m^2
+        return True
+    d = float(geo.distance(start[0], start[1], here[0], here[1]))
+    off = math.radians(float(geo.bearing(start[0], start[1], here[0], here[1]))
+                       - float(geo.bearing(start[0], start[1], end[0], end[1])))
+    return d * math.cos(off) / leg >= 1.0
+
+
 class MissionPlace:
     """The one record of where an aircraft is in its mission.
 
@@ -44,6 +57,9 @@ class MissionPlace:
         # every item's MAV_CMD by seq (a download's items, DO_ commands too): the phase of
         # flight reads the current one, the hand-back skips a takeoff already flown
         self.commands: dict[int, int] = {}
+        # where the leg to ``expected`` began while held (ArduPlane's prev_WP_loc); None: the
+        # waypoint item before it, or where the aircraft is when that is not a plain waypoint
+        self.leg_start: tuple | None = None
 
     def set_items(self, waypoints, fix, partial: bool) -> None:
         """The mission's waypoint items as (seq, lat, lon, alt above home), all of them or a
@@ -66,6 +82,8 @@ class MissionPlace:
     def on_mission_current(self, seq: int, held: bool) -> None:
         self.reported = int(seq)
         if self.expected is None or not held:
+            if self.expected != int(seq):
+                self.leg_start = None
             self.expected = int(seq)
 
     def waypoint(self, seq: int | None):
@@ -92,12 +110,40 @@ class MissionPlace:
                 return None if alt is None else float(alt)
         return None
 
-    def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
+    def _leg_from(self, lat: float, lon: float):
+        """Where the leg to ``expected`` began: the one kept, else the waypoint item before it,
+        else (that one a takeoff, or none) here."""
+        if self.leg_start is None:
+            seqs = [s for s, *_ in self.items or []]
+            k = seqs.index(self.expected) if self.expected in seqs else 0
+            prev = self.items[k - 1] if k > 0 else None
+            plain = prev is not None and self.commands.get(prev[0], mavlink.MAV_CMD_NAV_WAYPOINT) not in TAKEOFF_CMDS
+            self.leg_start = tuple(prev[1:3]) if plain else (float(lat), float(lon))
+        return self.leg_start
+
+    def advance_past(self, lat: float, lon: float, acceptance, finish_line: bool = False) -> None:
+        """Move ``expected`` on past every waypoint this fix reaches, by the autopilot's rule:
+        within ``acceptance`` (a function of the turn at the waypoint, deg, to m; a number: that
+        distance whatever the turn), or, with ``finish_line``, past the line through the waypoint
+        square to its leg (Plane::verify_nav_wp). The next leg then begins at the waypoint
+        reached, or here if that leg's finish line is already behind (Plane::set_next_WP)."""
+        accept = acceptance if callable(acceptance) else (lambda _turn, d=float(acceptance): d)
         while self.expected is not None:
             wp = self.waypoint(self.expected)
-            if wp is None or float(geo.distance(lat, lon, wp[0], wp[1])) >= d_thres:
+            if wp is None:
+                return
+            start = self._leg_from(lat, lon)
+            nxt = self.next_waypoint()
+            # Plane::setup_turn_angle: the next leg's course less this one's; 90 with no next leg
+            turn = 90.0 if nxt is None else float(geo.wrap180(geo.bearing(wp[0], wp[1], nxt[0], nxt[1])
+                                                              - geo.bearing(start[0], start[1], wp[0], wp[1])))
+            near = float(geo.distance(lat, lon, wp[0], wp[1])) <= accept(turn)
+            if not (near or (finish_line and past_finish_line(start, wp, (lat, lon)))):
                 return
             self.expected += 1
+            nwp = self.waypoint(self.expected)
+            self.leg_start = (float(lat), float(lon)) if (nwp is not None and finish_line
+                                                          and past_finish_line(wp, nwp, (lat, lon))) else wp
 
     @property
     def resume_seq(self) -> int:
@@ -216,6 +262,13 @@ class Vehicle:
         else the mission waypoint it is on. (Its rally points are not read: ArduPlane's RTL takes
         the nearest of them or home, Plane::calc_best_rally_or_home_location.)"""
         return self._home_if_returning() or self._circling_centre() or self.place.current_waypoint()
+
+    def waypoint_reach(self, d_thres: float) -> tuple:
+        """(acceptance, finish_line) for ``MissionPlace.advance_past``: its autopilot's rule
+        (``AutopilotProfile.waypoint_reach``) with its own WP_RADIUS and L1 distance, or within
+        ``d_thres`` where neither is known."""
+        rule = self.profile.waypoint_reach
+        return (float(d_thres), False) if rule is None else rule.rule(self.params.perf, d_thres)
 
     def loiter_radius(self) -> float | None:
         """m, positive clockwise: the circle it flies round the point ``steering_for`` gives, in

@@ -38,6 +38,42 @@ def px4_mode(main: int, sub: int = 0) -> int:
 
 
 @dataclass(frozen=True)
+class WaypointReach:
+    """How an autopilot decides a mission waypoint is reached, so that the service moves a held
+    aircraft's place in its mission on where its autopilot would have (and hands it back there).
+
+    ``turn_distance``: within the L1 controller's turn distance (ArduPlane's Plane::verify_nav_wp
+    takes AP_L1_Control::turn_distance(WP_RADIUS, next_turn_angle): the smaller of WP_RADIUS and
+    the L1 distance, times |next_turn_angle| / 90 below 90 deg; Plane::setup_turn_angle gives 90
+    where the mission has no next leg). ``finish_line``: or past the line through the waypoint
+    square to the leg (Location::past_interval_finish_line(prev_WP_loc, next_WP_loc))."""
+
+    turn_distance: bool = True
+    finish_line: bool = True
+
+    def rule(self, perf, d_thres: float) -> tuple:
+        """(acceptance, finish_line) for ``MissionPlace.advance_past``. ``acceptance``: the turn at
+        the waypoint (deg) to the distance from it (m) at which it counts as reached. ``perf``: the
+        aircraft's :class:`~groundstation.mav.performance.Performance`. An aircraft that reports
+        no WP_RADIUS or no guidance period (the paper's kinematic Easystar answers neither) is
+        taken to reach a waypoint within ``d_thres`` alone (the paper's rule, 4.3.5)."""
+        r, l1 = perf.wp_radius_m, perf.l1_distance_m
+        if not self.turn_distance or r is None or not r > 0 or l1 is None:
+            return float(d_thres), False
+        distance_90 = min(float(r), l1)
+
+        def acceptance(turn_angle: float) -> float:
+            turn = abs(float(turn_angle))
+            return distance_90 if turn >= 90.0 else distance_90 * turn / 90.0
+        return acceptance, self.finish_line
+
+
+# ArduPlane's rule (Plane::verify_nav_wp); PX4's is not modelled: its fixed-wing acceptance
+# radius is the position controller's own, not a parameter we can read (the paper's d_thres)
+ARDUPLANE_REACH = WaypointReach(turn_distance=True, finish_line=True)
+
+
+@dataclass(frozen=True)
 class AutopilotProfile:
     name: str
     autopilot: int                          # HEARTBEAT.autopilot (MAV_AUTOPILOT)
@@ -59,6 +95,8 @@ class AutopilotProfile:
     phases: PhaseModes | None = None
     # parameter name -> groundstation.mav.fence.FenceParams field: its geofence's settings
     fence_params: Mapping[str, str] = field(default_factory=dict)
+    # how it decides a waypoint is reached (None: within the paper's d_thres)
+    waypoint_reach: WaypointReach | None = None
 
     def set_mode_params(self, mode: int) -> tuple[float, float]:
         """(param2, param3) of DO_SET_MODE for ``mode``."""
@@ -97,7 +135,7 @@ ARDUPLANE = AutopilotProfile(
     # where it was entered (ModeLoiter::_enter -> Plane::do_loiter_at_location: current_loc)
     phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26), returning=(11,),
                       circling=(12,)),
-    fence_params=FENCE_PARAMS,
+    fence_params=FENCE_PARAMS, waypoint_reach=ARDUPLANE_REACH,
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
     names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
     # ArduPlane/Parameters.cpp (AIRSPEED_CRUISE m/s, ROLL_LIMIT_DEG, WP_LOITER_RAD m since 4.5;
@@ -107,6 +145,8 @@ ARDUPLANE = AutopilotProfile(
                         "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
                         # ModeRTL::update: RTL circles home at |RTL_RADIUS| (0: WP_LOITER_RAD)
                         "RTL_RADIUS": "rtl_radius_m",
+                        # Plane::verify_nav_wp: a waypoint is reached within WP_RADIUS (at most)
+                        "WP_RADIUS": "wp_radius_m",
                         "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
                         "RLL2SRV_RMAX": "roll_rate_max_dps",
                         "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps",
