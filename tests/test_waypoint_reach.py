@@ -11,9 +11,14 @@ move on at the fix where the fake's own mission did.
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
-from groundstation.avoid import geo
+from groundstation.avoid import coordinated, geo, policy
+from groundstation.avoid.fleet import Fleet
+from groundstation.avoid.params import PAPER
 from groundstation.core.vehicle import MissionPlace, past_finish_line
 from groundstation.mav.performance import Performance
 from groundstation.mav.profiles import ARDUPLANE_REACH
@@ -143,3 +148,74 @@ def test_a_held_arduplane_flown_past_its_waypoint_off_to_one_side_is_handed_back
         assert passed_off[s] > 20.0, passed_off          # d_thres (12 m) would not count it
         sc = w.sent_to(s, "MISSION_SET_CURRENT")
         assert sc and sc[0][1].seq == 2 and resumed[s] == 2, (s, sc[0][1].seq if sc else None, resumed.get(s))
+        # and the decision log says why item 2
+        why = [r["detail"] for r in w.decisions if r["kind"] == "hand-back" and r["aircraft"] == s]
+        assert why and "mission item 2 (item 1 passed while held, past its finish line" in why[0], why
+
+
+# -- the prediction: an aircraft turns for its next waypoint where its autopilot does -------
+LIVE_SITL = PAPER.replace(nav_gain=4.0 * math.pi * 0.75 / 15.0, roll_tc=0.25, roll_rate_max=90.0, dtheta_max=26.6,
+                          coord_horizon=20.0)
+
+
+def _auto_over_a_turn(turn: float):
+    """The fake ArduPlane (SITL's plane.parm) in AUTO flying east to a waypoint 600 m out, then
+    ``turn`` deg right onto the next leg: from 8 s short of the waypoint, its position each
+    second for 20 s, and where it was then (x, y, heading, turn rate)."""
+    frame = geo.LocalFrame(LAT0, LON0)
+    brg = math.radians(90.0 + turn)
+    wp1, nxt = (600.0, 0.0), (600.0 + 400.0 * math.sin(brg), 400.0 * math.cos(brg))
+    after = (nxt[0] + 500.0 * math.sin(brg), nxt[1] + 500.0 * math.cos(brg))
+    wps = [(*at(*q), 100.0) for q in (wp1, nxt, after)]
+    ap = Autopilot(1, (LAT0, LON0, 100.0), wps, 0.0, heading=90.0, airframe="arduplane", preset="sitl")
+    t, start, track = 0.0, None, []
+    while t < 60.0:
+        t = round(t + 0.05, 6)
+        ap.tick(t)
+        x, y = (float(a[0]) for a in frame.to_local(np.array([ap.lat]), np.array([ap.lon])))
+        if start is None and x >= wp1[0] - 22.0 * 8.0:
+            start = (t, x, y, ap.heading, ap.turn_rate)
+        if start is not None and abs((t - start[0]) - round(t - start[0])) < 1e-6:
+            track.append((x, y))
+        if start is not None and t - start[0] >= 20.0:
+            break
+    return wp1, nxt, start, np.array(track)
+
+
+@pytest.mark.parametrize("turn", [60.0, 90.0, 135.0])
+def test_the_prediction_of_an_aircraft_on_its_mission_turns_for_the_next_leg_where_arduplane_does(turn):
+    wp1, nxt, (_, x0, y0, h0, r0), track = _auto_over_a_turn(turn)
+    accept = ARDUPLANE_REACH.rule(sitl_perf(), 12.0)[0](turn)
+    dev = {}
+    for label, leg in (("known", [[nxt[0], nxt[1], accept]]), ("not known", None)):
+        f = Fleet.make([x0], [y0], [h0], [wp1[0]], [wp1[1]], speed=[22.0], turn_rate=[r0], next_leg=leg)
+        x, y, _, _ = coordinated.rollout(f, np.array([[np.nan]]), np.array([[0.0]]), LIVE_SITL)
+        k = min(len(track), x.shape[2])
+        dev[label] = float(np.mean(np.hypot(x[0, 0, :k] - track[:k, 0], y[0, 0, :k] - track[:k, 1])))
+    # its next leg known, the prediction follows ArduPlane's turn; without it, the aircraft is
+    # predicted flying on over the waypoint (70 to 140 m off on average)
+    assert dev["known"] < 15.0 and dev["not known"] > 50.0, dev
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_planners_turn_onto_the_next_leg_is_the_oracles(seed):
+    # ten aircraft 60 to 120 m from their waypoints, most with a next leg known, each heading
+    # within 60 deg of its waypoint: most turn for the next within the horizon
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(0, 350.0, 10), rng.uniform(0, 350.0, 10)
+    a, r = rng.uniform(0, 2 * np.pi, 10), rng.uniform(60.0, 120.0, 10)
+    wx, wy = x + r * np.sin(a), y + r * np.cos(a)
+    h = np.mod(np.degrees(a) + rng.uniform(-60.0, 60.0, 10), 360.0)
+    leg = np.column_stack([rng.uniform(0, 350.0, 10), rng.uniform(0, 350.0, 10), rng.uniform(12.0, 60.0, 10)])
+    leg[::4] = np.nan                          # some with no next leg known
+    f = Fleet.make(x, y, h, wx, wy, speed=np.full(10, 12.0), next_leg=leg)
+    d = policy.step(f, None, PAPER, "coordinated")
+    hold = np.where(np.isfinite(d.target), d.hold, 0.0)
+    _, per_row = coordinated.oracle_min_separation(f, d.target, hold, PAPER, substeps=100)
+    fin = np.isfinite(d.min_sep)
+    assert fin.any()
+    assert d.min_sep[fin] == pytest.approx(per_row[fin], abs=0.3)
+    # and the next leg is not a rounding: flown without it, the plans come out elsewhere
+    plain = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0))
+    _, without = coordinated.oracle_min_separation(plain, d.target, hold, PAPER, substeps=100)
+    assert np.max(np.abs(without[fin] - per_row[fin])) > 1.0

@@ -60,6 +60,9 @@ class MissionPlace:
         # where the leg to ``expected`` began while held (ArduPlane's prev_WP_loc); None: the
         # waypoint item before it, or where the aircraft is when that is not a plain waypoint
         self.leg_start: tuple | None = None
+        # the waypoints the service has moved it past since its autopilot last reported, and how:
+        # [(seq, "within 23 m" | "past its finish line, 31 m off")], for the hand-back's log line
+        self.passed: list = []
 
     def set_items(self, waypoints, fix, partial: bool) -> None:
         """The mission's waypoint items as (seq, lat, lon, alt above home), all of them or a
@@ -85,6 +88,7 @@ class MissionPlace:
             if self.expected != int(seq):
                 self.leg_start = None
             self.expected = int(seq)
+            self.passed = []
 
     def waypoint(self, seq: int | None):
         for s, la, lo, _ in self.items or []:
@@ -110,16 +114,28 @@ class MissionPlace:
                 return None if alt is None else float(alt)
         return None
 
-    def _leg_from(self, lat: float, lon: float):
+    def _leg_from(self, lat: float, lon: float, keep: bool = True):
         """Where the leg to ``expected`` began: the one kept, else the waypoint item before it,
-        else (that one a takeoff, or none) here."""
-        if self.leg_start is None:
+        else (that one a takeoff, or none) here; ``keep``: kept from now on."""
+        start = self.leg_start
+        if start is None:
             seqs = [s for s, *_ in self.items or []]
             k = seqs.index(self.expected) if self.expected in seqs else 0
             prev = self.items[k - 1] if k > 0 else None
             plain = prev is not None and self.commands.get(prev[0], mavlink.MAV_CMD_NAV_WAYPOINT) not in TAKEOFF_CMDS
-            self.leg_start = tuple(prev[1:3]) if plain else (float(lat), float(lon))
-        return self.leg_start
+            start = tuple(prev[1:3]) if plain else (float(lat), float(lon))
+            if keep:
+                self.leg_start = start
+        return start
+
+    def turn_angle(self, lat: float, lon: float, keep: bool = True) -> float:
+        """deg: the turn at the current waypoint onto the leg after it (Plane::setup_turn_angle:
+        the next leg's course less this one's; 90 where there is no next leg)."""
+        wp, nxt = self.current_waypoint(), self.next_waypoint()
+        if wp is None or nxt is None:
+            return 90.0
+        start = self._leg_from(lat, lon, keep)
+        return float(geo.wrap180(geo.bearing(wp[0], wp[1], nxt[0], nxt[1]) - geo.bearing(start[0], start[1], wp[0], wp[1])))
 
     def advance_past(self, lat: float, lon: float, acceptance, finish_line: bool = False) -> None:
         """Move ``expected`` on past every waypoint this fix reaches, by the autopilot's rule:
@@ -133,13 +149,12 @@ class MissionPlace:
             if wp is None:
                 return
             start = self._leg_from(lat, lon)
-            nxt = self.next_waypoint()
-            # Plane::setup_turn_angle: the next leg's course less this one's; 90 with no next leg
-            turn = 90.0 if nxt is None else float(geo.wrap180(geo.bearing(wp[0], wp[1], nxt[0], nxt[1])
-                                                              - geo.bearing(start[0], start[1], wp[0], wp[1])))
-            near = float(geo.distance(lat, lon, wp[0], wp[1])) <= accept(turn)
+            turn = self.turn_angle(lat, lon)
+            off = float(geo.distance(lat, lon, wp[0], wp[1]))
+            near = off <= accept(turn)
             if not (near or (finish_line and past_finish_line(start, wp, (lat, lon)))):
                 return
+            self.passed.append((self.expected, f"within {off:.0f} m" if near else f"past its finish line, {off:.0f} m off"))
             self.expected += 1
             nwp = self.waypoint(self.expected)
             self.leg_start = (float(lat), float(lon)) if (nwp is not None and finish_line
@@ -167,8 +182,9 @@ class MissionPlace:
         seq = self.resume_seq
         asked = self.expected if self.expected is not None else self.reported
         skipped = [s for s, c in self.commands.items() if c in TAKEOFF_CMDS and asked is not None and asked <= s < seq]
+        flown = "; ".join(f"item {s} passed while held, {how}" for s, how in self.passed if s < seq)
         return (f"mission item {seq}" + (f" (item {', '.join(map(str, skipped))}, a takeoff, already flown)"
-                                         if skipped else ""))
+                                         if skipped else "") + (f" ({flown})" if flown else ""))
 
 
 class Vehicle:
@@ -269,6 +285,18 @@ class Vehicle:
         ``d_thres`` where neither is known."""
         rule = self.profile.waypoint_reach
         return (float(d_thres), False) if rule is None else rule.rule(self.params.perf, d_thres)
+
+    def turn_distance(self, d_thres: float) -> float | None:
+        """m from its current waypoint at which its autopilot turns for the next one
+        (``waypoint_reach``'s acceptance at the turn there), for the prediction of its flight;
+        None where its autopilot's rule is not known (then it is predicted to within d_thres)."""
+        accept, _ = self.waypoint_reach(d_thres)
+        if not callable(accept):
+            return None
+        f = self.track.fix
+        if f is None:
+            return None
+        return float(accept(self.place.turn_angle(f.lat, f.lon, keep=False)))
 
     def loiter_radius(self) -> float | None:
         """m, positive clockwise: the circle it flies round the point ``steering_for`` gives, in
