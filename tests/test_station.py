@@ -606,13 +606,12 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_RMAX", "RLL2SRV_TCONST", "RTL_RADIUS",
                                   "TECS_CLMB_MAX", "TECS_SINK_MAX", "WP_RADIUS"]
     assert pc.perf.response_s is None
-    # a held aircraft's waypoints are passed by its autopilot's rule: ArduPlane's turn distance and
-    # finish line where it reports WP_RADIUS and an L1 period; the Easystar, and PX4 (not
-    # modelled), within d_thres alone
-    accept, finish = w.vehicle(1).waypoint_reach(12.0)
-    assert finish and accept(90.0) == pytest.approx(50.0)
-    assert w.vehicle(2).waypoint_reach(12.0) == (12.0, False)
-    assert w.vehicle(3).waypoint_reach(12.0) == (12.0, False)
+    # on its mission it is predicted to turn for its next waypoint at ArduPlane's turn distance
+    # where it reports WP_RADIUS and an L1 period (50 m here: its single waypoint has no next
+    # leg, a 90 deg turn); the Easystar and PX4 (not modelled): not known
+    assert w.vehicle(1).turn_distance(12.0) == pytest.approx(50.0)
+    assert w.vehicle(2).turn_distance(12.0) is None
+    assert w.vehicle(3).turn_distance(12.0) is None
     assert pc.perf.observed_mps == pytest.approx(11.176, abs=0.05)
     assert pc.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)        # its bank limit says so back
     assert pa.perf.response_s == pytest.approx(0.75 * 15.0 / math.pi + 0.25)

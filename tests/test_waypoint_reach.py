@@ -1,12 +1,14 @@
-"""A held aircraft's place in its mission moves on where its autopilot's would have.
+"""Where an aircraft on its mission turns for its next waypoint, and a held one's place in it.
 
-While the service holds an aircraft in GUIDED its autopilot checks no waypoint, so the service
-moves the aircraft's mission item on itself (``MissionPlace.advance_past``), and hands it back
-there. ArduPlane counts a waypoint reached within AP_L1_Control::turn_distance(WP_RADIUS,
-next_turn_angle), or once past its finish line (Plane::verify_nav_wp); the paper's d_thres
-(12 m) is the kinematic Easystar's rule only. The fake ArduPlane flies ArduPlane's rule in
-AUTO (``simlink.fake.airframe.ArduPlane.reached``), so the service, fed the fake's fixes, must
-move on at the fix where the fake's own mission did.
+ArduPlane counts a waypoint reached within AP_L1_Control::turn_distance(WP_RADIUS,
+next_turn_angle), or once past its finish line (Plane::verify_nav_wp), and turns for the next
+there. The service predicts an aircraft on its mission turning at that distance (``Fleet.next_leg``,
+``Vehicle.turn_distance``): the prediction is held to the fake ArduPlane's own flight
+(``simlink.fake.airframe.ArduPlane``), and the planner's rollout to the plain-Python oracle.
+
+A held aircraft is moved on only within d_thres (``MissionPlace.advance_past``): steered wide of a
+waypoint, it is brought back to it and handed back to it, so that its mission is flown as
+planned. With ArduPlane's rule it skipped the waypoints the avoidance made it miss.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import pytest
 from groundstation.avoid import coordinated, geo, policy
 from groundstation.avoid.fleet import Fleet
 from groundstation.avoid.params import PAPER
-from groundstation.core.vehicle import MissionPlace, past_finish_line
 from groundstation.mav.performance import Performance
 from groundstation.mav.profiles import ARDUPLANE_REACH
 from simlink.fake.autopilot import Autopilot
@@ -34,123 +35,22 @@ def at(east: float, north: float):
     return float(lat), float(lon)
 
 
-# a course of turns from 6 to 160 deg either way: most waypoints are cut inside the turn
-# distance; the second (a short leg out of a right angle, then a 6 deg turn: 3.5 m of
-# acceptance) is passed 12.7 m off, over its finish line alone
-COURSE = [(600.0, 0.0), (600.0, 150.0), (650.0, 600.0), (900.0, 300.0), (900.0, 800.0), (500.0, 900.0),
-          (100.0, 1400.0), (700.0, 1500.0), (1300.0, 1350.0), (1300.0, 700.0)]
-
-
 def sitl_perf() -> Performance:
     s = airframe.ARDUPLANE_PRESETS["sitl"]
     return Performance(wp_radius_m=s["WP_RADIUS"], nav_period_s=s["NAVL1_PERIOD"], nav_damping=s["NAVL1_DAMPING"],
                        observed_mps=s["AIRSPEED_CRUISE"])
 
 
-def fly_fake(seconds=300.0, dt=0.05, fix_every=0.25):
-    """The fake ArduPlane (SITL's plane.parm) in AUTO from home over COURSE: its fixes at 4 Hz,
-    each with the mission item it was on then."""
-    wps = [(*at(e, n), 100.0) for e, n in COURSE]
-    ap = Autopilot(1, (LAT0, LON0, 100.0), wps, 0.0, heading=90.0, airframe="arduplane", preset="sitl")
-    fixes, t, next_fix = [], 0.0, fix_every
-    while t < seconds - 1e-9 and ap.current_seq is not None and ap.current_seq <= len(COURSE):
-        t = round(t + dt, 6)
-        ap.tick(t)
-        if t >= next_fix - 1e-9:
-            next_fix += fix_every
-            fixes.append((ap.lat, ap.lon, ap.current_seq))
-    return wps, fixes
-
-
-def replay(wps, fixes, acceptance, finish_line):
-    """The service's place, started on item 1 from home and moved on at every fix."""
-    place = MissionPlace(first_seq=1)
-    place.items = [(0, LAT0, LON0, 0.0)] + [(k + 1, la, lo, alt) for k, (la, lo, alt) in enumerate(wps)]
-    place.commands = {k: 16 for k in range(len(wps) + 1)}
-    place.on_mission_current(1, held=False)
-    place.leg_start = (LAT0, LON0)          # the fake's first leg starts where its mission did
-    out = []
-    for lat, lon, _ in fixes:
-        place.advance_past(lat, lon, acceptance, finish_line)
-        out.append(place.expected)
-    return out
-
-
-def first_fix_past(seqs, k):
-    return next((i for i, s in enumerate(seqs) if s is not None and s > k), None)
-
-
-def test_the_service_moves_a_held_aircraft_on_at_the_fix_where_arduplane_does():
-    wps, fixes = fly_fake()
-    fake = [s for *_, s in fixes]
-    assert max(fake) > len(COURSE) - 1, "the fake did not fly its course"
-    ours = replay(wps, fixes, *ARDUPLANE_REACH.rule(sitl_perf(), 12.0))
-    for k in range(1, len(COURSE)):
-        a, b = first_fix_past(fake, k), first_fix_past(ours, k)
-        assert a is not None and b is not None and abs(a - b) <= 1, (k, a, b)
-
-
-def test_the_papers_radius_alone_would_keep_it_on_a_waypoint_arduplane_has_left():
-    # the check above can fail: within d_thres alone, the service lags the fake or never moves on
-    wps, fixes = fly_fake()
-    fake = [s for *_, s in fixes]
-    ours = replay(wps, fixes, 12.0, False)
-    lags = [(first_fix_past(ours, k) or 10 ** 6) - first_fix_past(fake, k) for k in range(1, len(COURSE))]
-    assert max(lags) > 4, lags
-
-
-def test_arduplanes_acceptance_is_the_turn_distance_scaled_below_ninety_degrees():
+def test_arduplanes_turn_distance_is_scaled_below_ninety_degrees():
     perf = sitl_perf()          # WP_RADIUS 50 m; L1 0.3183 * 0.75 * 15 s * 22 m/s = 78.8 m
-    accept, finish = ARDUPLANE_REACH.rule(perf, 12.0)
-    assert finish is True
+    accept = ARDUPLANE_REACH.acceptance(perf)
     assert accept(120.0) == pytest.approx(50.0)
     assert accept(-45.0) == pytest.approx(25.0)
     slow = Performance(wp_radius_m=90.0, nav_period_s=15.0, nav_damping=0.75, observed_mps=12.0)
-    assert ARDUPLANE_REACH.rule(slow, 12.0)[0](90.0) == pytest.approx(0.3183099 * 0.75 * 15.0 * 12.0)
-    # an aircraft that reports no WP_RADIUS or no guidance period (the kinematic Easystar): d_thres alone
-    assert ARDUPLANE_REACH.rule(Performance(wp_radius_m=50.0, observed_mps=12.0), 12.0) == (12.0, False)
-    assert ARDUPLANE_REACH.rule(Performance(nav_period_s=17.0, observed_mps=12.0), 12.0) == (12.0, False)
-
-
-def test_the_finish_line_is_square_to_the_leg_through_the_waypoint():
-    start, end = at(0.0, 0.0), at(100.0, 0.0)
-    assert not past_finish_line(start, end, at(99.0, 40.0))
-    assert past_finish_line(start, end, at(101.0, -40.0))
-    assert past_finish_line(start, end, at(100.5, 300.0))
-    assert not past_finish_line(start, end, at(-50.0, 0.0))
-
-
-def test_a_held_arduplane_flown_past_its_waypoint_off_to_one_side_is_handed_back_to_the_next():
-    """Head-on on one line, each aircraft's first waypoint just beyond where they meet: steered
-    apart, each passes its waypoint about 30 m off to one side, over its finish line (the leg
-    runs east-west: the line is the waypoint's meridian), while held. ArduPlane would have moved
-    on there, so the hand-back goes to the next item, not back to the one passed (d_thres alone,
-    12 m, never counted it: the hand-back was to item 1)."""
-    from tests.test_station import World, wp, LAT0, LON0
-    kw = dict(airframe="arduplane", preset="sitl")
-    a = Autopilot(1, (LAT0, LON0, 100.0), [wp(330.0), wp(1000.0), wp(1600.0)], 0.0, heading=90.0, **kw)
-    b = Autopilot(2, wp(700.0), [wp(370.0), wp(-300.0), wp(-900.0)], 0.0, heading=270.0, **kw)
-    w = World([a, b])
-    first = {1: a.course_waypoints[0], 2: b.course_waypoints[0]}
-    side = {1: 1.0, 2: -1.0}                # a flies east, b west
-    passed_off = {}                         # how far off its waypoint each was as it crossed its line, held
-    resumed = {}
-
-    def watch(w):
-        for s, ap in ((1, a), (2, b)):
-            if w.vehicle(s).guided.holding and s not in passed_off and (ap.lon - first[s][1]) * side[s] > 0:
-                passed_off[s] = float(geo.distance(ap.lat, ap.lon, first[s][0], first[s][1]))
-            if w.vehicle(s).guided.handbacks and s not in resumed:
-                resumed[s] = ap.current_seq
-    w.run(40.0, each_tick=watch)
-    assert set(passed_off) == {1, 2}, "neither was held past its waypoint: the scenario lost its point"
-    for s in (1, 2):
-        assert passed_off[s] > 20.0, passed_off          # d_thres (12 m) would not count it
-        sc = w.sent_to(s, "MISSION_SET_CURRENT")
-        assert sc and sc[0][1].seq == 2 and resumed[s] == 2, (s, sc[0][1].seq if sc else None, resumed.get(s))
-        # and the decision log says why item 2
-        why = [r["detail"] for r in w.decisions if r["kind"] == "hand-back" and r["aircraft"] == s]
-        assert why and "mission item 2 (item 1 passed while held, past its finish line" in why[0], why
+    assert ARDUPLANE_REACH.acceptance(slow)(90.0) == pytest.approx(0.3183099 * 0.75 * 15.0 * 12.0)
+    # an aircraft that reports no WP_RADIUS or no guidance period (the kinematic Easystar): not known
+    assert ARDUPLANE_REACH.acceptance(Performance(wp_radius_m=50.0, observed_mps=12.0)) is None
+    assert ARDUPLANE_REACH.acceptance(Performance(nav_period_s=17.0, observed_mps=12.0)) is None
 
 
 # -- the prediction: an aircraft turns for its next waypoint where its autopilot does -------
@@ -185,7 +85,7 @@ def _auto_over_a_turn(turn: float):
 @pytest.mark.parametrize("turn", [60.0, 90.0, 135.0])
 def test_the_prediction_of_an_aircraft_on_its_mission_turns_for_the_next_leg_where_arduplane_does(turn):
     wp1, nxt, (_, x0, y0, h0, r0), track = _auto_over_a_turn(turn)
-    accept = ARDUPLANE_REACH.rule(sitl_perf(), 12.0)[0](turn)
+    accept = ARDUPLANE_REACH.acceptance(sitl_perf())(turn)
     dev = {}
     for label, leg in (("known", [[nxt[0], nxt[1], accept]]), ("not known", None)):
         f = Fleet.make([x0], [y0], [h0], [wp1[0]], [wp1[1]], speed=[22.0], turn_rate=[r0], next_leg=leg)
@@ -219,3 +119,35 @@ def test_the_planners_turn_onto_the_next_leg_is_the_oracles(seed):
     plain = Fleet.make(f.x, f.y, f.heading, f.wx, f.wy, speed=np.full(10, 12.0))
     _, without = coordinated.oracle_min_separation(plain, d.target, hold, PAPER, substeps=100)
     assert np.max(np.abs(without[fin] - per_row[fin])) > 1.0
+
+
+def test_a_held_aircraft_steered_wide_of_its_waypoint_is_brought_back_to_it_and_predicted_so():
+    """Head-on on one line, each aircraft's first waypoint just beyond where they meet: steered
+    apart, each passes it about 30 m off while held. ArduPlane in AUTO would count it passed (its
+    finish line); the service does not skip it: it is handed back to item 1, and while held it is
+    predicted turning for its next waypoint only within d_thres of this one, as the service will
+    move it on. On its mission, before and after, at ArduPlane's turn distance."""
+    from tests.test_station import World, wp, LAT0 as lat0, LON0 as lon0
+    kw = dict(airframe="arduplane", preset="sitl")
+    a = Autopilot(1, (lat0, lon0, 100.0), [wp(330.0), wp(1000.0), wp(1600.0)], 0.0, heading=90.0, **kw)
+    b = Autopilot(2, wp(700.0), [wp(370.0), wp(-300.0), wp(-900.0)], 0.0, heading=270.0, **kw)
+    w = World([a, b])
+    seen = {"held": set(), "auto": set()}
+    off = {}
+
+    def watch(w):
+        for s, ap in ((1, a), (2, b)):
+            v = w.vehicle(s)
+            td = v.turn_distance(w.cfg.params.d_thres)
+            seen["held" if v.guided.holding else "auto"].add(None if td is None else round(td, 1))
+            if v.guided.holding:
+                first = ap.course_waypoints[0]
+                off[s] = min(off.get(s, 1e9), float(geo.distance(ap.lat, ap.lon, first[0], first[1])))
+    w.run(40.0, each_tick=watch)
+    assert seen["held"] == {w.cfg.params.d_thres}, seen
+    # straight on over item 1 to item 2: a 0 deg turn, no distance; its params not yet read: None
+    assert seen["auto"] <= {None, 0.0} and 0.0 in seen["auto"], seen
+    for s in (1, 2):
+        assert 20.0 < off[s] < 60.0, off                    # it passed wide while held
+        sc = w.sent_to(s, "MISSION_SET_CURRENT")
+        assert sc and sc[0][1].seq == 1, (s, [m.seq for _, m in sc])

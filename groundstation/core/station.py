@@ -241,7 +241,7 @@ class GroundStation:
             self._tick_soon = True
         v.params.perf.observe_speed(speed)
         if v.guided.holding:
-            v.place.advance_past(f.lat, f.lon, *v.waypoint_reach(self.p.d_thres))
+            v.place.advance_past(f.lat, f.lon, self.p.d_thres)
 
     def _on_timesync(self, v: Vehicle, msg, now: float) -> list[Send]:
         # TIMESYNC: our request carries tc1=0 and a Beacon in ts1; the answer echoes ts1 with

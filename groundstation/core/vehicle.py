@@ -25,19 +25,6 @@ from groundstation.mav.tracks import ClockOffset, Track
 log = logging.getLogger("groundstation")
 
 
-def past_finish_line(start, end, here) -> bool:
-    """Location::past_interval_finish_line: ``here`` (lat, lon) is past the line through ``end``
-    square to the leg from ``start`` (Location::line_path_proportion >= 1; a leg under a metre
-    long counts as passed)."""
-    leg = float(geo.distance(start[0], start[1], end[0], end[1]))
-    if leg < 0.0316:                            # line_path_proportion: dsq < 0.001 m^2
-        return True
-    d = float(geo.distance(start[0], start[1], here[0], here[1]))
-    off = math.radians(float(geo.bearing(start[0], start[1], here[0], here[1]))
-                       - float(geo.bearing(start[0], start[1], end[0], end[1])))
-    return d * math.cos(off) / leg >= 1.0
-
-
 class MissionPlace:
     """The one record of where an aircraft is in its mission.
 
@@ -57,11 +44,8 @@ class MissionPlace:
         # every item's MAV_CMD by seq (a download's items, DO_ commands too): the phase of
         # flight reads the current one, the hand-back skips a takeoff already flown
         self.commands: dict[int, int] = {}
-        # where the leg to ``expected`` began while held (ArduPlane's prev_WP_loc); None: the
-        # waypoint item before it, or where the aircraft is when that is not a plain waypoint
-        self.leg_start: tuple | None = None
-        # the waypoints the service has moved it past since its autopilot last reported, and how:
-        # [(seq, "within 23 m" | "past its finish line, 31 m off")], for the hand-back's log line
+        # the waypoints the service has moved it past since its autopilot last reported, and how
+        # near it came: [(seq, m)], for the hand-back's log line
         self.passed: list = []
 
     def set_items(self, waypoints, fix, partial: bool) -> None:
@@ -85,8 +69,6 @@ class MissionPlace:
     def on_mission_current(self, seq: int, held: bool) -> None:
         self.reported = int(seq)
         if self.expected is None or not held:
-            if self.expected != int(seq):
-                self.leg_start = None
             self.expected = int(seq)
             self.passed = []
 
@@ -114,51 +96,36 @@ class MissionPlace:
                 return None if alt is None else float(alt)
         return None
 
-    def _leg_from(self, lat: float, lon: float, keep: bool = True):
-        """Where the leg to ``expected`` began: the one kept, else the waypoint item before it,
-        else (that one a takeoff, or none) here; ``keep``: kept from now on."""
-        start = self.leg_start
-        if start is None:
-            seqs = [s for s, *_ in self.items or []]
-            k = seqs.index(self.expected) if self.expected in seqs else 0
-            prev = self.items[k - 1] if k > 0 else None
-            plain = prev is not None and self.commands.get(prev[0], mavlink.MAV_CMD_NAV_WAYPOINT) not in TAKEOFF_CMDS
-            start = tuple(prev[1:3]) if plain else (float(lat), float(lon))
-            if keep:
-                self.leg_start = start
-        return start
-
-    def turn_angle(self, lat: float, lon: float, keep: bool = True) -> float:
+    def turn_angle(self, lat: float, lon: float) -> float:
         """deg: the turn at the current waypoint onto the leg after it (Plane::setup_turn_angle:
-        the next leg's course less this one's; 90 where there is no next leg)."""
+        the next leg's course less this one's, the leg from the waypoint item before, or from
+        here where that is a takeoff or there is none; 90 where there is no next leg)."""
         wp, nxt = self.current_waypoint(), self.next_waypoint()
         if wp is None or nxt is None:
             return 90.0
-        start = self._leg_from(lat, lon, keep)
+        seqs = [s for s, *_ in self.items or []]
+        k = seqs.index(self.expected) if self.expected in seqs else 0
+        prev = self.items[k - 1] if k > 0 else None
+        plain = prev is not None and self.commands.get(prev[0], mavlink.MAV_CMD_NAV_WAYPOINT) not in TAKEOFF_CMDS
+        start = tuple(prev[1:3]) if plain else (float(lat), float(lon))
         return float(geo.wrap180(geo.bearing(wp[0], wp[1], nxt[0], nxt[1]) - geo.bearing(start[0], start[1], wp[0], wp[1])))
 
-    def advance_past(self, lat: float, lon: float, acceptance, finish_line: bool = False) -> None:
-        """Move ``expected`` on past every waypoint this fix reaches, by the autopilot's rule:
-        within ``acceptance`` (a function of the turn at the waypoint, deg, to m; a number: that
-        distance whatever the turn), or, with ``finish_line``, past the line through the waypoint
-        square to its leg (Plane::verify_nav_wp). The next leg then begins at the waypoint
-        reached, or here if that leg's finish line is already behind (Plane::set_next_WP)."""
-        accept = acceptance if callable(acceptance) else (lambda _turn, d=float(acceptance): d)
+    def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
+        """Move ``expected`` on past every waypoint this fix comes within ``d_thres`` of. Not
+        ArduPlane's own rule (AP_L1_Control::turn_distance, or past the finish line:
+        Plane::verify_nav_wp): a held aircraft steered wide of its waypoint is brought back to
+        it, and handed back to it, so that its mission is flown as planned (with ArduPlane's rule
+        it skipped waypoints the avoidance had made it miss: `./run demo` reached 17 of the
+        no-service run's 33 waypoints, twice, against 23 to 30)."""
         while self.expected is not None:
             wp = self.waypoint(self.expected)
             if wp is None:
                 return
-            start = self._leg_from(lat, lon)
-            turn = self.turn_angle(lat, lon)
             off = float(geo.distance(lat, lon, wp[0], wp[1]))
-            near = off <= accept(turn)
-            if not (near or (finish_line and past_finish_line(start, wp, (lat, lon)))):
+            if off >= d_thres:
                 return
-            self.passed.append((self.expected, f"within {off:.0f} m" if near else f"past its finish line, {off:.0f} m off"))
+            self.passed.append((self.expected, off))
             self.expected += 1
-            nwp = self.waypoint(self.expected)
-            self.leg_start = (float(lat), float(lon)) if (nwp is not None and finish_line
-                                                          and past_finish_line(wp, nwp, (lat, lon))) else wp
 
     @property
     def resume_seq(self) -> int:
@@ -182,7 +149,7 @@ class MissionPlace:
         seq = self.resume_seq
         asked = self.expected if self.expected is not None else self.reported
         skipped = [s for s, c in self.commands.items() if c in TAKEOFF_CMDS and asked is not None and asked <= s < seq]
-        flown = "; ".join(f"item {s} passed while held, {how}" for s, how in self.passed if s < seq)
+        flown = "; ".join(f"item {s} passed while held, {off:.0f} m off" for s, off in self.passed if s < seq)
         return (f"mission item {seq}" + (f" (item {', '.join(map(str, skipped))}, a takeoff, already flown)"
                                          if skipped else "") + (f" ({flown})" if flown else ""))
 
@@ -279,24 +246,19 @@ class Vehicle:
         the nearest of them or home, Plane::calc_best_rally_or_home_location.)"""
         return self._home_if_returning() or self._circling_centre() or self.place.current_waypoint()
 
-    def waypoint_reach(self, d_thres: float) -> tuple:
-        """(acceptance, finish_line) for ``MissionPlace.advance_past``: its autopilot's rule
-        (``AutopilotProfile.waypoint_reach``) with its own WP_RADIUS and L1 distance, or within
-        ``d_thres`` where neither is known."""
-        rule = self.profile.waypoint_reach
-        return (float(d_thres), False) if rule is None else rule.rule(self.params.perf, d_thres)
-
     def turn_distance(self, d_thres: float) -> float | None:
-        """m from its current waypoint at which its autopilot turns for the next one
-        (``waypoint_reach``'s acceptance at the turn there), for the prediction of its flight;
-        None where its autopilot's rule is not known (then it is predicted to within d_thres)."""
-        accept, _ = self.waypoint_reach(d_thres)
-        if not callable(accept):
+        """m from its current waypoint at which it turns for the next one, for the prediction of
+        its flight: held, ``d_thres`` (the service moves it on there, MissionPlace.advance_past);
+        on its mission, its autopilot's (``AutopilotProfile.waypoint_reach``: ArduPlane's
+        turn distance at the turn there, from its WP_RADIUS and L1 distance). None where that is
+        not known (then it is predicted flying on past the waypoint)."""
+        if self.guided.holding:
+            return float(d_thres)
+        rule, f = self.profile.waypoint_reach, self.track.fix
+        if rule is None or f is None:
             return None
-        f = self.track.fix
-        if f is None:
-            return None
-        return float(accept(self.place.turn_angle(f.lat, f.lon, keep=False)))
+        accept = rule.acceptance(self.params.perf)
+        return None if accept is None else float(accept(self.place.turn_angle(f.lat, f.lon)))
 
     def loiter_radius(self) -> float | None:
         """m, positive clockwise: the circle it flies round the point ``steering_for`` gives, in

@@ -39,38 +39,36 @@ def px4_mode(main: int, sub: int = 0) -> int:
 
 @dataclass(frozen=True)
 class WaypointReach:
-    """How an autopilot decides a mission waypoint is reached, so that the service moves a held
-    aircraft's place in its mission on where its autopilot would have (and hands it back there).
+    """How far from a mission waypoint an autopilot turns for the next one, so that an aircraft
+    on its mission is predicted turning where it does.
 
-    ``turn_distance``: within the L1 controller's turn distance (ArduPlane's Plane::verify_nav_wp
-    takes AP_L1_Control::turn_distance(WP_RADIUS, next_turn_angle): the smaller of WP_RADIUS and
-    the L1 distance, times |next_turn_angle| / 90 below 90 deg; Plane::setup_turn_angle gives 90
-    where the mission has no next leg). ``finish_line``: or past the line through the waypoint
-    square to the leg (Location::past_interval_finish_line(prev_WP_loc, next_WP_loc))."""
+    ``turn_distance``: ArduPlane's Plane::verify_nav_wp counts the waypoint reached within
+    AP_L1_Control::turn_distance(WP_RADIUS, next_turn_angle): the smaller of WP_RADIUS and the
+    L1 distance, times |next_turn_angle| / 90 below 90 deg (Plane::setup_turn_angle gives 90
+    where the mission has no next leg). It also counts it past the line through the waypoint
+    square to its leg (Location::past_interval_finish_line), which the prediction leaves out."""
 
     turn_distance: bool = True
-    finish_line: bool = True
 
-    def rule(self, perf, d_thres: float) -> tuple:
-        """(acceptance, finish_line) for ``MissionPlace.advance_past``. ``acceptance``: the turn at
-        the waypoint (deg) to the distance from it (m) at which it counts as reached. ``perf``: the
-        aircraft's :class:`~groundstation.mav.performance.Performance`. An aircraft that reports
-        no WP_RADIUS or no guidance period (the paper's kinematic Easystar answers neither) is
-        taken to reach a waypoint within ``d_thres`` alone (the paper's rule, 4.3.5)."""
+    def acceptance(self, perf):
+        """The turn at the waypoint (deg) to the distance from it (m) at which the aircraft
+        turns for the next, or None where the aircraft reports no WP_RADIUS or no guidance
+        period (the paper's kinematic Easystar answers neither). ``perf``: its
+        :class:`~groundstation.mav.performance.Performance`."""
         r, l1 = perf.wp_radius_m, perf.l1_distance_m
         if not self.turn_distance or r is None or not r > 0 or l1 is None:
-            return float(d_thres), False
+            return None
         distance_90 = min(float(r), l1)
 
-        def acceptance(turn_angle: float) -> float:
+        def at(turn_angle: float) -> float:
             turn = abs(float(turn_angle))
             return distance_90 if turn >= 90.0 else distance_90 * turn / 90.0
-        return acceptance, self.finish_line
+        return at
 
 
 # ArduPlane's rule (Plane::verify_nav_wp); PX4's is not modelled: its fixed-wing acceptance
-# radius is the position controller's own, not a parameter we can read (the paper's d_thres)
-ARDUPLANE_REACH = WaypointReach(turn_distance=True, finish_line=True)
+# radius is the position controller's own, not a parameter we can read
+ARDUPLANE_REACH = WaypointReach(turn_distance=True)
 
 
 @dataclass(frozen=True)
@@ -95,7 +93,7 @@ class AutopilotProfile:
     phases: PhaseModes | None = None
     # parameter name -> groundstation.mav.fence.FenceParams field: its geofence's settings
     fence_params: Mapping[str, str] = field(default_factory=dict)
-    # how it decides a waypoint is reached (None: within the paper's d_thres)
+    # where on its mission it turns for the next waypoint (None: not known)
     waypoint_reach: WaypointReach | None = None
 
     def set_mode_params(self, mode: int) -> tuple[float, float]:
@@ -145,7 +143,7 @@ ARDUPLANE = AutopilotProfile(
                         "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
                         # ModeRTL::update: RTL circles home at |RTL_RADIUS| (0: WP_LOITER_RAD)
                         "RTL_RADIUS": "rtl_radius_m",
-                        # Plane::verify_nav_wp: a waypoint is reached within WP_RADIUS (at most)
+                        # Plane::verify_nav_wp: it turns for the next waypoint within WP_RADIUS (at most)
                         "WP_RADIUS": "wp_radius_m",
                         "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
                         "RLL2SRV_RMAX": "roll_rate_max_dps",
