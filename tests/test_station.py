@@ -444,6 +444,7 @@ def test_mission_place_never_resumes_at_home_or_past_the_missions_end():
     p.on_mission_current(2, held=False)
     p.advance_past(0.0, 0.001, 12.0)          # passed item 2 while held: item 3 next
     assert p.expected == 3 and p.resume_seq == 3
+    assert p.resume_note() == "mission item 3 (item 2 passed while held, 0 m off)"    # the log says why
     p.advance_past(0.0, 0.002, 12.0)          # and the last one: the mission has no item 4
     assert p.expected == 4 and p.resume_seq == 3
     assert MissionPlace(first_seq=0).resume_seq == 0    # PX4: no home item
@@ -596,7 +597,7 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     assert pa.perf.read == {"AIRSPEED_CRUISE": 22.0, "ROLL_LIMIT_DEG": 65.0, "WP_LOITER_RAD": 80.0,
                             "NAVL1_PERIOD": 15.0, "NAVL1_DAMPING": 0.75, "RLL2SRV_TCONST": 0.25,
                             "TECS_CLMB_MAX": 5.0, "TECS_SINK_MAX": 5.0, "ADSB_ICAO_ID": 0.0, "RTL_RADIUS": 0.0,
-                            "RLL2SRV_RMAX": 90.0, "WP_RADIUS": 50.0}
+                            "RLL2SRV_RMAX": 90.0}
     assert set(pb.perf.read) == {"FW_AIRSPD_TRIM", "FW_R_LIM", "NAV_LOITER_RAD", "NPFG_PERIOD", "NPFG_DAMPING", "FW_R_TC",
                                  "FW_T_CLMB_MAX", "FW_T_SINK_MAX"}
     assert pa.perf.climb_limit == 5.0 and pb.perf.sink_limit == 5.0
@@ -604,14 +605,8 @@ def test_each_aircraft_s_performance_is_read_under_its_autopilot_s_names():
     # the Easystar has no guidance period, roll lag, climb limits or RTL radius to report (it flies level):
     # PARAM_ERROR, given up at once
     assert sorted(pc.missing) == ["NAVL1_DAMPING", "NAVL1_PERIOD", "RLL2SRV_RMAX", "RLL2SRV_TCONST", "RTL_RADIUS",
-                                  "TECS_CLMB_MAX", "TECS_SINK_MAX", "WP_RADIUS"]
+                                  "TECS_CLMB_MAX", "TECS_SINK_MAX"]
     assert pc.perf.response_s is None
-    # on its mission it is predicted to turn for its next waypoint at ArduPlane's turn distance
-    # where it reports WP_RADIUS and an L1 period (50 m here: its single waypoint has no next
-    # leg, a 90 deg turn); the Easystar and PX4 (not modelled): not known
-    assert w.vehicle(1).turn_distance(12.0) == pytest.approx(50.0)
-    assert w.vehicle(2).turn_distance(12.0) is None
-    assert w.vehicle(3).turn_distance(12.0) is None
     assert pc.perf.observed_mps == pytest.approx(11.176, abs=0.05)
     assert pc.perf.turn_rate_dps == pytest.approx(22.5, abs=0.2)        # its bank limit says so back
     assert pa.perf.response_s == pytest.approx(0.75 * 15.0 / math.pi + 0.25)

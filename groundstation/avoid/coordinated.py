@@ -125,31 +125,6 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     to_reach = has & ~circling
     # only commanded aircraft follow a plan; the others fly their prediction (column 0's rule)
     reached = to_reach & (np.hypot(wx - x, wy - y) < p.d_thres)
-    # a row whose next waypoint is known turns for it at its autopilot's distance from this one
-    # (Fleet.next_leg, at least d_thres: that stands in for ArduPlane's finish line) and flies on
-    # to it. ``reached`` stays this waypoint's; ``done`` (hold the heading) is the last known
-    # one's reached within d_thres
-    onward = None
-    if fleet.next_leg is not None and (to_reach & np.isfinite(fleet.next_leg).all(axis=1)[:, None]).any():
-        leg = fleet.next_leg
-        can = np.repeat(to_reach & np.isfinite(leg).all(axis=1)[:, None], m, axis=1)
-        onward = dict(nx=np.where(can, leg[:, :1], 0.0), ny=np.where(can, leg[:, 1:2], 0.0),
-                      accept=np.where(can, np.maximum(leg[:, 2:3], p.d_thres), 0.0), can=can,
-                      on=np.zeros((n, m), bool), fin=np.zeros((n, m), bool))
-        wx, wy = np.repeat(wx, m, axis=1), np.repeat(wy, m, axis=1)
-
-    def arrive(x, y, wx, wy, reached):
-        """(wx, wy, reached, done) once the rows at their turn distance have turned for the next."""
-        if onward is None:
-            return wx, wy, reached, reached
-        o = onward
-        hit = o["can"] & ~o["on"] & (np.hypot(wx - x, wy - y) <= o["accept"])
-        wx, wy = np.where(hit, o["nx"], wx), np.where(hit, o["ny"], wy)
-        o["on"] |= hit
-        o["fin"] |= o["on"] & (np.hypot(wx - x, wy - y) < p.d_thres)
-        reached = reached | hit
-        return wx, wy, reached, np.where(o["on"], o["fin"], reached)
-    wx, wy, reached, done = arrive(x, y, wx, wy, reached)
     out_x = np.empty((n, m, k_steps + 1))
     out_y = np.empty_like(out_x)
     out_h = np.empty_like(out_x)
@@ -161,7 +136,7 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
     radius = None if fleet.loiter is None else fleet.loiter[:, None]
     for k in range(k_steps):
         t = k * dt
-        want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~done, p)
+        want_wp = wanted_to_waypoint(x, y, h, wx, wy, has & ~reached, p)
         if radius is not None:
             want_wp = np.where(circling, loiter_bearing(x, y, wx, wy, radius), want_wp)
         want = np.where(free | (t >= hold - 1e-9), want_wp, target)
@@ -176,7 +151,6 @@ def rollout(fleet: Fleet, target: np.ndarray, hold: np.ndarray, p: Params, pre: 
             x = x + v * np.sin(rad)
             y = y + v * np.cos(rad)
         reached |= to_reach & (np.hypot(wx - x, wy - y) < p.d_thres)
-        wx, wy, reached, done = arrive(x, y, wx, wy, reached)
         out_x[..., k + 1], out_y[..., k + 1], out_h[..., k + 1] = x, y, h
     return out_x, out_y, out_h, reached
 
@@ -804,26 +778,11 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
     hdg = [float(fleet.heading[k]) for k in range(n)]
     reached = [False] * n
 
-    wpt = [(float(fleet.wx[k]), float(fleet.wy[k])) for k in range(n)]
-    leg = fleet.next_leg
-    on = [False] * n                         # flying on to its next waypoint (Fleet.next_leg)
-
     def has_wp(k):
-        return math.isfinite(wpt[k][0]) and math.isfinite(wpt[k][1])
+        return math.isfinite(fleet.wx[k]) and math.isfinite(fleet.wy[k])
 
     def dist_wp(k, x, y):
-        return math.hypot(wpt[k][0] - x, wpt[k][1] - y)
-
-    def arrive(k):
-        # at its autopilot's turn distance (at least d_thres) it turns for its next waypoint
-        if on[k] or leg is None or not all(math.isfinite(float(v)) for v in leg[k]) or not has_wp(k):
-            return
-        if fleet.loiter is not None and math.isfinite(fleet.loiter[k]):
-            return
-        if dist_wp(k, *pos[k]) <= max(float(leg[k][2]), p.d_thres):
-            wpt[k] = (float(leg[k][0]), float(leg[k][1]))
-            on[k] = True
-            reached[k] = dist_wp(k, *pos[k]) < p.d_thres
+        return math.hypot(fleet.wx[k] - x, fleet.wy[k] - y)
 
     def wrap(a):
         a = (a + 180.0) % 360.0 - 180.0
@@ -831,7 +790,6 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
 
     for k in range(n):
         reached[k] = has_wp(k) and dist_wp(k, *pos[k]) < p.d_thres
-        arrive(k)
     best = [math.inf] * n
     for a in range(n):                       # now is part of the horizon
         for b in range(n):
@@ -853,13 +811,13 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
                 goal = True             # never commanded: a lost command leaves it on its mission
             if goal:
                 if has_wp(k) and not reached[k]:
-                    want = math.degrees(math.atan2(wpt[k][0] - x, wpt[k][1] - y)) % 360.0
+                    want = math.degrees(math.atan2(fleet.wx[k] - x, fleet.wy[k] - y)) % 360.0
                     ask = wrap(want - h)
                     side = 1.0 if ask >= 0 else -1.0
                     cb = math.radians(h + side * p.loop_centre_angle)
                     cx, cy = x + p.r_hexadecagon * math.sin(cb), y + p.r_hexadecagon * math.cos(cb)
                     if (dist_wp(k, x, y) <= p.d_loopmax and abs(ask) > p.dtheta_max
-                            and math.hypot(wpt[k][0] - cx, wpt[k][1] - cy) <= p.r_unreachable):
+                            and math.hypot(fleet.wx[k] - cx, fleet.wy[k] - cy) <= p.r_unreachable):
                         want = h
                 else:
                     want = h
@@ -914,5 +872,4 @@ def oracle_min_separation(fleet: Fleet, target, hold, p: Params, horizon: float 
         for k in range(n):
             if has_wp(k) and dist_wp(k, *pos[k]) < p.d_thres:
                 reached[k] = True
-            arrive(k)
     return min(best, default=math.inf), np.array(best)

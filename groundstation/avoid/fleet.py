@@ -40,18 +40,13 @@ class Fleet:
     # clockwise: an aircraft in RTL circles home (Plane::do_RTL, RTL_RADIUS else WP_LOITER_RAD,
     # clockwise unless negative). None: none does
     loiter: np.ndarray | None = None
-    # (n, 3): each aircraft's next waypoint (metres east, north) and the distance from its current
-    # one at which its autopilot turns for it (ArduPlane: AP_L1_Control::turn_distance(WP_RADIUS,
-    # next_turn_angle), Plane::verify_nav_wp); nan: not known, it flies to its waypoint and on.
-    # None: not known for any (the 1 Hz world, where a waypoint is reached within d_thres)
-    next_leg: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.x)
         for name in ("y", "heading", "wx", "wy", "controlled", "pad"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
-        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate", "envelopes", "loiter", "next_leg"):
+        for name in ("speed", "z", "vz", "pad_z", "z_plan", "turn_rate", "envelopes", "loiter"):
             if getattr(self, name) is not None and len(getattr(self, name)) != n:
                 raise ValueError(f"Fleet.{name} has {len(getattr(self, name))} rows, x has {n}")
         if self.z is not None:
@@ -67,7 +62,7 @@ class Fleet:
 
     @classmethod
     def make(cls, x, y, heading, wx, wy, controlled=None, pad=None, speed=None, z=None, vz=None,
-             pad_z=None, z_plan=None, turn_rate=None, envelopes=None, loiter=None, next_leg=None) -> "Fleet":
+             pad_z=None, z_plan=None, turn_rate=None, envelopes=None, loiter=None) -> "Fleet":
         x = np.asarray(x, dtype=float)
         n = len(x)
         return cls(
@@ -87,8 +82,6 @@ class Fleet:
             envelopes=None if envelopes is None or all(e is None for e in envelopes) else list(envelopes),
             loiter=None if loiter is None or not np.isfinite(np.asarray(loiter, float)).any()
             else np.asarray(loiter, dtype=float),
-            next_leg=None if next_leg is None or not np.isfinite(np.asarray(next_leg, float)).all(axis=-1).any()
-            else np.asarray(next_leg, dtype=float).reshape(n, 3),
         )
 
     def subset(self, rows) -> "Fleet":
@@ -99,7 +92,7 @@ class Fleet:
             self.controlled[rows], self.pad[rows], pick(self.speed), pick(self.z), pick(self.vz),
             pick(self.pad_z), pick(self.z_plan), pick(self.turn_rate),
             None if self.envelopes is None else [self.envelopes[k] for k in rows.tolist()],
-            pick(self.loiter), pick(self.next_leg),
+            pick(self.loiter),
         )
 
 

@@ -17,14 +17,13 @@ from groundstation.mav.tracks import Track
 def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame: geo.LocalFrame,
             now: float, p: Params, compensate: bool, avoidance: str, rtt: float, loss: float,
             plan_alt: list | None = None, envelopes: list | None = None, next_waypoints: list | None = None,
-            loiter: list | None = None, turn_distances: list | None = None) -> Picture:
+            loiter: list | None = None) -> Picture:
     """Tracks to the APF's fleet arrays.
 
     ``waypoints[k]``: (lat, lon) each aircraft steers for, or None; ``goals[k]``: (lat, lon)
     it is known to be flying to (its acknowledged guided target when held, its mission
     waypoint in AUTO), or None; ``next_waypoints[k]``: the mission waypoint after
-    ``waypoints[k]``, or None; ``turn_distances[k]``: m from ``waypoints[k]`` at which its
-    autopilot turns for the next (Vehicle.turn_distance), or None; ``controlled[k]``: may be commanded; ``rtt``, ``loss``: the
+    ``waypoints[k]``, or None; ``controlled[k]``: may be commanded; ``rtt``, ``loss``: the
     fleet's median round trip and loss; ``plan_alt[k]``: the altitude above home a held
     aircraft returns to on hand-back (its mission item's), None for one on its own mission;
     ``envelopes[k]``: its fence in ``frame`` (avoid.envelope.Envelope) or None, which the
@@ -85,13 +84,11 @@ def picture(tracks: list[Track], waypoints: list, goals: list, controlled, frame
     # the planned altitude in the same MSL frame: mission altitude above home + (MSL - above home)
     plan = np.array([np.nan if q is None else float(q) for q in (plan_alt or [None] * len(tracks))], float)
     z_plan = np.where(known, plan + np.array([t.fix.alt_amsl for t in tracks], float) - alt, np.nan)
-    nx, ny = local(frame, next_waypoints or [None] * len(tracks))
-    accept = np.array([np.nan if r is None else float(r) for r in (turn_distances or [None] * len(tracks))], float)
     fleet = Fleet.make(x, y, heading, wx, wy, controlled=controlled, pad=pad if compensate else None, speed=speed,
                        z=np.where(known, z, 0.0), vz=np.where(known, vz, 0.0), pad_z=pad_z, z_plan=z_plan,
                        turn_rate=turn_rate, envelopes=envelopes,
-                       loiter=None if loiter is None else [np.nan if r is None else r for r in loiter],
-                       next_leg=np.column_stack([nx, ny, accept]) if len(tracks) else None)
+                       loiter=None if loiter is None else [np.nan if r is None else r for r in loiter])
+    nx, ny = local(frame, next_waypoints or [None] * len(tracks))
     return Picture(fleet, p, lat, lon, speed, alt, x0, y0, nx, ny)
 
 

@@ -406,8 +406,7 @@ class GroundStation:
                       float(np.median(losses)) if losses else 0.0, plan_alt,
                       [v.envelope if v is not None else None for v in vehicles],
                       [v.place.next_waypoint() if v is not None else None for v in vehicles],
-                      [v.loiter_radius() if v is not None else None for v in vehicles],
-                      [v.turn_distance(p.d_thres) if v is not None else None for v in vehicles])
+                      [v.loiter_radius() if v is not None else None for v in vehicles])
         state = APFState.from_rows([self.apf_state.get(t.key) for t in tracks])
         expired = None
         if t0 is not None and self.decision_budget_s is not None:

@@ -96,20 +96,6 @@ class MissionPlace:
                 return None if alt is None else float(alt)
         return None
 
-    def turn_angle(self, lat: float, lon: float) -> float:
-        """deg: the turn at the current waypoint onto the leg after it (Plane::setup_turn_angle:
-        the next leg's course less this one's, the leg from the waypoint item before, or from
-        here where that is a takeoff or there is none; 90 where there is no next leg)."""
-        wp, nxt = self.current_waypoint(), self.next_waypoint()
-        if wp is None or nxt is None:
-            return 90.0
-        seqs = [s for s, *_ in self.items or []]
-        k = seqs.index(self.expected) if self.expected in seqs else 0
-        prev = self.items[k - 1] if k > 0 else None
-        plain = prev is not None and self.commands.get(prev[0], mavlink.MAV_CMD_NAV_WAYPOINT) not in TAKEOFF_CMDS
-        start = tuple(prev[1:3]) if plain else (float(lat), float(lon))
-        return float(geo.wrap180(geo.bearing(wp[0], wp[1], nxt[0], nxt[1]) - geo.bearing(start[0], start[1], wp[0], wp[1])))
-
     def advance_past(self, lat: float, lon: float, d_thres: float) -> None:
         """Move ``expected`` on past every waypoint this fix comes within ``d_thres`` of. Not
         ArduPlane's own rule (AP_L1_Control::turn_distance, or past the finish line:
@@ -245,20 +231,6 @@ class Vehicle:
         else the mission waypoint it is on. (Its rally points are not read: ArduPlane's RTL takes
         the nearest of them or home, Plane::calc_best_rally_or_home_location.)"""
         return self._home_if_returning() or self._circling_centre() or self.place.current_waypoint()
-
-    def turn_distance(self, d_thres: float) -> float | None:
-        """m from its current waypoint at which it turns for the next one, for the prediction of
-        its flight: held, ``d_thres`` (the service moves it on there, MissionPlace.advance_past);
-        on its mission, its autopilot's (``AutopilotProfile.waypoint_reach``: ArduPlane's
-        turn distance at the turn there, from its WP_RADIUS and L1 distance). None where that is
-        not known (then it is predicted flying on past the waypoint)."""
-        if self.guided.holding:
-            return float(d_thres)
-        rule, f = self.profile.waypoint_reach, self.track.fix
-        if rule is None or f is None:
-            return None
-        accept = rule.acceptance(self.params.perf)
-        return None if accept is None else float(accept(self.place.turn_angle(f.lat, f.lon)))
 
     def loiter_radius(self) -> float | None:
         """m, positive clockwise: the circle it flies round the point ``steering_for`` gives, in

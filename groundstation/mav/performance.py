@@ -32,7 +32,6 @@ class Performance:
     bank_limit_deg: float | None = None    # ROLL_LIMIT_DEG / FW_R_LIM
     loiter_radius_m: float | None = None   # WP_LOITER_RAD / NAV_LOITER_RAD
     rtl_radius_m: float | None = None      # RTL_RADIUS (ArduPlane; 0: WP_LOITER_RAD; PX4's Return uses NAV_LOITER_RAD)
-    wp_radius_m: float | None = None       # WP_RADIUS (ArduPlane): a waypoint is reached within it, at most
     nav_period_s: float | None = None      # NAVL1_PERIOD / NPFG_PERIOD
     nav_damping: float | None = None       # NAVL1_DAMPING / NPFG_DAMPING
     roll_tc_s: float | None = None         # RLL2SRV_TCONST / FW_R_TC
@@ -78,17 +77,6 @@ class Performance:
             return None
         damping = self.nav_damping if self.nav_damping is not None else 0.75    # AP_L1_Control default
         return 4.0 * math.pi * damping / self.nav_period_s
-
-    @property
-    def l1_distance_m(self) -> float | None:
-        """The L1 controller's distance at the speed flown: damping period v / pi
-        (AP_L1_Control::update_waypoint, _L1_dist = 0.3183099 * _L1_damping * _L1_period *
-        groundSpeed). None without a guidance period or a speed."""
-        v = self.speed_mps
-        if self.nav_period_s is None or self.nav_period_s <= 0 or v is None:
-            return None
-        damping = self.nav_damping if self.nav_damping is not None else 0.75    # AP_L1_Control default
-        return 0.3183099 * damping * self.nav_period_s * float(v)
 
     @property
     def roll_lag_s(self) -> float | None:

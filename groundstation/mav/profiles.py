@@ -38,40 +38,6 @@ def px4_mode(main: int, sub: int = 0) -> int:
 
 
 @dataclass(frozen=True)
-class WaypointReach:
-    """How far from a mission waypoint an autopilot turns for the next one, so that an aircraft
-    on its mission is predicted turning where it does.
-
-    ``turn_distance``: ArduPlane's Plane::verify_nav_wp counts the waypoint reached within
-    AP_L1_Control::turn_distance(WP_RADIUS, next_turn_angle): the smaller of WP_RADIUS and the
-    L1 distance, times |next_turn_angle| / 90 below 90 deg (Plane::setup_turn_angle gives 90
-    where the mission has no next leg). It also counts it past the line through the waypoint
-    square to its leg (Location::past_interval_finish_line), which the prediction leaves out."""
-
-    turn_distance: bool = True
-
-    def acceptance(self, perf):
-        """The turn at the waypoint (deg) to the distance from it (m) at which the aircraft
-        turns for the next, or None where the aircraft reports no WP_RADIUS or no guidance
-        period (the paper's kinematic Easystar answers neither). ``perf``: its
-        :class:`~groundstation.mav.performance.Performance`."""
-        r, l1 = perf.wp_radius_m, perf.l1_distance_m
-        if not self.turn_distance or r is None or not r > 0 or l1 is None:
-            return None
-        distance_90 = min(float(r), l1)
-
-        def at(turn_angle: float) -> float:
-            turn = abs(float(turn_angle))
-            return distance_90 if turn >= 90.0 else distance_90 * turn / 90.0
-        return at
-
-
-# ArduPlane's rule (Plane::verify_nav_wp); PX4's is not modelled: its fixed-wing acceptance
-# radius is the position controller's own, not a parameter we can read
-ARDUPLANE_REACH = WaypointReach(turn_distance=True)
-
-
-@dataclass(frozen=True)
 class AutopilotProfile:
     name: str
     autopilot: int                          # HEARTBEAT.autopilot (MAV_AUTOPILOT)
@@ -93,8 +59,6 @@ class AutopilotProfile:
     phases: PhaseModes | None = None
     # parameter name -> groundstation.mav.fence.FenceParams field: its geofence's settings
     fence_params: Mapping[str, str] = field(default_factory=dict)
-    # where on its mission it turns for the next waypoint (None: not known)
-    waypoint_reach: WaypointReach | None = None
 
     def set_mode_params(self, mode: int) -> tuple[float, float]:
         """(param2, param3) of DO_SET_MODE for ``mode``."""
@@ -133,7 +97,7 @@ ARDUPLANE = AutopilotProfile(
     # where it was entered (ModeLoiter::_enter -> Plane::do_loiter_at_location: current_loc)
     phases=PhaseModes(mission=(10,), held=(15,), takeoff=(13,), landing=(20, 26), returning=(11,),
                       circling=(12,)),
-    fence_params=FENCE_PARAMS, waypoint_reach=ARDUPLANE_REACH,
+    fence_params=FENCE_PARAMS,
     forms=(CommandForm.GUIDED_ITEM, CommandForm.REPOSITION),
     names=dict(mavutil.mode_mapping_apm), home_at_seq0=True,
     # ArduPlane/Parameters.cpp (AIRSPEED_CRUISE m/s, ROLL_LIMIT_DEG, WP_LOITER_RAD m since 4.5;
@@ -143,8 +107,6 @@ ARDUPLANE = AutopilotProfile(
                         "WP_LOITER_RAD": "loiter_radius_m", "NAVL1_PERIOD": "nav_period_s",
                         # ModeRTL::update: RTL circles home at |RTL_RADIUS| (0: WP_LOITER_RAD)
                         "RTL_RADIUS": "rtl_radius_m",
-                        # Plane::verify_nav_wp: it turns for the next waypoint within WP_RADIUS (at most)
-                        "WP_RADIUS": "wp_radius_m",
                         "NAVL1_DAMPING": "nav_damping", "RLL2SRV_TCONST": "roll_tc_s",
                         "RLL2SRV_RMAX": "roll_rate_max_dps",
                         "TECS_CLMB_MAX": "climb_mps", "TECS_SINK_MAX": "sink_mps",
