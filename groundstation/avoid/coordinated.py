@@ -442,10 +442,11 @@ class _Plan:
         for cols, sel in ((slice(None), full), (slice(0, 1), ~full)):
             if not sel.any():
                 continue
-            ii, jj = i[sel], j[sel]
+            ii, jj, rs, ts = i[sel], j[sel], rj[sel], thr[sel][:, None]
+            ex, ey = cx[jj][:, None, :], cy[jj][:, None, :]
             for tx, ty in ([(self.x, self.y)] + ([(self.lx, self.ly)] if self.lost else [])):
-                d = step_separation(tx[ii, cols], ty[ii, cols], cx[jj][:, None, :], cy[jj][:, None, :], True)
-                near[sel, cols] |= ~(np.min(d - rj[sel], axis=-1) >= thr[sel][:, None])
+                d = step_separation(tx[ii, cols], ty[ii, cols], ex, ey, True)
+                near[sel, cols] |= ~(np.min(d - rs, axis=-1) >= ts)
         return near & np.isfinite(self.unary[i])
 
     def ensure_tables(self, q: np.ndarray, chunk: int = 20000) -> None:

@@ -23,7 +23,6 @@ from groundstation.mav.mission import addressed_to
 from groundstation.mav.rtt import RttEstimator
 
 
-
 @dataclass
 class Performance:
     """What is known of how one aircraft flies (None: not known)."""
